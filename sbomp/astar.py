@@ -1,0 +1,346 @@
+"""A* over the exact integer lattice, in numba: array binary heap, open-addressing hash map.
+
+The kernel :func:`astar` is heuristic-agnostic: it reads a table ``h_order`` (the heuristic
+that orders OPEN, multiplied by ``weight``) and a table ``h_bound`` (an admissible heuristic:
+it prunes dead ends, where it is inf, and yields the certified lower bound). Both are indexed
+``[i, lane, c, j, k]`` (NumPy broadcasting views are fine for tables that ignore some axes).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba
+import numpy as np
+
+from sbomp.kernels import (
+    decode_key,
+    lane_transitions,
+    start_safe,
+    state_key,
+    step_feasible,
+    terminal_cost,
+)
+
+INF = np.inf
+
+STATUS_FOUND = 0
+STATUS_INFEASIBLE = 1
+STATUS_BUDGET = 2
+
+
+@numba.njit(cache=True)
+def _now() -> float:
+    with numba.objmode(t="float64"):
+        t = time.perf_counter()
+    return t
+
+
+@numba.njit(cache=True, inline="always")
+def _hash(key, mask):  # type: ignore[no-untyped-def]
+    h = np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)
+    return np.int64((h >> np.uint64(29)) & np.uint64(mask))
+
+
+@numba.njit(cache=True)
+def _lookup(tab_key, tab_id, key):  # type: ignore[no-untyped-def]
+    mask = tab_key.shape[0] - 1
+    h = _hash(key, mask)
+    while True:
+        kk = tab_key[h]
+        if kk == key:
+            return h, tab_id[h]
+        if kk == -1:
+            return h, -1
+        h = (h + 1) & mask
+
+
+@numba.njit(cache=True)
+def _rehash(tab_key, tab_id):  # type: ignore[no-untyped-def]
+    cap = tab_key.shape[0] * 2
+    nk = np.full(cap, -1, dtype=np.int64)
+    ni = np.full(cap, -1, dtype=np.int64)
+    for h in range(tab_key.shape[0]):
+        if tab_key[h] != -1:
+            slot, _ = _lookup(nk, ni, tab_key[h])
+            nk[slot] = tab_key[h]
+            ni[slot] = tab_id[h]
+    return nk, ni
+
+
+@numba.njit(cache=True)
+def _grow_f(a):  # type: ignore[no-untyped-def]
+    b = np.empty(a.shape[0] * 2, dtype=a.dtype)
+    b[: a.shape[0]] = a
+    return b
+
+
+@numba.njit(cache=True, inline="always")
+def _less(f1, g1, f2, g2):  # type: ignore[no-untyped-def]
+    # smaller f first; among equal f, the deeper node (larger g) first
+    return f1 < f2 or (f1 == f2 and g1 > g2)
+
+
+@numba.njit(cache=True)
+def _heap_push(hf, hg, hn, size, f, g, n):  # type: ignore[no-untyped-def]
+    pos = size
+    while pos > 0:
+        parent = (pos - 1) >> 1
+        if _less(f, g, hf[parent], hg[parent]):
+            hf[pos] = hf[parent]
+            hg[pos] = hg[parent]
+            hn[pos] = hn[parent]
+            pos = parent
+        else:
+            break
+    hf[pos] = f
+    hg[pos] = g
+    hn[pos] = n
+    return size + 1
+
+
+@numba.njit(cache=True)
+def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
+    f0, g0, n0 = hf[0], hg[0], hn[0]
+    size -= 1
+    if size > 0:
+        f, g, n = hf[size], hg[size], hn[size]
+        pos = 0
+        while True:
+            child = 2 * pos + 1
+            if child >= size:
+                break
+            if child + 1 < size and _less(hf[child + 1], hg[child + 1], hf[child], hg[child]):
+                child += 1
+            if _less(hf[child], hg[child], f, g):
+                hf[pos] = hf[child]
+                hg[pos] = hg[child]
+                hn[pos] = hn[child]
+                pos = child
+            else:
+                break
+        hf[pos] = f
+        hg[pos] = g
+        hn[pos] = n
+    return f0, g0, n0, size
+
+
+@numba.njit(cache=True)
+def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust):  # type: ignore[no-untyped-def]
+    """Search the lattice from the exact start state.
+
+    Returns ``(status, goal, keys, g, parent, acc, lcs, term, order, stats, lower_bound)``:
+    ``goal`` the terminal node returned (-1 if none), per-node ``keys`` (-1 for the start),
+    path cost ``g`` [J], ``parent``, first-step-exact acceleration ``acc`` [m/s^2], ``lcs``
+    the lane change a step starts, ``term`` the terminal cost (-1: not terminal), ``order``
+    the expansion rank of every node (-1: never expanded) and ``stats`` = [expanded,
+    generated, reopened, nodes]. With ``exhaust`` the search runs until OPEN is empty (the
+    paper's dataset Algorithm 1); ``goal`` is then the cheapest terminal found.
+    """
+    t_start = _now()
+    cap = 1 << 14
+    keys = np.empty(cap, dtype=np.int64)
+    g = np.empty(cap, dtype=np.float64)
+    best_g = np.empty(cap, dtype=np.float64)
+    hb = np.empty(cap, dtype=np.float64)
+    parent = np.empty(cap, dtype=np.int64)
+    acc = np.empty(cap, dtype=np.float64)
+    lcs = np.empty(cap, dtype=np.int64)
+    term = np.empty(cap, dtype=np.float64)
+    closed = np.zeros(cap, dtype=np.bool_)
+    incons = np.zeros(cap, dtype=np.bool_)
+    order = np.empty(cap, dtype=np.int64)
+    tab_key = np.full(cap * 2, -1, dtype=np.int64)
+    tab_id = np.full(cap * 2, -1, dtype=np.int64)
+    hcap = 1 << 14
+    hf = np.empty(hcap, dtype=np.float64)
+    hg = np.empty(hcap, dtype=np.float64)
+    hn = np.empty(hcap, dtype=np.int64)
+    size = 0
+    n_nodes = 1
+    keys[0] = -1
+    g[0] = 0.0
+    best_g[0] = 0.0
+    hb[0] = 0.0
+    parent[0] = -1
+    acc[0] = 0.0
+    lcs[0] = 0
+    term[0] = -1.0
+    closed[0] = True
+    order[0] = 0
+    stats = np.zeros(4, dtype=np.int64)
+    out_lane = np.zeros(3, dtype=np.int64)
+    out_c = np.zeros(3, dtype=np.int64)
+    out_start = np.zeros(3, dtype=np.int64)
+    n_m = L.m_hi - L.m_lo + 1
+    best_term = -1
+    best_term_cost = INF
+    goal = -1
+    status = STATUS_INFEASIBLE
+    if not start_safe(L):
+        stats[3] = n_nodes
+        return (status, goal, keys[:1], g[:1], parent[:1], acc[:1], lcs[:1], term[:1],
+                order[:1], stats, INF)
+
+    expanded = 1
+    node = 0
+    i = 0
+    lane = L.lane0
+    c = 0
+    j = 0
+    k = 0
+    while True:
+        # ---- expand `node` (state i, lane, c, j, k; the start when node == 0)
+        if node == 0:
+            s = L.s0
+            v = L.v0
+            n_act = L.first_k.shape[0]
+        else:
+            s = L.s_base + j * L.ds
+            v = k * L.dv
+            n_act = n_m
+        n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
+        for col in range(n_act):
+            if node == 0:
+                k1 = L.first_k[col]
+                j1 = k1
+                a = L.first_a[col]
+                step_cost = L.first_cost[col]
+            else:
+                m = L.m_lo + col
+                k1 = k + m
+                if k1 < 0 or k1 >= L.n_k:
+                    continue
+                j1 = j + 2 * k + m
+                if k1 > L.kcap_relaxed[j1]:
+                    continue
+                a = m * L.da
+                step_cost = L.cost_table[k, col]
+            s1 = L.s_base + j1 * L.ds
+            i1 = i + 1
+            tc = terminal_cost(L, i1, j1, k1, vfree)
+            for q in range(n_tr):
+                nl, nc, sd = out_lane[q], out_c[q], out_start[q]
+                g1 = g[node] + step_cost + (L.lc_cost if sd != 0 else 0.0)
+                if tc >= 0.0:
+                    hval = tc
+                    hbv = tc
+                else:
+                    hbv = h_bound[i1, nl, nc, j1, k1]
+                    if hbv == INF:
+                        continue
+                    hval = weight * h_order[i1, nl, nc, j1, k1]
+                key = state_key(L, i1, nl, nc, j1, k1)
+                slot, nid = _lookup(tab_key, tab_id, key)
+                if nid >= 0 and g1 >= best_g[nid]:
+                    continue
+                if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                    continue
+                stats[1] += 1
+                if nid < 0:
+                    if n_nodes == keys.shape[0]:
+                        keys = _grow_f(keys)
+                        g = _grow_f(g)
+                        best_g = _grow_f(best_g)
+                        hb = _grow_f(hb)
+                        parent = _grow_f(parent)
+                        acc = _grow_f(acc)
+                        lcs = _grow_f(lcs)
+                        term = _grow_f(term)
+                        closed = _grow_f(closed)
+                        incons = _grow_f(incons)
+                        order = _grow_f(order)
+                    nid = n_nodes
+                    n_nodes += 1
+                    keys[nid] = key
+                    closed[nid] = False
+                    incons[nid] = False
+                    order[nid] = -1
+                    term[nid] = tc
+                    hb[nid] = hbv
+                    tab_key[slot] = key
+                    tab_id[slot] = nid
+                    if 2 * n_nodes > tab_key.shape[0]:
+                        tab_key, tab_id = _rehash(tab_key, tab_id)
+                elif closed[nid]:
+                    if not reopen:
+                        # ARA*'s INCONS: keep the better g for the lower bound only
+                        best_g[nid] = g1
+                        incons[nid] = True
+                        continue
+                    closed[nid] = False
+                    stats[2] += 1
+                g[nid] = g1
+                best_g[nid] = g1
+                parent[nid] = node
+                acc[nid] = a
+                lcs[nid] = sd
+                if tc >= 0.0 and g1 + tc < best_term_cost:
+                    best_term_cost = g1 + tc
+                    best_term = nid
+                if size == hf.shape[0]:
+                    hf = _grow_f(hf)
+                    hg = _grow_f(hg)
+                    hn = _grow_f(hn)
+                size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
+        # ---- pop the next node
+        found = False
+        while size > 0:
+            f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
+            if closed[n0] or g0 != g[n0]:
+                continue  # stale entry
+            if term[n0] >= 0.0:
+                if exhaust:
+                    closed[n0] = True
+                    order[n0] = expanded
+                    expanded += 1
+                    continue
+                goal = n0
+                status = STATUS_FOUND
+                heap_back = _heap_push(hf, hg, hn, size, f0, g0, n0)  # keep it in OPEN for the bound
+                size = heap_back
+                break
+            found = True
+            node = n0
+            break
+        if status == STATUS_FOUND:
+            break
+        if not found:
+            if best_term >= 0:
+                goal = best_term
+                status = STATUS_FOUND
+            break
+        closed[node] = True
+        order[node] = expanded
+        expanded += 1
+        i, lane, c, j, k = decode_key(L, keys[node])
+        if expanded >= max_expansions:
+            status = STATUS_BUDGET
+            goal = best_term
+            break
+        if (expanded & 4095) == 0 and _now() - t_start > max_seconds:
+            status = STATUS_BUDGET
+            goal = best_term
+            break
+    # ---- certified lower bound: min over OPEN and INCONS of g + h_bound (+ the solution)
+    lb = INF
+    if status == STATUS_FOUND and not exhaust:
+        lb = g[goal] + term[goal]
+    if not exhaust:
+        for q in range(size):
+            n0 = hn[q]
+            if not closed[n0] and hg[q] == g[n0]:
+                val = g[n0] + (term[n0] if term[n0] >= 0.0 else hb[n0])
+                if val < lb:
+                    lb = val
+        for n0 in range(n_nodes):
+            if incons[n0]:
+                val = best_g[n0] + (term[n0] if term[n0] >= 0.0 else hb[n0])
+                if val < lb:
+                    lb = val
+    else:
+        lb = best_term_cost
+    stats[0] = expanded
+    stats[3] = n_nodes
+    return (status, goal, keys[:n_nodes], g[:n_nodes], parent[:n_nodes], acc[:n_nodes],
+            lcs[:n_nodes], term[:n_nodes], order[:n_nodes], stats, lb)

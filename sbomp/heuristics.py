@@ -1,0 +1,296 @@
+"""Heuristic tables: h_DP (= V_free), h_MB, h_ST and the exact oracle h_*.
+
+All tables are computed once per planning instance by numba kernels over the lattice arrays:
+
+* ``free_cost_to_go`` -- V_free(j, k): backward DP over the (s, v) lattice, no obstacles, speed
+  limits relaxed to their maximum over lanes, no time limit. It is h_DP and the time-horizon
+  terminal cost.
+* ``model_based_bound`` -- h_MB(j, k): closed form; cheapest dissipated energy per metre times
+  the distance left, plus the drive losses on the rolling-resistance work that the kinetic
+  energy on hand cannot pay.
+* ``spatiotemporal_cost_to_go`` -- h_ST(i, j, k): exact DP over (t, s, v) of the lane-relaxed
+  problem (lane changes free and instantaneous; a step is allowed when its interior instants
+  are safe in one lane and its end state is safe and within the speed limit in one lane;
+  lights count). Only states reachable from the start are evaluated; others are inf.
+* ``oracle_cost_to_go`` -- h_*(i, lane, c, j, k): the exact optimal cost-to-horizon with all
+  rules, by backward induction over time layers, on every state kinematically reachable from
+  the start (inf for dead ends).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from sbomp.kernels import (
+    lane_mask,
+    lane_transitions,
+    lights_ok,
+    safe_instant,
+    start_safe,
+    step_feasible,
+    terminal_cost,
+)
+from sbomp.lattice import Lattice
+from sbomp.model import VehicleParams, min_energy_per_metre
+
+INF = np.inf
+
+
+@numba.njit(cache=True)
+def free_cost_to_go(L: Lattice) -> np.ndarray:
+    """V_free[j, k] [J] for every lattice station and speed (0 at and beyond the goal)."""
+    v = np.zeros((L.n_j, L.n_k))
+    n_m = L.m_hi - L.m_lo + 1
+    for j in range(L.j_goal - 1, -1, -1):
+        for k in range(L.n_k):
+            if k > L.kcap_relaxed[j]:
+                v[j, k] = INF
+                continue
+            best = INF
+            for col in range(n_m):
+                m = L.m_lo + col
+                k1 = k + m
+                if k1 < 0 or k1 >= L.n_k:
+                    continue
+                j1 = j + 2 * k + m
+                if j1 == j or k1 > L.kcap_relaxed[j1]:
+                    continue
+                c = L.cost_table[k, col] + v[j1, k1]
+                if c < best:
+                    best = c
+            v[j, k] = best
+    return v
+
+
+def model_based_bound(L: Lattice, vehicle: VehicleParams) -> np.ndarray:
+    """h_MB[j, k] [J]: a closed-form admissible lower bound of the cost-to-horizon.
+
+    Dissipated energy = (P_b - P_w losses) + road-load work + P_aux time. Per metre, road load
+    plus P_aux/v is at least ``min_energy_per_metre``; and the positive wheel work is at least
+    the rolling work over the distance left minus the kinetic energy on hand, which costs
+    (1/eta_drive - 1) extra. Both parts are lower bounds of disjoint non-negative terms.
+    """
+    s = L.s_base + L.ds * np.arange(L.n_j)
+    dist = np.maximum(L.s_goal - s, 0.0)[:, None]
+    v = (L.dv * np.arange(L.n_k))[None, :]
+    rolling = vehicle.mass * vehicle.gravity * vehicle.rolling_coeff
+    kinetic = 0.5 * vehicle.mass * v * v
+    extra = (1.0 / vehicle.drive_efficiency - 1.0) * np.maximum(rolling * dist - kinetic, 0.0)
+    h = min_energy_per_metre(vehicle) * dist + extra
+    # guard against rounding: never above the exact obstacle-free optimum's own lower bound
+    return np.ascontiguousarray(h * (1.0 - 1e-12))
+
+
+@numba.njit(cache=True)
+def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-def]
+    """Lane-relaxed feasibility of one step (see module docstring)."""
+    t = L.t0 + i * L.dt
+    if not lights_ok(L, t, s, v, a, s1):
+        return False
+    q_n = L.substeps
+    # end state: safe and within the limit in at least one lane
+    end_ok = False
+    for lane in range(L.n_lanes):
+        if k1 <= L.kcap[lane, j1] and safe_instant(L, i * q_n + q_n, np.int64(1) << lane, s1, v1):
+            end_ok = True
+            break
+    if not end_ok:
+        return False
+    if q_n == 1:
+        return True
+    for lane in range(L.n_lanes):
+        m = np.int64(1) << lane
+        ok = True
+        for q in range(1, q_n):
+            tau = q * L.dt / q_n
+            if not safe_instant(L, i * q_n + q, m, s + v * tau + 0.5 * a * tau * tau, v + a * tau):
+                ok = False
+                break
+        if ok:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
+    """h_ST[i, j, k] for 1 <= i < i_horizon, j < j_goal (inf where unreachable or dead), and
+    its value at the start state."""
+    n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
+    h = np.full((n_i, L.j_goal, L.n_k), INF)
+    feas = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.uint64)
+    reach = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.bool_)
+    if not start_safe(L):
+        return h, INF
+    # the start's first steps
+    first_ok = np.zeros(L.first_k.shape[0], dtype=np.bool_)
+    for n in range(L.first_k.shape[0]):
+        k1 = L.first_k[n]
+        j1 = k1
+        a = L.first_a[n]
+        s1 = L.s_base + j1 * L.ds
+        if _relaxed_step_ok(L, 0, L.s0, L.v0, a, s1, k1 * L.dv, j1, k1):
+            first_ok[n] = True
+            if j1 < L.j_goal and n_i > 1:
+                reach[1, j1, k1] = True
+    # forward: reachability and feasible actions
+    j_hi = L.n_k  # reachable stations at layer 1 are < n_k
+    for i in range(1, n_i):
+        nxt_hi = 0
+        for j in range(min(j_hi, L.j_goal)):
+            s = L.s_base + j * L.ds
+            for k in range(L.n_k):
+                if not reach[i, j, k]:
+                    continue
+                v = k * L.dv
+                bits = np.uint64(0)
+                for col in range(n_m):
+                    m = L.m_lo + col
+                    k1 = k + m
+                    if k1 < 0 or k1 >= L.n_k:
+                        continue
+                    j1 = j + 2 * k + m
+                    if k1 > L.kcap_relaxed[j1]:
+                        continue
+                    a = m * L.da
+                    s1 = L.s_base + j1 * L.ds
+                    if not _relaxed_step_ok(L, i, s, v, a, s1, k1 * L.dv, j1, k1):
+                        continue
+                    bits |= np.uint64(1) << np.uint64(col)
+                    if j1 < L.j_goal and i + 1 < n_i:
+                        reach[i + 1, j1, k1] = True
+                        if j1 + 1 > nxt_hi:
+                            nxt_hi = j1 + 1
+                feas[i, j, k] = bits
+        j_hi = nxt_hi
+    # backward
+    for i in range(n_i - 1, 0, -1):
+        for j in range(L.j_goal):
+            for k in range(L.n_k):
+                if not reach[i, j, k]:
+                    continue
+                bits = feas[i, j, k]
+                best = INF
+                for col in range(n_m):
+                    if not (bits >> np.uint64(col)) & np.uint64(1):
+                        continue
+                    m = L.m_lo + col
+                    k1 = k + m
+                    j1 = j + 2 * k + m
+                    tc = terminal_cost(L, i + 1, j1, k1, vfree)
+                    val = L.cost_table[k, col] + (tc if tc >= 0.0 else h[i + 1, j1, k1])
+                    if val < best:
+                        best = val
+                h[i, j, k] = best
+    h0 = INF
+    for n in range(L.first_k.shape[0]):
+        if first_ok[n]:
+            k1 = L.first_k[n]
+            tc = terminal_cost(L, 1, k1, k1, vfree)
+            val = L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1])
+            if val < h0:
+                h0 = val
+    return h, h0
+
+
+@numba.njit(cache=True)
+def kinematic_reach(L: Lattice) -> np.ndarray:
+    """reach[i, j, k]: (j, k) reachable at layer i ignoring obstacles (relaxed speed caps)."""
+    n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
+    reach = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.bool_)
+    if n_i > 1:
+        for n in range(L.first_k.shape[0]):
+            k1 = L.first_k[n]
+            if k1 < L.j_goal and k1 <= L.kcap_relaxed[k1]:
+                reach[1, k1, k1] = True
+    for i in range(1, n_i - 1):
+        for j in range(L.j_goal):
+            for k in range(L.n_k):
+                if not reach[i, j, k]:
+                    continue
+                for col in range(n_m):
+                    m = L.m_lo + col
+                    k1 = k + m
+                    if k1 < 0 or k1 >= L.n_k:
+                        continue
+                    j1 = j + 2 * k + m
+                    if j1 < L.j_goal and k1 <= L.kcap_relaxed[j1]:
+                        reach[i + 1, j1, k1] = True
+    return reach
+
+
+@numba.njit(cache=True)
+def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
+    """h_*[i, lane, c, j, k] for 1 <= i < i_horizon, j < j_goal, and C* (the start's value).
+
+    Exact optimal cost-to-horizon with every rule; inf for dead ends and for states that are
+    not kinematically reachable from the start.
+    """
+    n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
+    h = np.full((n_i, L.n_lanes, L.n_lc, L.j_goal, L.n_k), INF)
+    reach = kinematic_reach(L)
+    out_lane = np.zeros(3, dtype=np.int64)
+    out_c = np.zeros(3, dtype=np.int64)
+    out_start = np.zeros(3, dtype=np.int64)
+    for i in range(n_i - 1, 0, -1):
+        for lane in range(L.n_lanes):
+            for c in range(L.n_lc):
+                n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
+                if c != 0 and not (0 <= lane + (-1 if c < L.lc_steps else 1) < L.n_lanes):
+                    continue
+                mask0 = lane_mask(L, lane, c)
+                for j in range(L.j_goal):
+                    s = L.s_base + j * L.ds
+                    for k in range(L.n_k):
+                        if not reach[i, j, k]:
+                            continue
+                        # a state beyond its own lanes' limits is never entered
+                        ok = True
+                        for ln in range(L.n_lanes):
+                            if mask0 & (np.int64(1) << ln) and k > L.kcap[ln, j]:
+                                ok = False
+                        if not ok:
+                            continue
+                        v = k * L.dv
+                        best = INF
+                        for col in range(n_m):
+                            m = L.m_lo + col
+                            k1 = k + m
+                            if k1 < 0 or k1 >= L.n_k:
+                                continue
+                            j1 = j + 2 * k + m
+                            if k1 > L.kcap_relaxed[j1]:
+                                continue
+                            a = m * L.da
+                            s1 = L.s_base + j1 * L.ds
+                            tc = terminal_cost(L, i + 1, j1, k1, vfree)
+                            for n in range(n_tr):
+                                nl, nc, sd = out_lane[n], out_c[n], out_start[n]
+                                if tc >= 0.0:
+                                    rest = tc
+                                else:
+                                    rest = h[i + 1, nl, nc, j1, k1]
+                                base = L.cost_table[k, col] + (L.lc_cost if sd != 0 else 0.0)
+                                if base + rest >= best:
+                                    continue
+                                if step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                                    best = base + rest
+                        h[i, lane, c, j, k] = best
+    c_star = INF
+    if start_safe(L):
+        for n in range(L.first_k.shape[0]):
+            k1 = L.first_k[n]
+            j1 = k1
+            a = L.first_a[n]
+            s1 = L.s_base + j1 * L.ds
+            tc = terminal_cost(L, 1, j1, k1, vfree)
+            n_tr = lane_transitions(L, L.lane0, 0, out_lane, out_c, out_start)
+            for q in range(n_tr):
+                nl, nc, sd = out_lane[q], out_c[q], out_start[q]
+                rest = tc if tc >= 0.0 else h[1, nl, nc, j1, k1]
+                base = L.first_cost[n] + (L.lc_cost if sd != 0 else 0.0)
+                if base + rest >= c_star:
+                    continue
+                if step_feasible(L, 0, L.lane0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
+                    c_star = base + rest
+    return h, c_star

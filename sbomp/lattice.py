@@ -1,0 +1,236 @@
+"""The planning instance: a scenario compiled into plain numpy arrays for the numba kernels.
+
+State of the search graph (after the first step): ``(i, lane, c, j, k)`` with time layer ``i``
+(t = t0 + i dt), ``lane`` the lane (the source lane during a change), lane-change code ``c``
+(0: none; 1..N-1: changing to lane-1 with progress c; N..2N-2: to lane+1 with progress
+c-N+1), station index ``j`` (s = s_base + j ds, s_base = s0 + v0 dt/2) and speed index ``k``
+(v = k dv). Accelerations are ``m da`` for ``m_lo <= m <= m_hi``. The start state is exact and
+off the lattice; its successors are listed in ``first_*``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from sbomp.model import dissipated_energy_nb
+from sbomp.prediction import positions
+from sbomp.scenario import Scenario, ScenarioError
+
+EPS = 1e-9
+#: default limit on the memory of the dense tables one planning instance may allocate [bytes]
+DEFAULT_MEMORY_LIMIT = 2 * 1024**3
+
+
+class Lattice(NamedTuple):
+    """Arrays and scalars of one planning instance (a numba-friendly named tuple)."""
+
+    dt: float
+    da: float
+    dv: float
+    ds: float
+    t0: float
+    s0: float
+    v0: float
+    lane0: int
+    s_base: float
+    s_goal: float
+    j_goal: int  # first station index that reaches the goal
+    n_j: int  # station indices 0..n_j-1 (goal overshoot included)
+    n_k: int  # speed indices 0..n_k-1
+    m_lo: int
+    m_hi: int
+    n_lanes: int
+    n_lc: int  # lane-change codes 0..n_lc-1 (2N-1)
+    lc_steps: int  # N
+    lc_cost: float
+    substeps: int
+    i_horizon: int  # time layer of the time horizon
+    gap_min: float
+    headway: float
+    ego_length: float
+    cost_table: np.ndarray  # (n_k, n_m) step cost from speed k with m = m_lo + col [J]; inf if invalid
+    kcap: np.ndarray  # (n_lanes, n_j) highest speed index allowed at station j in a lane
+    kcap_relaxed: np.ndarray  # (n_j,) max over lanes
+    obs_s: np.ndarray  # (n_instants, n_obs) front-bumper stations of other vehicles
+    obs_mask: np.ndarray  # (n_instants, n_obs) lane bitmasks of other vehicles
+    obs_len: np.ndarray  # (n_obs,)
+    light_s: np.ndarray
+    light_cycle: np.ndarray
+    light_green: np.ndarray
+    light_offset: np.ndarray
+    light_ptr: np.ndarray  # (n_lights+1,) into closed_lo/closed_hi
+    closed_lo: np.ndarray
+    closed_hi: np.ndarray
+    ban_mask: np.ndarray  # lane bitmasks of ban zones
+    ban_lo: np.ndarray
+    ban_hi: np.ndarray
+    first_k: np.ndarray  # speed index after the first step, one per first action
+    first_a: np.ndarray  # its acceleration [m/s^2]
+    first_cost: np.ndarray  # its dissipated energy [J] (without lane-change cost)
+
+
+def lattice_dimensions(sc: Scenario) -> dict[str, int]:
+    """Sizes of the lattice of a scenario, without allocating anything."""
+    p, veh = sc.planning, sc.vehicle
+    dv = p.da * p.dt
+    ds = 0.5 * p.da * p.dt * p.dt
+    n_k = int(math.floor(veh.v_max / dv + EPS)) + 1
+    m_lo = int(math.ceil(veh.a_min / p.da - EPS))
+    m_hi = int(math.floor(veh.a_max / p.da + EPS))
+    s_base = sc.ego.s + 0.5 * sc.ego.v * p.dt
+    j_goal = max(0, int(math.ceil((sc.ego.s + p.horizon_s - s_base) / ds - EPS)))
+    n_j = j_goal + 2 * (n_k - 1) + max(m_hi, 0) + 2
+    i_horizon = max(1, int(math.ceil(p.horizon_t / p.dt - EPS)))
+    n_lc = 2 * p.lane_change_steps - 1
+    return {
+        "n_k": n_k,
+        "m_lo": m_lo,
+        "m_hi": m_hi,
+        "j_goal": j_goal,
+        "n_j": n_j,
+        "i_horizon": i_horizon,
+        "n_lc": n_lc,
+        "n_lanes": sc.road.lanes,
+    }
+
+
+def estimate_memory(sc: Scenario, full_tables: bool = True) -> int:
+    """Bytes of the dense tables of one planning instance (h_ST, and the oracle if asked)."""
+    d = lattice_dimensions(sc)
+    layer = d["j_goal"] * d["n_k"]
+    st = d["i_horizon"] * layer * (8 + 2 + 1)
+    oracle = d["i_horizon"] * d["n_lanes"] * d["n_lc"] * layer * (8 + 1) if full_tables else 0
+    return int(st + oracle + d["n_j"] * d["n_k"] * 8 * 4)
+
+
+def check_size(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, oracle: bool = True) -> None:
+    """Refuse (ScenarioError naming `planning`) a lattice whose tables would not fit in memory."""
+    need = estimate_memory(sc, full_tables=oracle)
+    if need > memory_limit:
+        d = lattice_dimensions(sc)
+        raise ScenarioError(
+            f"planning: lattice too large for memory: about {need / 2**20:.0f} MiB needed "
+            f"(limit {memory_limit / 2**20:.0f} MiB; {d['i_horizon']} time layers x "
+            f"{d['j_goal']} stations x {d['n_k']} speeds x {d['n_lanes']} lanes); "
+            "increase dt/da or shorten the horizon"
+        )
+
+
+@numba.njit(cache=True)
+def _cost_table(n_k: int, m_lo: int, m_hi: int, dv: float, da: float, dt: float, params: tuple) -> np.ndarray:  # type: ignore[type-arg]
+    out = np.full((n_k, m_hi - m_lo + 1), np.inf)
+    for k in range(n_k):
+        for col in range(m_hi - m_lo + 1):
+            m = m_lo + col
+            if k + m < 0 or k + m >= n_k:
+                continue
+            out[k, col] = dissipated_energy_nb(k * dv, m * da, dt, *params)
+    return out
+
+
+def build_lattice(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> Lattice:
+    """Compile a scenario into the arrays of its planning instance."""
+    check_size(sc, memory_limit, oracle=False)
+    p, veh, ego = sc.planning, sc.vehicle, sc.ego
+    d = lattice_dimensions(sc)
+    dv = p.da * p.dt
+    ds = 0.5 * p.da * p.dt * p.dt
+    n_k, n_j, m_lo, m_hi = d["n_k"], d["n_j"], d["m_lo"], d["m_hi"]
+    s_base = ego.s + 0.5 * ego.v * p.dt
+    s_goal = ego.s + p.horizon_s
+    params = veh.energy_args()
+    cost_table = _cost_table(n_k, m_lo, m_hi, dv, p.da, p.dt, params)
+
+    # speed caps per lane and station (front bumper in [from, to))
+    stations = s_base + ds * np.arange(n_j)
+    vcap = np.full((sc.road.lanes, n_j), veh.v_max)
+    for z in sc.road.speed_limits:
+        inside = (stations >= z.start) & (stations < z.end)
+        for lane in z.lanes:
+            vcap[lane] = np.where(inside, np.minimum(vcap[lane], z.v_max), vcap[lane])
+    kcap = np.minimum(np.floor(vcap / dv + EPS), n_k - 1).astype(np.int64)
+    kcap_relaxed = kcap.max(axis=0)
+
+    # other vehicles at every safety-check instant t0 + (i*Q + q) dt/Q
+    n_inst = d["i_horizon"] * p.substeps + 1
+    times = ego.t + np.arange(n_inst) * (p.dt / p.substeps)
+    n_obs = len(sc.others)
+    obs_s = np.zeros((n_inst, n_obs))
+    obs_mask = np.zeros((n_inst, n_obs), dtype=np.int64)
+    for o_i, o in enumerate(sc.others):
+        obs_s[:, o_i], obs_mask[:, o_i] = positions(o, times, ego.t)
+    obs_len = np.array([o.length for o in sc.others], dtype=np.float64)
+
+    lights = sc.traffic_lights
+    ptr = [0]
+    lo: list[float] = []
+    hi: list[float] = []
+    for tl in lights:
+        for a, b in tl.closed:
+            lo.append(a)
+            hi.append(b)
+        ptr.append(len(lo))
+
+    bans = sc.road.no_lane_change
+    ban_mask = np.array([sum(1 << lane for lane in z.lanes) for z in bans], dtype=np.int64)
+
+    # first step: exact start onto the speed grid
+    ks = np.arange(n_k)
+    a_first = (ks * dv - ego.v) / p.dt
+    ok = (a_first >= veh.a_min - EPS) & (a_first <= veh.a_max + EPS)
+    first_k = ks[ok].astype(np.int64)
+    first_a = a_first[ok]
+    from sbomp.model import dissipated_energy_np
+
+    first_cost = dissipated_energy_np(np.full(first_a.shape, ego.v), first_a, p.dt, veh)
+
+    f64 = np.float64
+    return Lattice(
+        dt=float(p.dt),
+        da=float(p.da),
+        dv=float(dv),
+        ds=float(ds),
+        t0=float(ego.t),
+        s0=float(ego.s),
+        v0=float(ego.v),
+        lane0=int(ego.lane),
+        s_base=float(s_base),
+        s_goal=float(s_goal),
+        j_goal=int(d["j_goal"]),
+        n_j=int(n_j),
+        n_k=int(n_k),
+        m_lo=int(m_lo),
+        m_hi=int(m_hi),
+        n_lanes=int(sc.road.lanes),
+        n_lc=int(d["n_lc"]),
+        lc_steps=int(p.lane_change_steps),
+        lc_cost=float(p.lane_change_cost),
+        substeps=int(p.substeps),
+        i_horizon=int(d["i_horizon"]),
+        gap_min=float(p.gap_min),
+        headway=float(p.time_headway),
+        ego_length=float(veh.length),
+        cost_table=cost_table,
+        kcap=np.ascontiguousarray(kcap),
+        kcap_relaxed=np.ascontiguousarray(kcap_relaxed),
+        obs_s=np.ascontiguousarray(obs_s),
+        obs_mask=np.ascontiguousarray(obs_mask),
+        obs_len=obs_len,
+        light_s=np.array([tl.s for tl in lights], dtype=f64),
+        light_cycle=np.array([tl.cycle for tl in lights], dtype=f64),
+        light_green=np.array([tl.green for tl in lights], dtype=f64),
+        light_offset=np.array([tl.offset for tl in lights], dtype=f64),
+        light_ptr=np.array(ptr, dtype=np.int64),
+        closed_lo=np.array(lo, dtype=f64),
+        closed_hi=np.array(hi, dtype=f64),
+        ban_mask=ban_mask,
+        ban_lo=np.array([z.start for z in bans], dtype=f64),
+        ban_hi=np.array([z.end for z in bans], dtype=f64),
+        first_k=first_k,
+        first_a=np.asarray(first_a, dtype=f64),
+        first_cost=np.asarray(first_cost, dtype=f64),
+    )

@@ -1,0 +1,245 @@
+"""The planner: one interface for every heuristic over one planning instance.
+
+>>> inst = PlanningInstance(scenario)          # lattice arrays, built once
+>>> plan = inst.plan("st")                      # A* with h_ST; tables cached per instance
+
+Heuristic names: ``zero`` (Dijkstra), ``dp`` (h_DP = V_free), ``mb`` (h_MB), ``st`` (h_ST),
+``oracle`` (h_*), ``weighted`` (epsilon * anchor), ``clamped-oracle`` (h_* clamped to
+[anchor, epsilon * anchor]) and ``table`` (any caller-given table clamped to the band, which is
+how the learned heuristic enters the search). Admissible heuristics give status ``optimal``;
+epsilon-bounded ones give ``bounded`` with a certified lower bound.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sbomp.astar import STATUS_BUDGET, STATUS_FOUND, astar
+from sbomp.heuristics import (
+    free_cost_to_go,
+    model_based_bound,
+    oracle_cost_to_go,
+    spatiotemporal_cost_to_go,
+)
+from sbomp.kernels import start_safe
+from sbomp.lattice import DEFAULT_MEMORY_LIMIT, Lattice, build_lattice, check_size
+from sbomp.plan import Plan, PlanAction, PlanState
+from sbomp.scenario import Scenario
+
+ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
+BOUNDED = ("weighted", "clamped-oracle", "table", "ml")
+HEURISTICS = ADMISSIBLE + BOUNDED
+ANCHORS = ("dp", "st")
+
+
+@dataclass(frozen=True)
+class SearchOptions:
+    """A* options: reopening closed nodes (needed for the epsilon bound with inconsistent
+    heuristics), expansion and wall-time budgets [s]."""
+
+    reopen: bool = True
+    max_expansions: int = 20_000_000
+    max_seconds: float = 60.0
+
+
+class PlanningInstance:
+    """A scenario's lattice and its heuristic tables, each computed once on first use."""
+
+    def __init__(self, scenario: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> None:
+        t = time.perf_counter()
+        self.scenario = scenario
+        self.memory_limit = memory_limit
+        self.lattice: Lattice = build_lattice(scenario, memory_limit)
+        self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
+        self._tables: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ tables
+    def _timed(self, name: str, fn: Any) -> Any:
+        if name not in self._tables:
+            t = time.perf_counter()
+            self._tables[name] = fn()
+            self.build_seconds[name] = time.perf_counter() - t
+        return self._tables[name]
+
+    @property
+    def shape(self) -> tuple[int, int, int, int, int]:
+        L = self.lattice
+        return (L.i_horizon, L.n_lanes, L.n_lc, L.j_goal, L.n_k)
+
+    def free_cost_to_go(self) -> np.ndarray:
+        """V_free[j, k] [J] (h_DP and the time-horizon terminal cost)."""
+        return self._timed("dp", lambda: free_cost_to_go(self.lattice))  # type: ignore[no-any-return]
+
+    def model_based(self) -> np.ndarray:
+        """h_MB[j, k] [J]."""
+        return self._timed("mb", lambda: model_based_bound(self.lattice, self.scenario.vehicle))  # type: ignore[no-any-return]
+
+    def spatiotemporal(self) -> tuple[np.ndarray, float]:
+        """(h_ST[i, j, k], h_ST(start)) [J]."""
+        vfree = self.free_cost_to_go()
+        return self._timed("st", lambda: spatiotemporal_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
+
+    def oracle(self) -> tuple[np.ndarray, float]:
+        """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules."""
+        check_size(self.scenario, self.memory_limit, oracle=True)
+        vfree = self.free_cost_to_go()
+        return self._timed("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
+
+    def table(self, name: str) -> np.ndarray:
+        """The 5-D view [i, lane, c, j, k] of an admissible heuristic's table."""
+        L = self.lattice
+        shape = self.shape
+        if name == "zero":
+            return np.broadcast_to(np.zeros(1), shape)
+        if name == "dp":
+            return np.broadcast_to(self.free_cost_to_go()[None, None, None, : L.j_goal], shape)
+        if name == "mb":
+            return np.broadcast_to(self.model_based()[None, None, None, : L.j_goal], shape)
+        if name == "st":
+            return np.broadcast_to(self.spatiotemporal()[0][:, None, None], shape)
+        if name == "oracle":
+            return self.oracle()[0]
+        raise ValueError(f"heuristic: unknown admissible heuristic {name!r}")
+
+    # ------------------------------------------------------------------ search
+    def plan(
+        self,
+        heuristic: str = "st",
+        *,
+        epsilon: float = 1.0,
+        anchor: str = "st",
+        order_table: np.ndarray | None = None,
+        options: SearchOptions | None = None,
+        exhaust: bool = False,
+        label: str | None = None,
+    ) -> Plan:
+        """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones."""
+        options = options or SearchOptions()
+        if heuristic not in HEURISTICS:
+            raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
+        if heuristic in BOUNDED and anchor not in ANCHORS:
+            raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
+        if not epsilon >= 1.0:
+            raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
+        vfree = self.free_cost_to_go()
+        weight = 1.0
+        if heuristic in ADMISSIBLE:
+            h_bound = self.table(heuristic)
+            h_order = h_bound
+            eps = 1.0
+        else:
+            h_bound = self.table(anchor)
+            eps = float(epsilon)
+            if heuristic == "weighted":
+                h_order = h_bound
+                weight = eps
+            elif heuristic == "clamped-oracle":
+                h_order = clamp_to_band(self.table("oracle"), h_bound, eps)
+            else:
+                if order_table is None:
+                    raise ValueError("order_table: required for heuristic 'table'/'ml'")
+                h_order = clamp_to_band(order_table, h_bound, eps)
+        if h_order.dtype != np.float64 or h_bound.dtype != np.float64:
+            raise ValueError("heuristic tables must be float64")
+        t = time.perf_counter()
+        res = astar(
+            self.lattice,
+            vfree,
+            h_order,
+            h_bound,
+            weight,
+            options.reopen,
+            options.max_expansions,
+            options.max_seconds,
+            exhaust,
+        )
+        search_seconds = time.perf_counter() - t
+        self.last_search = res
+        return self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
+
+    def heuristic_build_seconds(self, heuristic: str, anchor: str = "st") -> float:
+        """Seconds spent building the tables a heuristic needs (lattice excluded)."""
+        names = {"zero": [], "dp": ["dp"], "mb": ["dp", "mb"], "st": ["dp", "st"]}
+        names["oracle"] = ["dp", "oracle"]
+        need = names.get(heuristic, ["dp", anchor] + (["oracle"] if "oracle" in heuristic else []))
+        if heuristic != "zero":
+            need = list(dict.fromkeys(["dp", *need]))
+        return float(sum(self.build_seconds.get(n, 0.0) for n in need))
+
+    def _to_plan(self, res: Any, name: str, eps: float, admissible: bool, secs: float) -> Plan:
+        status_code, goal, keys, g, parent, acc, lcs, term, _order, stats, lb = res
+        L = self.lattice
+        stats_d: dict[str, float] = {
+            "expanded": int(stats[0]),
+            "generated": int(stats[1]),
+            "reopened": int(stats[2]),
+            "nodes": int(stats[3]),
+            "seconds": secs,
+        }
+        if goal < 0:
+            status = "budget" if status_code == STATUS_BUDGET else "infeasible"
+            lb_out = float(lb) if status == "budget" else float("inf")
+            return Plan(status, float("inf"), lb_out, name, eps, (), (), stats_d)
+        path = []
+        n = int(goal)
+        while n >= 0:
+            path.append(n)
+            n = int(parent[n])
+        path.reverse()
+        states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
+        actions = []
+        for n in path[1:]:
+            i, lane, c, j, k = decode_state(L, int(keys[n]))
+            d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
+            states.append(PlanState(L.t0 + i * L.dt, L.s_base + j * L.ds, k * L.dv, lane, lane + d))
+            actions.append(PlanAction(float(acc[n]), int(lcs[n])))
+        cost = float(g[goal] + term[goal])
+        if status_code == STATUS_FOUND:
+            status = "optimal" if admissible else "bounded"
+        else:
+            status = "budget"
+        lower = float(min(lb, cost))
+        return Plan(status, cost, lower, name, eps, tuple(states), tuple(actions), stats_d)
+
+    def start_is_safe(self) -> bool:
+        return bool(start_safe(self.lattice))
+
+
+def decode_state(L: Lattice, key: int) -> tuple[int, int, int, int, int]:
+    """(i, lane, c, j, k) of a state key."""
+    k = key % L.n_k
+    key //= L.n_k
+    j = key % L.n_j
+    key //= L.n_j
+    c = key % L.n_lc
+    key //= L.n_lc
+    lane = key % L.n_lanes
+    return key // L.n_lanes, lane, c, j, k
+
+
+def clamp_to_band(table: np.ndarray, anchor: np.ndarray, epsilon: float) -> np.ndarray:
+    """Clamp a heuristic table to [anchor, epsilon * anchor] (inf anchors stay inf)."""
+    out = np.minimum(np.maximum(table, anchor), epsilon * anchor)
+    return np.ascontiguousarray(np.where(np.isinf(anchor), np.inf, out))
+
+
+def plan_scenario(
+    scenario: Scenario,
+    heuristic: str = "st",
+    *,
+    epsilon: float = 1.0,
+    anchor: str = "st",
+    options: SearchOptions | None = None,
+) -> Plan:
+    """Build the instance and plan in one call (the statistics include the build times)."""
+    t = time.perf_counter()
+    inst = PlanningInstance(scenario)
+    plan = inst.plan(heuristic, epsilon=epsilon, anchor=anchor, options=options)
+    stats = dict(plan.stats)
+    stats["build_seconds"] = time.perf_counter() - t - plan.stats["seconds"]
+    return Plan(plan.status, plan.cost, plan.lower_bound, plan.heuristic, plan.epsilon,
+                plan.states, plan.actions, stats)
