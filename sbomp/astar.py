@@ -230,13 +230,13 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                     if hbv == INF:
                         continue
                     hval = weight * h_order[i1, nl, nc, j1, k1]
+                if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                    continue
+                stats[1] += 1
                 key = state_key(L, i1, nl, nc, j1, k1)
                 slot, nid = _lookup(tab_key, tab_id, key)
                 if nid >= 0 and g1 >= best_g[nid]:
                     continue
-                if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
-                    continue
-                stats[1] += 1
                 if nid < 0:
                     if n_nodes == keys.shape[0]:
                         keys = _grow_f(keys)
