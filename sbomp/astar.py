@@ -179,8 +179,19 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
     status = STATUS_INFEASIBLE
     if not start_safe(L):
         stats[3] = n_nodes
-        return (status, goal, keys[:1], g[:1], parent[:1], acc[:1], lcs[:1], term[:1],
-                order[:1], stats, INF)
+        return (
+            status,
+            goal,
+            keys[:1],
+            g[:1],
+            parent[:1],
+            acc[:1],
+            lcs[:1],
+            term[:1],
+            order[:1],
+            stats,
+            INF,
+        )
 
     expanded = 1
     node = 0
@@ -297,7 +308,9 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                     continue
                 goal = n0
                 status = STATUS_FOUND
-                heap_back = _heap_push(hf, hg, hn, size, f0, g0, n0)  # keep it in OPEN for the bound
+                heap_back = _heap_push(
+                    hf, hg, hn, size, f0, g0, n0
+                )  # keep it in OPEN for the bound
                 size = heap_back
                 break
             found = True
@@ -342,5 +355,16 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
         lb = best_term_cost
     stats[0] = expanded
     stats[3] = n_nodes
-    return (status, goal, keys[:n_nodes], g[:n_nodes], parent[:n_nodes], acc[:n_nodes],
-            lcs[:n_nodes], term[:n_nodes], order[:n_nodes], stats, lb)
+    return (
+        status,
+        goal,
+        keys[:n_nodes],
+        g[:n_nodes],
+        parent[:n_nodes],
+        acc[:n_nodes],
+        lcs[:n_nodes],
+        term[:n_nodes],
+        order[:n_nodes],
+        stats,
+        lb,
+    )

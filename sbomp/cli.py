@@ -60,7 +60,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
         from sbomp.learning.heuristic import plan_with_learned_heuristic
 
         plan = plan_with_learned_heuristic(
-            inst, checkpoint=args.checkpoint, epsilon=args.epsilon, anchor=args.anchor,
+            inst,
+            checkpoint=args.checkpoint,
+            epsilon=args.epsilon,
+            anchor=args.anchor,
             options=options,
         )
     else:

@@ -34,8 +34,21 @@ def reachable_states(L: Lattice) -> np.ndarray:
         if k1 >= L.j_goal:
             continue
         for q in range(n_tr):
-            if step_feasible(L, 0, L.lane0, 0, L.s0, L.v0, L.first_a[n], L.s_base + k1 * L.ds,
-                             out_lane[q], out_c[q], out_start[q], k1, k1):
+            if step_feasible(
+                L,
+                0,
+                L.lane0,
+                0,
+                L.s0,
+                L.v0,
+                L.first_a[n],
+                L.s_base + k1 * L.ds,
+                out_lane[q],
+                out_c[q],
+                out_start[q],
+                k1,
+                k1,
+            ):
                 reach[1, out_lane[q], out_c[q], k1, k1] = True
     for i in range(1, n_i - 1):
         for lane in range(L.n_lanes):
@@ -60,9 +73,21 @@ def reachable_states(L: Lattice) -> np.ndarray:
                                 nl, nc = out_lane[q], out_c[q]
                                 if reach[i + 1, nl, nc, j1, k1]:
                                     continue
-                                if step_feasible(L, i, lane, c, s, k * L.dv, m * L.da,
-                                                 L.s_base + j1 * L.ds, nl, nc, out_start[q],
-                                                 j1, k1):
+                                if step_feasible(
+                                    L,
+                                    i,
+                                    lane,
+                                    c,
+                                    s,
+                                    k * L.dv,
+                                    m * L.da,
+                                    L.s_base + j1 * L.ds,
+                                    nl,
+                                    nc,
+                                    out_start[q],
+                                    j1,
+                                    k1,
+                                ):
                                     reach[i + 1, nl, nc, j1, k1] = True
     return reach
 
@@ -114,8 +139,19 @@ def consistency_violation(L: Lattice, vfree: np.ndarray, h: np.ndarray, h_star: 
                             for q in range(n_tr):
                                 nl, nc, sd = out_lane[q], out_c[q], out_start[q]
                                 if not step_feasible(
-                                    L, i, lane, c, s, k * L.dv, m * L.da,
-                                    L.s_base + j1 * L.ds, nl, nc, sd, j1, k1,
+                                    L,
+                                    i,
+                                    lane,
+                                    c,
+                                    s,
+                                    k * L.dv,
+                                    m * L.da,
+                                    L.s_base + j1 * L.ds,
+                                    nl,
+                                    nc,
+                                    sd,
+                                    j1,
+                                    k1,
                                 ):
                                     continue
                                 n_edges += 1
@@ -150,4 +186,4 @@ def admissibility_violation(
         rel = (hh - np.where(finite, hs, 0.0)) / np.maximum(np.abs(np.where(finite, hs, 1.0)), 1.0)
     diff = np.where(finite, rel, -np.inf)
     idx = np.unravel_index(int(np.argmax(diff)), diff.shape)
-    return float(diff[idx]), (idx[0] + 1, *idx[1:])
+    return float(diff[idx]), (int(idx[0]) + 1, *(int(x) for x in idx[1:]))

@@ -48,7 +48,7 @@ def lane_mask(L, lane, c):  # type: ignore[no-untyped-def]
 
 @numba.njit(cache=True)
 def safe_instant(L, inst, mask, se, ve):  # type: ignore[no-untyped-def]
-    """True when the ego front at ``se`` [m], speed ``ve``, occupying ``mask`` is safe at ``inst``."""
+    """Ego front at ``se`` [m], speed ``ve`` [m/s], lanes ``mask``: safe at instant ``inst``."""
     for o in range(L.obs_len.shape[0]):
         if L.obs_mask[inst, o] & mask:
             so = L.obs_s[inst, o]

@@ -11,6 +11,7 @@ off the lattice; its successors are listed in ``first_*``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numba
@@ -52,7 +53,9 @@ class Lattice(NamedTuple):
     gap_min: float
     headway: float
     ego_length: float
-    cost_table: np.ndarray  # (n_k, n_m) step cost from speed k with m = m_lo + col [J]; inf if invalid
+    cost_table: (
+        np.ndarray
+    )  # (n_k, n_m) step cost from speed k with m = m_lo + col [J]; inf if invalid
     kcap: np.ndarray  # (n_lanes, n_j) highest speed index allowed at station j in a lane
     kcap_relaxed: np.ndarray  # (n_j,) max over lanes
     obs_s: np.ndarray  # (n_instants, n_obs) front-bumper stations of other vehicles
@@ -73,16 +76,28 @@ class Lattice(NamedTuple):
     first_cost: np.ndarray  # its dissipated energy [J] (without lane-change cost)
 
 
+def _largest(ok: Callable[[int], bool], guess: float) -> int:
+    """The largest integer n with ok(n) (ok monotone decreasing), searched near ``guess``."""
+    n = int(math.floor(guess)) + 2
+    while not ok(n):
+        n -= 1
+    while ok(n + 1):
+        n += 1
+    return n
+
+
 def lattice_dimensions(sc: Scenario) -> dict[str, int]:
     """Sizes of the lattice of a scenario, without allocating anything."""
     p, veh = sc.planning, sc.vehicle
     dv = p.da * p.dt
     ds = 0.5 * p.da * p.dt * p.dt
-    n_k = int(math.floor(veh.v_max / dv + EPS)) + 1
-    m_lo = int(math.ceil(veh.a_min / p.da - EPS))
-    m_hi = int(math.floor(veh.a_max / p.da + EPS))
+    # tolerances in physical units (CONVENTIONS 1, 3, 5): 1e-9 m/s^2, m/s, m
+    n_k = _largest(lambda k: k * dv <= veh.v_max + EPS, veh.v_max / dv) + 1
+    m_lo = -_largest(lambda m: -m * p.da >= veh.a_min - EPS, -veh.a_min / p.da)
+    m_hi = _largest(lambda m: m * p.da <= veh.a_max + EPS, veh.a_max / p.da)
     s_base = sc.ego.s + 0.5 * sc.ego.v * p.dt
-    j_goal = max(0, int(math.ceil((sc.ego.s + p.horizon_s - s_base) / ds - EPS)))
+    s_goal = sc.ego.s + p.horizon_s - EPS
+    j_goal = max(0, _largest(lambda j: s_base + j * ds < s_goal, (s_goal - s_base) / ds) + 1)
     n_j = j_goal + 2 * (n_k - 1) + max(m_hi, 0) + 2
     i_horizon = max(1, int(math.ceil(p.horizon_t / p.dt - EPS)))
     n_lc = 2 * p.lane_change_steps - 1
@@ -121,7 +136,9 @@ def check_size(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, oracle: b
 
 
 @numba.njit(cache=True)
-def _cost_table(n_k: int, m_lo: int, m_hi: int, dv: float, da: float, dt: float, params: tuple) -> np.ndarray:  # type: ignore[type-arg]
+def _cost_table(
+    n_k: int, m_lo: int, m_hi: int, dv: float, da: float, dt: float, params: tuple
+) -> np.ndarray:  # type: ignore[type-arg]
     out = np.full((n_k, m_hi - m_lo + 1), np.inf)
     for k in range(n_k):
         for col in range(m_hi - m_lo + 1):
@@ -152,7 +169,10 @@ def build_lattice(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> Lat
         inside = (stations >= z.start) & (stations < z.end)
         for lane in z.lanes:
             vcap[lane] = np.where(inside, np.minimum(vcap[lane], z.v_max), vcap[lane])
-    kcap = np.minimum(np.floor(vcap / dv + EPS), n_k - 1).astype(np.int64)
+    kcap = np.floor((vcap + EPS) / dv).astype(np.int64)
+    kcap -= (kcap * dv > vcap + EPS).astype(np.int64)
+    kcap += ((kcap + 1) * dv <= vcap + EPS).astype(np.int64)
+    kcap = np.minimum(kcap, n_k - 1)
     kcap_relaxed = kcap.max(axis=0)
 
     # other vehicles at every safety-check instant t0 + (i*Q + q) dt/Q

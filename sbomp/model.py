@@ -72,6 +72,14 @@ class VehicleParams:
         )
 
 
+# The operations the model is written over. These module-level bindings (NumPy's) are replaced
+# per backend by ``_rebind``; they exist so that the source reads (and type-checks) as Python.
+sqrt: Callable[..., Any] = np.sqrt
+where: Callable[..., Any] = np.where
+fmax: Callable[..., Any] = np.maximum
+fmin: Callable[..., Any] = np.minimum
+
+
 def _work_poly(v: Any, a: Any, tau: Any, k_force: Any, f_air: Any) -> Any:
     """W(tau) = int_0^tau P_w, P_w = k_force v(tau) + f_air v(tau)^3 (expanded, no division)."""
     t2 = tau * tau
@@ -95,11 +103,11 @@ def _battery_energy_source(
     """Traction battery energy int_0^dt P_b dtau [J] (P_aux excluded)."""
     k_force = mass * (a + gravity * rolling_coeff)
     # F_w >= 0 exactly while v(tau) >= v_star; v_star exists only when k_force < 0.
-    q = -k_force / fmax(f_air, 1e-300)  # noqa: F821 - bound per backend
-    v_star = sqrt(fmax(q, 0.0))  # noqa: F821
-    a_neg = fmin(a, -1e-300)  # noqa: F821 - only used where k_force < 0, i.e. a < 0
-    tau_cross = fmin(fmax((v_star - v) / a_neg, 0.0), dt)  # noqa: F821
-    tau_split = where(k_force < 0.0, where(f_air > 0.0, tau_cross, 0.0), dt)  # noqa: F821
+    q = -k_force / fmax(f_air, 1e-300)  # operations bound per backend
+    v_star = sqrt(fmax(q, 0.0))
+    a_neg = fmin(a, -1e-300)  # only used where k_force < 0 (a < 0)
+    tau_cross = fmin(fmax((v_star - v) / a_neg, 0.0), dt)
+    tau_split = where(k_force < 0.0, where(f_air > 0.0, tau_cross, 0.0), dt)
     w_drive = _work_poly(v, a, tau_split, k_force, f_air)
     w_total = _work_poly(v, a, dt, k_force, f_air)
     return w_drive / eta_drive + eta_regen * (w_total - w_drive)

@@ -77,7 +77,9 @@ def plan_from_dict(obj: Any) -> Plan:
     if not isinstance(obj, dict):
         raise ScenarioError("plan: must be a JSON object")
     if obj.get("schema") != PLAN_SCHEMA:
-        raise ScenarioError(f"schema: unknown schema {obj.get('schema')!r} (expected {PLAN_SCHEMA!r})")
+        raise ScenarioError(
+            f"schema: unknown schema {obj.get('schema')!r} (expected {PLAN_SCHEMA!r})"
+        )
     status = obj.get("status")
     if status not in STATUSES:
         raise ScenarioError(f"status: must be one of {', '.join(STATUSES)}, got {status!r}")
@@ -91,7 +93,9 @@ def plan_from_dict(obj: Any) -> Plan:
 
     try:
         states = tuple(
-            PlanState(float(s["t"]), float(s["s"]), float(s["v"]), int(s["lane"]), int(s["to_lane"]))
+            PlanState(
+                float(s["t"]), float(s["s"]), float(s["v"]), int(s["lane"]), int(s["to_lane"])
+            )
             for s in obj.get("states", [])
         )
         actions = tuple(

@@ -241,5 +241,13 @@ def plan_scenario(
     plan = inst.plan(heuristic, epsilon=epsilon, anchor=anchor, options=options)
     stats = dict(plan.stats)
     stats["build_seconds"] = time.perf_counter() - t - plan.stats["seconds"]
-    return Plan(plan.status, plan.cost, plan.lower_bound, plan.heuristic, plan.epsilon,
-                plan.states, plan.actions, stats)
+    return Plan(
+        plan.status,
+        plan.cost,
+        plan.lower_bound,
+        plan.heuristic,
+        plan.epsilon,
+        plan.states,
+        plan.actions,
+        stats,
+    )

@@ -26,7 +26,11 @@ def _light_blocked(tl: Any, t: np.ndarray) -> np.ndarray:
 
 
 def plot_plan(
-    sc: Scenario, plan: Plan | None, path: str | Path, *, overlay: Plan | None = None,
+    sc: Scenario,
+    plan: Plan | None,
+    path: str | Path,
+    *,
+    overlay: Plan | None = None,
     overlay_label: str = "OCP reference",
 ) -> None:
     """Write the s-t diagrams (one panel per lane, top = leftmost lane) and v(t) to ``path``."""
@@ -40,7 +44,10 @@ def plot_plan(
     times = np.linspace(t0, t_end, 241)
     n = sc.road.lanes
     fig, axes = plt.subplots(
-        n + 1, 1, figsize=(7.5, 2.2 * (n + 1)), sharex=True,
+        n + 1,
+        1,
+        figsize=(7.5, 2.2 * (n + 1)),
+        sharex=True,
         gridspec_kw={"height_ratios": [2] * n + [1.3]},
     )
     s_lo = sc.ego.s - 20.0
@@ -63,9 +70,9 @@ def plot_plan(
         for z in sc.road.no_lane_change:
             if lane in z.lanes:
                 ax.axhspan(z.start, z.end, color="tab:orange", alpha=0.08)
-        for z in sc.road.speed_limits:
-            if lane in z.lanes:
-                ax.axhspan(z.start, z.end, color="tab:purple", alpha=0.06)
+        for lim in sc.road.speed_limits:
+            if lane in lim.lanes:
+                ax.axhspan(lim.start, lim.end, color="tab:purple", alpha=0.06)
         ax.axhline(sc.ego.s + sc.planning.horizon_s, color="k", ls=":", lw=0.8)
         for p, style, label in ((plan, "-", "plan"), (overlay, "--", overlay_label)):
             if p is None or not p.states:
@@ -90,8 +97,9 @@ def plot_plan(
     for p, style, label in ((plan, "-", "plan"), (overlay, "--", overlay_label)):
         if p is None or not p.states:
             continue
-        ax.plot([x.t for x in p.states], [x.v for x in p.states], style, color="tab:blue",
-                label=label)
+        ax.plot(
+            [x.t for x in p.states], [x.v for x in p.states], style, color="tab:blue", label=label
+        )
     ax.set_ylabel("v [m/s]")
     ax.set_xlabel("t [s]")
     ax.set_xlim(t0, t_end)

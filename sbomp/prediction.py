@@ -13,6 +13,9 @@ import numpy as np
 if TYPE_CHECKING:
     from sbomp.scenario import OtherVehicle
 
+#: an instant this close [s] to a trajectory sample counts as at that sample
+SAMPLE_TOL = 1e-12
+
 
 def position_at(o: OtherVehicle, t: float, t0: float) -> tuple[float, tuple[int, ...]]:
     """Front-bumper station [m] and occupied lanes of vehicle ``o`` at absolute time ``t`` [s]."""
@@ -21,9 +24,7 @@ def position_at(o: OtherVehicle, t: float, t0: float) -> tuple[float, tuple[int,
     return float(s[0]), lanes
 
 
-def positions(
-    o: OtherVehicle, times: np.ndarray, t0: float
-) -> tuple[np.ndarray, np.ndarray]:
+def positions(o: OtherVehicle, times: np.ndarray, t0: float) -> tuple[np.ndarray, np.ndarray]:
     """Stations [m] and lane bitmasks of ``o`` at the absolute ``times`` [s] (vectorised)."""
     times = np.asarray(times, dtype=np.float64)
     if not o.sampled:
@@ -53,9 +54,13 @@ def positions(
     idx_c = np.clip(idx, 0, len(ts) - 2)
     lane_a = ls[idx_c]
     lane_b = ls[idx_c + 1]
-    at_sample = np.isin(times, ts)
+    # an instant within SAMPLE_TOL of a sample is at that sample (CONVENTIONS 9)
+    nearest = np.clip(np.searchsorted(ts, times), 0, len(ts) - 1)
+    prev = np.clip(nearest - 1, 0, len(ts) - 1)
+    nearest = np.where(np.abs(ts[prev] - times) < np.abs(ts[nearest] - times), prev, nearest)
+    at_sample = np.abs(ts[nearest] - times) <= SAMPLE_TOL
     mask = (np.int64(1) << lane_a) | (np.int64(1) << lane_b)
-    exact_lane = np.where(at_sample, ls[np.clip(np.searchsorted(ts, times), 0, len(ts) - 1)], 0)
+    exact_lane = np.where(at_sample, ls[nearest], 0)
     mask = np.where(at_sample, np.int64(1) << exact_lane, mask)
     mask = np.where(before, np.int64(1) << ls[0], mask)
     mask = np.where(after, np.int64(1) << ls[-1], mask)

@@ -331,14 +331,14 @@ def scenario_from_dict(obj: Any) -> Scenario:
         length = orr.number("length", 4.5)
         _require(length > 0, f"others[{i}].length", "must be > 0")
         if orr.has("trajectory"):
-            samples = []
+            samples: list[TrajectorySample] = []
             for k, smp in enumerate(orr.array("trajectory")):
                 sr = _Reader(smp, f"others[{i}].trajectory[{k}]")
-                ts = TrajectorySample(sr.number("t"), sr.number("s"), sr.number("lane", integer=True))
-                sr.done()
-                _require(
-                    0 <= ts.lane < n_lanes, f"{sr.path}.lane", f"lane {ts.lane} out of range"
+                ts = TrajectorySample(
+                    sr.number("t"), sr.number("s"), sr.number("lane", integer=True)
                 )
+                sr.done()
+                _require(0 <= ts.lane < n_lanes, f"{sr.path}.lane", f"lane {ts.lane} out of range")
                 if samples:
                     _require(ts.t > samples[-1].t, f"{sr.path}.t", "must be strictly increasing")
                 samples.append(ts)

@@ -601,6 +601,15 @@ def test_invalid_scenario_raises_naming_the_field() -> None:
             check_plan(sc, plan)
 
 
+def test_checker_does_not_import_the_planner() -> None:
+    code = (
+        "import sys, verification.checker; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('sbomp', 'ocp_reference')]; "
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)
+
+
 def test_report_to_dict_is_json() -> None:
     sc = scenario()
     plan = rollout(sc)

@@ -134,8 +134,9 @@ def test_cruising_optimum_matches_v_opt() -> None:
     def per_metre_from_steps(v: float) -> float:
         return float(dissipated_energy_nb(v, 0.0, 1.0, *P.energy_args())) / v
 
-    res = minimize_scalar(per_metre_from_steps, bounds=(1.0, 40.0), method="bounded",
-                          options={"xatol": 1e-10})
+    res = minimize_scalar(
+        per_metre_from_steps, bounds=(1.0, 40.0), method="bounded", options={"xatol": 1e-10}
+    )
     assert res.x == pytest.approx(v_opt, rel=1e-6)
     assert per_metre_from_steps(v_opt) == pytest.approx(cruise_energy_per_metre(v_opt, P))
 

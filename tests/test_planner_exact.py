@@ -10,8 +10,9 @@ import pytest
 
 from sbomp.graph import admissibility_violation, consistency_violation, reachable_states
 from sbomp.planner import PlanningInstance
-from sbomp.scenario import Scenario
+from sbomp.scenario import Scenario, scenario_to_dict
 from sbomp.suite import builtin_scenarios, random_scenario
+from verification.checker import check_plan
 
 ADMISSIBLE = ("zero", "dp", "mb", "st")
 N_RANDOM = 200
@@ -26,6 +27,7 @@ def assert_exact(sc: Scenario, check_consistency: bool = True) -> dict[str, int]
     _, st_start = inst.spatiotemporal()
     reach = reachable_states(L)
     expansions = {}
+    scenario_dict = scenario_to_dict(sc)
     for name in ADMISSIBLE:
         plan = inst.plan(name)
         expansions[name] = int(plan.stats["expanded"])
@@ -35,6 +37,8 @@ def assert_exact(sc: Scenario, check_consistency: bool = True) -> dict[str, int]
         assert plan.status == "optimal", (sc.name, name, plan.status)
         assert plan.cost == pytest.approx(c_star, rel=1e-9, abs=1e-6), (sc.name, name)
         assert plan.lower_bound <= c_star * (1 + 1e-9) + 1e-6
+        report = check_plan(scenario_dict, plan.to_dict())
+        assert report.ok, (sc.name, name, report.violations[:3])
         viol, where = admissibility_violation(inst.table(name), h_star, reach)
         assert viol <= 1e-9, f"{sc.name}: {name} exceeds h_* by {viol:.3g} (rel) at {where}"
     if not math.isinf(c_star):

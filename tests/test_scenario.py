@@ -37,22 +37,49 @@ def test_design_example_parses() -> None:
     d = {
         "schema": "sbomp.scenario/1",
         "name": "receding_vehicle",
-        "road": {"lanes": 2,
-                 "speed_limits": [{"lanes": [0, 1], "from": 0, "to": 1000, "v_max": 13.9}],
-                 "no_lane_change": [{"lanes": [0, 1], "from": 120, "to": 180}]},
+        "road": {
+            "lanes": 2,
+            "speed_limits": [{"lanes": [0, 1], "from": 0, "to": 1000, "v_max": 13.9}],
+            "no_lane_change": [{"lanes": [0, 1], "from": 120, "to": 180}],
+        },
         "ego": {"lane": 0, "s": 0.0, "v": 12.0, "t": 0.0},
-        "vehicle": {"mass": 1500, "rolling_coeff": 0.01, "drag_area": 0.6, "air_density": 1.2,
-                    "drive_efficiency": 0.85, "regen_efficiency": 0.85, "aux_power": 4500,
-                    "length": 4.5, "a_min": -3.0, "a_max": 2.0, "v_max": 30.0, "gravity": 9.81},
-        "others": [{"id": "purple", "lane": 0, "s": 35.0, "v": 8.0, "a": -0.5, "length": 4.5},
-                   {"id": "truck", "length": 12.0,
-                    "trajectory": [{"t": 0, "s": 80, "lane": 1}, {"t": 10, "s": 150, "lane": 1}]}],
+        "vehicle": {
+            "mass": 1500,
+            "rolling_coeff": 0.01,
+            "drag_area": 0.6,
+            "air_density": 1.2,
+            "drive_efficiency": 0.85,
+            "regen_efficiency": 0.85,
+            "aux_power": 4500,
+            "length": 4.5,
+            "a_min": -3.0,
+            "a_max": 2.0,
+            "v_max": 30.0,
+            "gravity": 9.81,
+        },
+        "others": [
+            {"id": "purple", "lane": 0, "s": 35.0, "v": 8.0, "a": -0.5, "length": 4.5},
+            {
+                "id": "truck",
+                "length": 12.0,
+                "trajectory": [{"t": 0, "s": 80, "lane": 1}, {"t": 10, "s": 150, "lane": 1}],
+            },
+        ],
         "traffic_lights": [
             {"id": "tl1", "s": 150.0, "cycle": 60.0, "green": 30.0, "yellow": 3.0, "offset": 0.0},
-            {"id": "tl2", "s": 400.0, "closed": [[0.0, 25.0], [60.0, 85.0]]}],
-        "planning": {"dt": 1.0, "da": 0.5, "horizon_s": 200.0, "horizon_t": 20.0, "substeps": 4,
-                     "lane_change_steps": 2, "lane_change_cost": 5000.0,
-                     "gap_min": 2.0, "time_headway": 1.0},
+            {"id": "tl2", "s": 400.0, "closed": [[0.0, 25.0], [60.0, 85.0]]},
+        ],
+        "planning": {
+            "dt": 1.0,
+            "da": 0.5,
+            "horizon_s": 200.0,
+            "horizon_t": 20.0,
+            "substeps": 4,
+            "lane_change_steps": 2,
+            "lane_change_cost": 5000.0,
+            "gap_min": 2.0,
+            "time_headway": 1.0,
+        },
     }
     sc = scenario_from_dict(d)
     assert sc.others[1].sampled and sc.traffic_lights[1].closed == ((0.0, 25.0), (60.0, 85.0))
@@ -86,7 +113,9 @@ def test_lattice_too_large_is_refused_with_estimate() -> None:
     sc = scenario_from_dict(BASE).with_planning(da=0.01, horizon_s=2000.0, horizon_t=200.0)
     need = estimate_memory(sc)
     assert need > 2 * 1024**3
-    with pytest.raises(ScenarioError, match=r"planning: lattice too large for memory: about \d+ MiB"):
+    with pytest.raises(
+        ScenarioError, match=r"planning: lattice too large for memory: about \d+ MiB"
+    ):
         check_size(sc)
 
 
@@ -117,11 +146,15 @@ def test_nan_literal_in_file_is_rejected(tmp_path: Path) -> None:
     [
         ("{not json", "not valid JSON"),
         ('{"schema": "foo", "name": "x"}', "schema: unknown schema 'foo'"),
-        (json.dumps({**BASE, "others": [{"id": "x", "lane": 0, "s": 40, "length": -2}]}),
-         "others[0].length: must be > 0"),
+        (
+            json.dumps({**BASE, "others": [{"id": "x", "lane": 0, "s": 40, "length": -2}]}),
+            "others[0].length: must be > 0",
+        ),
     ],
 )
-def test_cli_bad_scenario_exit_code_2(tmp_path: Path, capsys: Any, content: str, needle: str) -> None:
+def test_cli_bad_scenario_exit_code_2(
+    tmp_path: Path, capsys: Any, content: str, needle: str
+) -> None:
     path = tmp_path / "bad.json"
     path.write_text(content)
     assert main(["plan", str(path)]) == 2
@@ -132,7 +165,8 @@ def test_cli_bad_scenario_exit_code_2(tmp_path: Path, capsys: Any, content: str,
 def test_cli_subprocess_no_traceback(tmp_path: Path) -> None:
     path = tmp_path / "bad.json"
     path.write_text('{"schema": "sbomp.scenario/1", "name": "x", "ego": {"lane": 0, "v": -1}}')
-    r = subprocess.run([sys.executable, "-m", "sbomp.cli", "plan", str(path)],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "sbomp.cli", "plan", str(path)], capture_output=True, text=True
+    )
     assert r.returncode == 2
     assert "road: missing required field" in r.stderr and "Traceback" not in r.stderr

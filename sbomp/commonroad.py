@@ -1,0 +1,1112 @@
+"""Import CommonRoad scenarios (XML, read with ``commonroad-io``) as ``sbomp.scenario/1``.
+
+The CommonRoad world is a lanelet network with recorded traffic; SBOMP plans on a straight
+multi-lane road in station coordinates. The import maps one onto the other (GitHub issue 7):
+
+**Ego.** The file's planning problem (the lowest id unless chosen): its initial state gives the
+ego's position, heading, speed (clipped to ``[0, v_max]``) and time ``t0 = time_step * dt``.
+The ego lanelet is the lanelet holding the ego's position whose direction agrees with the ego's
+heading; among several (a split right at the ego), the one with the shortest route to the goal.
+
+**Route and corridor.** The goal's lanelets (or, without them, the lanelets under the goal
+position) define the direction of travel. From the ego lanelet the *reference chain* follows
+successors: a unique successor, else the successor with the shortest route to the goal, else the
+successor that keeps its neighbours' lanes (the other branch is a lane that splits off). Each
+lanelet of the chain with its same-direction neighbours (``adj_left/right_same_direction``,
+transitively) forms a cross-section; a *lane* of the corridor is a lateral offset from the chain
+that continues through successors in every cross-section (lanes added on the way are left out).
+The corridor ends where the road ends, where it is long enough (``MAX_AHEAD`` m ahead of the
+ego), or at unsupported topology: the chain branches with no route to choose, or a lane of the
+corridor ends (merge). There the corridor stops with a warning if at least ``MIN_AHEAD`` m remain
+ahead of the ego; a lane that ends sooner is dropped from the corridor (warning naming the
+lanelet); a branch that cannot be resolved sooner is a :class:`CommonRoadImportError` naming the
+lanelet. Backwards the corridor follows unique predecessors that keep all its lanes, up to
+``MAX_BEHIND`` m behind the ego. A route through an intersection is handled like any other
+chain: the corridor then is the turning lanelet's single lane (stations follow the turn).
+
+**Stations.** The reference line is the centerline of the reference chain; a point's station is
+the arc length of its orthogonal projection onto that polyline (the curvilinear abscissa),
+``s = 0`` at the corridor's start, so the ego keeps its projected station (not 0). Every
+station is a *front bumper*: the projected station of the shape's centre plus half its length
+(CommonRoad states are centre-referenced, ``origin_x_shift`` honoured). Lane 0 is the
+rightmost lane of the corridor.
+
+**Other road users.** Each dynamic obstacle's recorded states (initial state and trajectory) at
+the recording's time step, subsampled to ``sample_dt`` (default 0.5 s; samples where the lane
+changes and the last one are always kept, positions are exact at the samples) become samples
+``(t, s, lane)``. A sample's lane is the corridor lane whose lanelet polygons contain the
+obstacle's centre (the nearest centreline breaks ties on shared boundaries), or the nearest
+lane when the centre lies outside the corridor by at most half the obstacle's width (its body
+overlaps the lane); otherwise the sample is off the corridor. Samples whose heading differs from
+the corridor's by more than ``MAX_HEADING_DEG`` (crossing or oncoming traffic at an intersection)
+cannot be expressed as a vehicle in a lane: see ``crossing`` below. Obstacles with no sample on
+the corridor are dropped and counted. Before its first and after its last sample a vehicle moves
+at the constant speed of its first/last segment (DESIGN.md), so predictions past the recording
+are constant-speed extrapolations; a vehicle with a single recorded state and a speed gets a
+second sample one second later at that speed. Static obstacles on the corridor are stationary
+vehicles (a single sample). Vehicles that overlap the ego at ``t0`` (which would make the
+scenario invalid) are dropped with a warning and counted separately; so is the second of two
+vehicles that overlap each other at ``t0`` in a lane (a projection artefact).
+
+**Crossing traffic.** An obstacle whose on-corridor samples are all transversal (it crosses the
+corridor rather than driving along it) becomes a virtual stop line ``x<id>`` at the station
+where its body first meets the corridor, closed from ``CROSSING_MARGIN`` s before it meets the
+corridor until ``CROSSING_MARGIN`` s after it has left. An obstacle with some aligned and some
+transversal samples keeps its aligned samples only.
+
+**Traffic lights.** A light referenced by a corridor lanelet (``traffic_lights`` or its stop
+line's ``traffic_light_ref``) is a stop line at the station of that lanelet's stop line (or of
+its end), the smallest over the corridor's lanes (schema 1 lights apply to every lane, so this is
+conservative where lanes differ). Its cycle (elements of ``(state, duration)`` in time steps,
+``time_offset``) becomes ``closed`` intervals in absolute seconds: every non-green element is
+closed; they cover ``[t0, t0 + horizon_t + one period]``. When the cycle has a single green
+phase the light also carries the equivalent ``cycle/green/yellow/offset`` so that it stays exact
+past that window. Lights behind the ego's front bumper and inactive lights are skipped (warning).
+
+**Speed limits.** ``MAX_SPEED`` traffic-sign elements (m/s in CommonRoad) referenced by a
+corridor lanelet bound that lanelet's station range in its lane (the minimum when several apply,
+as ``commonroad-io``'s ``TrafficSignInterpreter.speed_limit``).
+
+**Horizon.** ``horizon_s`` = the corridor's end minus the ego's station, capped at
+``HORIZON_S_CAP`` m (the goal stays inside the corridor); ``horizon_t`` = the latest goal time of
+the planning problem minus ``t0``, or the recording's length without goal times. Both can be
+overridden, as can any planning setting (``planning_overrides``); the lattice keeps SBOMP's
+defaults (dt 1 s, da 0.5 m/s^2). Vehicle parameters are SBOMP's defaults except the ego length
+(from the obstacle ``ego_id`` of the planning problem, when present).
+
+``commonroad-io`` is an optional dependency (``pip install 'sbomp[commonroad]'``): it is imported
+inside the functions, and a missing package is a clear :class:`CommonRoadImportError`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import logging
+import math
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sbomp.model import VehicleParams
+from sbomp.scenario import (
+    EgoState,
+    OtherVehicle,
+    Planning,
+    Road,
+    Scenario,
+    ScenarioError,
+    SpeedLimit,
+    TrafficLight,
+    TrajectorySample,
+    save_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
+
+HORIZON_S_CAP = 200.0  # m, the largest horizon_s chosen by default
+MIN_AHEAD = 50.0  # m ahead of the ego that make stopping the corridor acceptable
+MAX_AHEAD = 400.0  # m ahead of the ego after which the corridor is not extended
+MAX_BEHIND = 150.0  # m behind the ego after which the corridor is not extended backwards
+MIN_CORRIDOR_AHEAD = 5.0  # m: less than this ahead of the ego leaves nothing to plan
+MAX_HEADING_DEG = 45.0  # deg: samples turned further from the corridor are transversal
+CROSSING_MARGIN = 1.0  # s added before and after a crossing obstacle's stay on the corridor
+DEFAULT_SAMPLE_DT = 0.5  # s between kept trajectory samples
+LANE_CHANGE_ROUTE_COST = 10.0  # m: cost of a lane change in the route search (a tie-breaker)
+_NOT_VEHICLES = ("ROAD_BOUNDARY", "BUILDING", "PILLAR", "MEDIAN_STRIP")
+
+
+class CommonRoadImportError(ScenarioError):
+    """A CommonRoad file that cannot be imported; the message names the file and the lanelet,
+    obstacle or light at fault."""
+
+
+@dataclass(frozen=True)
+class ImportReport:
+    """What an import did.
+
+    ``corridor_length`` [m] (stations 0 .. corridor_length along the reference line),
+    ``lanelets`` the lanelet ids of each corridor lane along the corridor (lane 0 rightmost),
+    ``ego_s`` [m] the ego's front-bumper station, ``horizon_s`` [m] and ``horizon_t`` [s] the
+    chosen horizons, ``vehicles_kept`` / ``vehicles_dropped`` (never on the corridor) /
+    ``vehicles_overlapping`` (dropped: overlapping the ego or another vehicle at t0) obstacle
+    ids, ``crossing`` obstacle ids turned into virtual stop lines, ``lights`` the light ids kept,
+    ``speed_limits`` the number of speed-limit zones, ``seconds`` [s] the import's wall time.
+    """
+
+    source: str
+    name: str
+    planning_problem_id: int
+    corridor_length: float
+    lanes: int
+    lanelets: tuple[tuple[int, ...], ...]
+    ego_lanelet: int
+    ego_lane: int
+    ego_s: float
+    horizon_s: float
+    horizon_t: float
+    vehicles_kept: tuple[str, ...]
+    vehicles_dropped: tuple[str, ...]
+    vehicles_overlapping: tuple[str, ...]
+    crossing: tuple[str, ...]
+    lights: tuple[str, ...]
+    speed_limits: int
+    warnings: tuple[str, ...] = ()
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        """A few human-readable lines."""
+        lanes = "; ".join(
+            f"{i}: {'-'.join(str(x) for x in ids)}" for i, ids in enumerate(self.lanelets)
+        )
+        lines = [
+            f"{self.name} (planning problem {self.planning_problem_id}) from {self.source}",
+            f"  corridor {self.corridor_length:.1f} m, {self.lanes} lane(s) [{lanes}]",
+            f"  ego on lanelet {self.ego_lanelet} (lane {self.ego_lane}) at s = {self.ego_s:.2f} m;"
+            f" horizon_s {self.horizon_s:.1f} m, horizon_t {self.horizon_t:.2f} s",
+            f"  vehicles: {len(self.vehicles_kept)} kept, {len(self.vehicles_dropped)} dropped"
+            f" (off the corridor), {len(self.vehicles_overlapping)} dropped (overlapping at t0),"
+            f" {len(self.crossing)} crossing",
+            f"  traffic lights: {len(self.lights)}, speed-limit zones: {self.speed_limits}",
+        ]
+        lines += [f"  warning: {w}" for w in self.warnings]
+        lines.append(f"  imported in {self.seconds * 1000:.0f} ms")
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+
+def _commonroad_reader() -> Any:
+    try:
+        from commonroad.common.file_reader import CommonRoadFileReader
+    except ImportError:
+        raise CommonRoadImportError(
+            "commonroad-io is not installed: install the optional extra "
+            "(pip install 'sbomp[commonroad]')"
+        ) from None
+    return CommonRoadFileReader
+
+
+@contextlib.contextmanager
+def _quiet_commonroad() -> Iterator[None]:
+    """Silence commonroad-io's logging (deprecation notes on old files) while reading."""
+    lg = logging.getLogger("commonroad")
+    old = lg.level
+    lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        lg.setLevel(old)
+
+
+def _num(x: Any) -> float:
+    """A number from a CommonRoad value: plain number, or the midpoint of an ``Interval``."""
+    if hasattr(x, "start") and hasattr(x, "end"):
+        return 0.5 * (float(x.start) + float(x.end))
+    return float(x)
+
+
+def _xy(pos: Any) -> np.ndarray:
+    """Position (2,) [m] from a CommonRoad state's position (array, or a shape's centre)."""
+    if hasattr(pos, "center"):
+        pos = pos.center
+    if hasattr(pos, "x") and hasattr(pos, "y"):
+        return np.array([float(pos.x), float(pos.y)])
+    arr = np.asarray(pos, dtype=np.float64).reshape(-1)
+    if arr.shape != (2,):
+        raise ValueError(f"unsupported position {pos!r}")
+    return arr
+
+
+def _wrap(a: np.ndarray | float) -> Any:
+    """Angle wrapped to (-pi, pi]."""
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def _shape_dims(shape: Any) -> tuple[float, float, float]:
+    """(length, width, origin_x_shift) [m] of an obstacle shape."""
+    if hasattr(shape, "length") and hasattr(shape, "width"):
+        return float(shape.length), float(shape.width), float(getattr(shape, "origin_x_shift", 0))
+    if hasattr(shape, "radius"):
+        return 2.0 * float(shape.radius), 2.0 * float(shape.radius), 0.0
+    verts = getattr(shape, "vertices", None)
+    if verts is not None:
+        v = np.asarray(verts, dtype=np.float64)
+        return float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])), -float(v[:, 0].mean())
+    raise ValueError(f"unsupported obstacle shape {type(shape).__name__}")
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+class _Polyline:
+    """A reference polyline with arc length; projects points to (station, lateral offset)."""
+
+    def __init__(self, xy: np.ndarray) -> None:
+        keep = np.ones(len(xy), dtype=bool)
+        keep[1:] = np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-9
+        self.xy = xy[keep]
+        if len(self.xy) < 2:
+            raise ValueError("degenerate reference line")
+        self.a = self.xy[:-1]
+        self.seg = np.diff(self.xy, axis=0)
+        self.seg_len = np.linalg.norm(self.seg, axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self.length = float(self.cum[-1])
+        self.heading = np.arctan2(self.seg[:, 1], self.seg[:, 0])
+
+    def project(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stations [m], signed lateral offsets [m] (left positive), tangent headings [rad]."""
+        pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+        rel = pts[:, None, :] - self.a[None, :, :]  # (N, M, 2)
+        u = np.einsum("nmk,mk->nm", rel, self.seg) / (self.seg_len**2)[None, :]
+        lo = np.zeros_like(u)
+        hi = np.ones_like(u)
+        lo[:, 0] = -np.inf  # extend the first and last segments beyond the ends
+        hi[:, -1] = np.inf
+        uc = np.clip(u, lo, hi)
+        foot = self.a[None, :, :] + uc[:, :, None] * self.seg[None, :, :]
+        d2 = np.sum((pts[:, None, :] - foot) ** 2, axis=2)
+        m = np.argmin(d2, axis=1)
+        n = np.arange(len(pts))
+        s = self.cum[m] + uc[n, m] * self.seg_len[m]
+        cross = self.seg[m, 0] * rel[n, m, 1] - self.seg[m, 1] * rel[n, m, 0]
+        return s, cross / self.seg_len[m], self.heading[m]
+
+
+# ----------------------------------------------------------------------------- the network
+
+
+class _Net:
+    """Typed access to a lanelet network, with errors naming the lanelet."""
+
+    def __init__(self, net: Any, source: str) -> None:
+        self.net = net
+        self.source = source
+        self.ids = sorted(int(ll.lanelet_id) for ll in net.lanelets)
+        self.preds: dict[int, set[int]] = {i: set() for i in self.ids}
+        for ll in net.lanelets:
+            for s in ll.successor or ():
+                if int(s) in self.preds:
+                    self.preds[int(s)].add(int(ll.lanelet_id))
+        self._length: dict[int, float] = {}
+
+    def get(self, lid: int) -> Any:
+        ll = self.net.find_lanelet_by_id(int(lid))
+        if ll is None:
+            raise CommonRoadImportError(f"{self.source}: lanelet {lid} is referenced but missing")
+        return ll
+
+    def succ(self, lid: int) -> list[int]:
+        return sorted(int(x) for x in (self.get(lid).successor or ()) if int(x) in self.preds)
+
+    def pred(self, lid: int) -> list[int]:
+        return sorted(self.preds.get(int(lid), ()))
+
+    def length(self, lid: int) -> float:
+        if lid not in self._length:
+            c = np.asarray(self.get(lid).center_vertices, dtype=np.float64)
+            self._length[lid] = float(np.sum(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+        return self._length[lid]
+
+    def side(self, lid: int, left: bool) -> int | None:
+        """The same-direction neighbour on one side, or None."""
+        ll = self.get(lid)
+        adj = ll.adj_left if left else ll.adj_right
+        same = ll.adj_left_same_direction if left else ll.adj_right_same_direction
+        if adj is None or not same or int(adj) not in self.preds:
+            return None
+        return int(adj)
+
+    def cross_section(self, lid: int) -> dict[int, int]:
+        """Lateral offset (0 = ``lid``, negative to the right) -> lanelet id."""
+        out = {0: int(lid)}
+        for left, step in ((False, -1), (True, 1)):
+            cur, k = int(lid), 0
+            while (nxt := self.side(cur, left)) is not None and nxt not in out.values():
+                k += step
+                out[k] = nxt
+                cur = nxt
+        return out
+
+
+def _route_distances(nt: _Net, goal: set[int]) -> dict[int, float]:
+    """Route length [m] from each lanelet's start to a goal lanelet (successors and lane
+    changes), by Dijkstra on the reversed graph; lanelets without a route are absent."""
+    dist: dict[int, float] = {g: 0.0 for g in goal if g in nt.preds}
+    heap = [(0.0, g) for g in sorted(dist)]
+    while heap:
+        d, lid = heapq.heappop(heap)
+        if d > dist.get(lid, math.inf):
+            continue
+        steps = [(p, d + nt.length(p)) for p in nt.pred(lid)]
+        steps += [
+            (q, d + LANE_CHANGE_ROUTE_COST)
+            for q in (nt.side(lid, True), nt.side(lid, False))
+            if q is not None
+        ]
+        for q, dq in steps:
+            if dq < dist.get(q, math.inf) - 1e-12:
+                dist[q] = dq
+                heapq.heappush(heap, (dq, q))
+    return dist
+
+
+def _goal_lanelets(nt: _Net, pp: Any) -> set[int]:
+    """Lanelets of the goal: given by the file, or those under the goal positions' centres."""
+    goal = pp.goal
+    out: set[int] = set()
+    lanelets_of_goal = getattr(goal, "lanelets_of_goal_position", None)
+    if lanelets_of_goal:
+        for ids in lanelets_of_goal.values():
+            out.update(int(i) for i in ids)
+        return out
+    pts = []
+    for st in goal.state_list:
+        pos = getattr(st, "position", None)
+        if pos is None:
+            continue
+        occs = getattr(pos, "occupancies", None) or getattr(pos, "shapes", None) or [pos]
+        for occ in occs:
+            obj = getattr(occ, "shapely_object", None)
+            if obj is not None:
+                c = obj.centroid
+                pts.append(np.array([c.x, c.y]))
+            else:
+                with contextlib.suppress(ValueError, TypeError):
+                    pts.append(_xy(occ))
+    if pts:
+        for ids in nt.net.find_lanelet_by_position(pts):
+            out.update(int(i) for i in ids)
+    return out
+
+
+# ----------------------------------------------------------------------------- the corridor
+
+
+@dataclass
+class _Corridor:
+    slices: list[dict[int, int]]  # cross-sections along the chain: offset -> lanelet
+    offsets: list[int]  # the corridor's lanes (sorted offsets; lane i = offsets[i])
+    ref: _Polyline
+    lane_polys: list[Any]
+    lane_centers: list[Any]
+    ego_lanelet: int
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def lanes(self) -> int:
+        return len(self.offsets)
+
+    def lane_lanelets(self, lane: int) -> tuple[int, ...]:
+        d = self.offsets[lane]
+        return tuple(sl[d] for sl in self.slices)
+
+
+def _next_on_chain(
+    nt: _Net, cur: dict[int, int], dist: dict[int, float]
+) -> tuple[int | None, str]:
+    """The chain's next lanelet after cross-section ``cur``, or (None, why)."""
+    lid = cur[0]
+    succ = nt.succ(lid)
+    if not succ:
+        return None, "end"
+    if len(succ) == 1:
+        return succ[0], ""
+    routed = sorted((dist[s], s) for s in succ if s in dist)
+    if routed:
+        return routed[0][1], ""
+    keep = []
+    for s in succ:
+        left, right = nt.side(s, True), nt.side(s, False)
+        ok = (left is not None and 1 in cur and left in nt.succ(cur[1])) or (
+            right is not None and -1 in cur and right in nt.succ(cur[-1])
+        )
+        if ok:
+            keep.append(s)
+    if len(keep) == 1:
+        return keep[0], ""
+    return None, f"lanelet {lid} branches into {succ} and no route to the goal chooses"
+
+
+def _build_corridor(
+    nt: _Net, ego_lanelet: int, ego_local_s: float, dist: dict[int, float]
+) -> _Corridor:
+    """Cross-sections forward and backward of the ego lanelet (see the module docstring)."""
+    import shapely
+
+    src = nt.source
+    warnings: list[str] = []
+    slices = [nt.cross_section(ego_lanelet)]
+    offsets = set(slices[0])
+    ahead = nt.length(ego_lanelet) - ego_local_s  # m from the ego to the chain's end
+    visited = {ego_lanelet}
+    while ahead < MAX_AHEAD:
+        cur = slices[-1]
+        nxt, why = _next_on_chain(nt, cur, dist)
+        if nxt is None:
+            if why == "end":
+                break
+            if ahead >= MIN_AHEAD:
+                warnings.append(f"corridor stops {ahead:.0f} m ahead of the ego: {why}")
+                break
+            raise CommonRoadImportError(
+                f"{src}: unsupported topology {ahead:.0f} m ahead of the ego: {why}"
+            )
+        if nxt in visited:
+            break
+        sl = nt.cross_section(nxt)
+        cont = {d for d in offsets if d in sl and sl[d] in nt.succ(cur[d])}
+        if cont != offsets:
+            ended = ", ".join(str(cur[d]) for d in sorted(offsets - cont))
+            if ahead >= MIN_AHEAD:
+                warnings.append(
+                    f"corridor stops {ahead:.0f} m ahead of the ego, where the lane of lanelet(s)"
+                    f" {ended} does not continue beside lanelet {nxt} (lanes merge or end)"
+                )
+                break
+            warnings.append(
+                f"lane of lanelet(s) {ended} does not continue beside lanelet {nxt} only"
+                f" {ahead:.0f} m ahead of the ego: that lane is left out of the corridor"
+            )
+            offsets = cont
+        # lanes that join the chain's lanelet from outside: traffic merges in there
+        outside = [p for p in nt.pred(nxt) if p != cur[0]]
+        if outside:
+            warnings.append(
+                f"lanelet {nxt} also continues lanelet(s) {outside} (traffic merging there"
+                " enters the corridor)"
+            )
+        slices.append(sl)
+        visited.add(nxt)
+        ahead += nt.length(nxt)
+    behind = ego_local_s
+    while behind < MAX_BEHIND:
+        first = slices[0]
+        preds = nt.pred(first[0])
+        if len(preds) != 1 or preds[0] in visited:
+            break
+        sl = nt.cross_section(preds[0])
+        if not all(d in sl and first[d] in nt.succ(sl[d]) for d in offsets):
+            break
+        slices.insert(0, sl)
+        visited.add(preds[0])
+        behind += nt.length(preds[0])
+    order = sorted(offsets)
+    chain = [sl[0] for sl in slices]
+    pts = [np.asarray(nt.get(lid).center_vertices, dtype=np.float64) for lid in chain]
+    ref = _Polyline(np.concatenate(pts, axis=0))
+    polys, centers = [], []
+    for d in order:
+        ids = [sl[d] for sl in slices]
+        polys.append(shapely.union_all([nt.get(i).polygon.shapely_object for i in ids]))
+        line = np.concatenate(
+            [np.asarray(nt.get(i).center_vertices, dtype=np.float64) for i in ids], axis=0
+        )
+        centers.append(shapely.LineString(line))
+    return _Corridor(slices, order, ref, polys, centers, ego_lanelet, warnings)
+
+
+def _choose_ego_lanelet(
+    nt: _Net, xy: np.ndarray, psi: float, dist: dict[int, float], src: str
+) -> tuple[int, float]:
+    """The ego's lanelet and the ego centre's station along that lanelet's centerline [m]."""
+    found = nt.net.find_lanelet_by_position([xy])[0]
+    cands = []
+    for lid in sorted(int(i) for i in found):
+        line = _Polyline(np.asarray(nt.get(lid).center_vertices, dtype=np.float64))
+        s, d, head = line.project(xy)
+        if abs(float(_wrap(psi - head[0]))) > math.pi / 2:
+            continue  # the lanelet runs against the ego's heading
+        cands.append((0 if lid in dist else 1, dist.get(lid, 0.0), abs(float(d[0])), lid, s[0]))
+    if not cands:
+        raise CommonRoadImportError(
+            f"{src}: the ego at ({xy[0]:.2f}, {xy[1]:.2f}) heading {math.degrees(psi):.0f} deg"
+            f" is on no lanelet in its direction (lanelets there: {sorted(found) or 'none'})"
+        )
+    best = min(cands)
+    return best[3], float(best[4])
+
+
+# ----------------------------------------------------------------------------- obstacles
+
+
+def _lanes_of(
+    cor: _Corridor, pts: np.ndarray, width: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lane index of each point (-1: off the corridor) and its distance to that lane [m]."""
+    import shapely
+
+    geo = shapely.points(pts)
+    pd = np.stack([shapely.distance(p, geo) for p in cor.lane_polys])  # (lanes, N)
+    cd = np.stack([shapely.distance(c, geo) for c in cor.lane_centers])
+    lane = np.argmin(pd + 1e-6 * cd, axis=0)
+    dmin = pd[lane, np.arange(len(pts))]
+    lane = np.where(dmin <= 0.5 * width + 1e-9, lane, -1)
+    return lane, dmin
+
+
+@dataclass
+class _Track:
+    oid: str
+    length: float
+    t: np.ndarray
+    s: np.ndarray  # front bumper
+    lane: np.ndarray
+    aligned: np.ndarray
+    s_lo: np.ndarray  # footprint's smallest station
+    s_hi: np.ndarray  # footprint's largest station
+    speed: float  # m/s of a single-state obstacle
+
+
+def _obstacle_states(obs: Any, dt: float) -> list[tuple[int, np.ndarray, float, float]]:
+    """(time step, position, orientation [rad], speed [m/s]) of every recorded state."""
+    states = [obs.initial_state]
+    pred = getattr(obs, "prediction", None)
+    traj = getattr(pred, "trajectory", None)
+    if traj is not None:
+        states += list(traj.state_list)
+    out: dict[int, tuple[int, np.ndarray, float, float]] = {}
+    for st in states:
+        k = int(round(_num(st.time_step)))
+        psi = _num(getattr(st, "orientation", 0.0) or 0.0)
+        v = getattr(st, "velocity", None)
+        out.setdefault(k, (k, _xy(st.position), psi, _num(v) if v is not None else 0.0))
+    return [out[k] for k in sorted(out)]
+
+
+def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
+    """The obstacle's samples on the corridor, or None when it never touches it."""
+    oid = str(obs.obstacle_id)
+    length, width, shift = _shape_dims(obs.obstacle_shape)
+    states = _obstacle_states(obs, dt)
+    ks = np.array([x[0] for x in states])
+    pos = np.array([x[1] for x in states])
+    psi = np.array([x[2] for x in states])
+    centre = pos - shift * np.stack([np.cos(psi), np.sin(psi)], axis=1)
+    s_c, _d, head = cor.ref.project(centre)
+    lane, _dist = _lanes_of(cor, centre, width)
+    rel = np.abs(_wrap(psi - head))
+    aligned = rel <= math.radians(MAX_HEADING_DEG)
+    # footprint extent along the station (for crossing traffic)
+    half = 0.5 * (length * np.abs(np.cos(rel)) + width * np.abs(np.sin(rel)))
+    on = lane >= 0
+    if not on.any():
+        return None
+    # subsample: every `stride`-th time step, plus lane changes and the ends of the stay
+    keep = ks % stride == 0
+    idx = np.flatnonzero(on)
+    keep[idx[0]] = keep[idx[-1]] = True
+    change = np.zeros(len(ks), dtype=bool)
+    change[1:] |= lane[1:] != lane[:-1]
+    change[:-1] |= lane[1:] != lane[:-1]
+    keep |= change
+    keep &= on
+    speed = states[0][3] if len(states) == 1 else 0.0
+    return _Track(
+        oid,
+        length,
+        ks[keep] * dt,
+        s_c[keep] + 0.5 * length,
+        lane[keep],
+        aligned[keep],
+        s_c[keep] - half[keep],
+        s_c[keep] + half[keep],
+        speed,
+    )
+
+
+def _round_t(t: float) -> float:
+    return round(float(t), 9)
+
+
+def _vehicle_from_track(tr: _Track, sel: np.ndarray) -> OtherVehicle:
+    samples = [
+        TrajectorySample(_round_t(t), round(float(s), 6), int(ln))
+        for t, s, ln in zip(tr.t[sel], tr.s[sel], tr.lane[sel], strict=True)
+    ]
+    if len(samples) == 1 and tr.speed > 0:
+        x = samples[0]
+        samples.append(TrajectorySample(_round_t(x.t + 1.0), round(x.s + tr.speed, 6), x.lane))
+    return OtherVehicle(tr.oid, tr.length, trajectory=tuple(samples))
+
+
+# ----------------------------------------------------------------------------- lights, signs
+
+
+def _light_closed(
+    cycle: Any, dt: float, t_from: float, t_to: float
+) -> tuple[list[tuple[float, float]], dict[str, float] | None]:
+    """Closed intervals [s] covering [t_from, t_to], and the exact cyclic form when the cycle
+    has a single green phase (None otherwise)."""
+    elems = [(str(e.state.name), int(e.duration)) for e in cycle.cycle_elements]
+    elems = [(st, du) for st, du in elems if du > 0]
+    period = sum(du for _, du in elems)
+    off = int(cycle.time_offset or 0)
+    if period <= 0:
+        return [], None
+    # the non-green runs of one period, in steps relative to the period's start
+    runs: list[list[int]] = []
+    pos = 0
+    for st, du in elems:
+        if st != "GREEN":
+            if runs and runs[-1][1] == pos:
+                runs[-1][1] = pos + du
+            else:
+                runs.append([pos, pos + du])
+        pos += du
+    intervals: list[list[float]] = []
+    k_from, k_to = t_from / dt, t_to / dt
+    n0 = math.floor((k_from - off) / period) - 1
+    n1 = math.ceil((k_to - off) / period) + 1
+    for n in range(n0, n1 + 1):
+        base = off + n * period
+        for a, b in runs:
+            ta, tb = (base + a) * dt, (base + b) * dt
+            if intervals and abs(intervals[-1][1] - ta) < 1e-9:
+                intervals[-1][1] = tb
+            else:
+                intervals.append([ta, tb])
+    closed = [
+        (max(_round_t(a), _round_t(t_from)), _round_t(b))
+        for a, b in intervals
+        if b >= t_from - 1e-9 and a <= t_to + 1e-9
+    ]
+    # cyclic form: exactly one green run (cyclically)
+    greens = [i for i, (st, _) in enumerate(elems) if st == "GREEN"]
+    cyc = None
+    if not greens:
+        cyc = {"cycle": period * dt, "green": 0.0, "yellow": 0.0, "offset": 0.0}
+    else:
+        starts = [i for i in greens if elems[i - 1][0] != "GREEN" or len(greens) == len(elems)]
+        if len(greens) == len(elems):
+            starts = [0]
+        if len(starts) == 1:
+            i0 = starts[0]
+            rot = elems[i0:] + elems[:i0]
+            p_g = sum(du for _, du in elems[:i0])
+            g = 0
+            j = 0
+            while j < len(rot) and rot[j][0] == "GREEN":
+                g += rot[j][1]
+                j += 1
+            y = 0
+            while j < len(rot) and rot[j][0] == "YELLOW":
+                y += rot[j][1]
+                j += 1
+            cyc_len = period * dt
+            cyc = {
+                "cycle": cyc_len,
+                "green": g * dt,
+                "yellow": y * dt,
+                "offset": round((-(off + p_g) * dt) % cyc_len, 9),
+            }
+    return closed, cyc
+
+
+def _max_speed(net: Any, ll: Any) -> float | None:
+    """The smallest MAX_SPEED [m/s] among the lanelet's traffic signs, or None."""
+    vals = []
+    for sid in sorted(ll.traffic_signs or ()):
+        sign = net.find_traffic_sign_by_id(int(sid))
+        if sign is None:
+            continue
+        for el in sign.traffic_sign_elements:
+            name = getattr(el.traffic_sign_element_id, "name", "")
+            if name == "MAX_SPEED" and el.additional_values:
+                with contextlib.suppress(ValueError, TypeError):
+                    vals.append(float(el.additional_values[0]))
+    return min(vals) if vals else None
+
+
+def _speed_limits(nt: _Net, cor: _Corridor) -> list[SpeedLimit]:
+    zones: list[tuple[int, float, float, float]] = []  # lane, from, to, v_max
+    for lane in range(cor.lanes):
+        for lid in cor.lane_lanelets(lane):
+            ll = nt.get(lid)
+            v = _max_speed(nt.net, ll)
+            if v is None or not v > 0:
+                continue
+            c = np.asarray(ll.center_vertices, dtype=np.float64)
+            s, _, _ = cor.ref.project(np.stack([c[0], c[-1]]))
+            a, b = float(s[0]), float(s[1])
+            if b <= a:
+                continue
+            prev = zones[-1] if zones else None
+            if prev and prev[0] == lane and prev[3] == v and abs(prev[2] - a) < 1.0:
+                zones[-1] = (lane, prev[1], b, v)
+            else:
+                zones.append((lane, a, b, v))
+    grouped: dict[tuple[float, float, float], list[int]] = {}
+    for lane, a, b, v in zones:
+        grouped.setdefault((round(a, 4), round(b, 4), v), []).append(lane)
+    return [
+        SpeedLimit(tuple(sorted(lanes)), a, b, v) for (a, b, v), lanes in sorted(grouped.items())
+    ]
+
+
+# ----------------------------------------------------------------------------- the import
+
+
+def _overlaps(sc_lanes: set[int], lo: float, hi: float, o_lanes: set[int], olo: float,
+              ohi: float) -> bool:
+    return bool(sc_lanes & o_lanes) and min(hi, ohi) - max(lo, olo) > 1e-9
+
+
+def convert_commonroad(
+    cr_scenario: Any,
+    planning_problems: Any,
+    *,
+    source: str = "<memory>",
+    planning_problem_id: int | None = None,
+    horizon_s: float | None = None,
+    horizon_t: float | None = None,
+    planning_overrides: dict[str, Any] | None = None,
+    sample_dt: float = DEFAULT_SAMPLE_DT,
+) -> tuple[Scenario, ImportReport]:
+    """Convert commonroad-io objects (a ``Scenario`` and a ``PlanningProblemSet``) to a
+    :class:`~sbomp.scenario.Scenario` and an :class:`ImportReport`. See the module docstring
+    for every mapping choice; ``horizon_s`` [m], ``horizon_t`` [s] and ``planning_overrides``
+    (any :class:`~sbomp.scenario.Planning` field) override the chosen planning settings,
+    ``sample_dt`` [s] is the spacing of kept trajectory samples (0: every recorded step)."""
+    from sbomp.prediction import position_at
+
+    t_start = time.perf_counter()
+    src = source
+    dt = float(cr_scenario.dt)
+    if not dt > 0:
+        raise CommonRoadImportError(f"{src}: scenario time step dt = {dt} must be > 0")
+    pps = dict(getattr(planning_problems, "planning_problem_dict", {}) or {})
+    if not pps:
+        raise CommonRoadImportError(f"{src}: the file has no planning problem (no ego)")
+    if planning_problem_id is None:
+        pp_id = min(pps)
+    elif planning_problem_id in pps:
+        pp_id = planning_problem_id
+    else:
+        raise CommonRoadImportError(
+            f"{src}: no planning problem {planning_problem_id} (the file has {sorted(pps)})"
+        )
+    pp = pps[pp_id]
+    nt = _Net(cr_scenario.lanelet_network, src)
+    if not nt.ids:
+        raise CommonRoadImportError(f"{src}: the lanelet network is empty")
+    warnings: list[str] = []
+
+    # ---- ego
+    st0 = pp.initial_state
+    try:
+        ego_xy = _xy(st0.position)
+    except ValueError as e:
+        raise CommonRoadImportError(f"{src}: planning problem {pp_id}: {e}") from None
+    ego_psi = _num(getattr(st0, "orientation", 0.0) or 0.0)
+    ego_v_raw = _num(getattr(st0, "velocity", 0.0) or 0.0)
+    t0 = _round_t(int(round(_num(st0.time_step))) * dt)
+    vehicle = VehicleParams()
+    ego_obstacle_id = getattr(pp, "ego_id", None)
+    ego_obstacle = None
+    if ego_obstacle_id is not None:
+        ego_obstacle = cr_scenario.obstacle_by_id(int(ego_obstacle_id))
+        if ego_obstacle is not None:
+            length, _w, _shift = _shape_dims(ego_obstacle.obstacle_shape)
+            vehicle = replace(vehicle, length=length)
+    ego_v = min(max(ego_v_raw, 0.0), vehicle.v_max)
+    if ego_v != ego_v_raw:
+        warnings.append(f"ego speed {ego_v_raw:.3f} m/s clipped to {ego_v:.3f} m/s")
+
+    goal = _goal_lanelets(nt, pp)
+    dist = _route_distances(nt, goal) if goal else {}
+    if not goal:
+        warnings.append("no goal lanelets or position: the ego's heading sets the direction")
+    ego_lanelet, ego_local = _choose_ego_lanelet(nt, ego_xy, ego_psi, dist, src)
+    if goal and ego_lanelet not in dist:
+        warnings.append(f"the goal lanelets {sorted(goal)} are not reachable from the ego")
+    cor = _build_corridor(nt, ego_lanelet, ego_local + 0.5 * vehicle.length, dist)
+    warnings += cor.warnings
+    ego_sc, _d, ego_head = cor.ref.project(ego_xy)
+    ego_s = float(ego_sc[0]) + 0.5 * vehicle.length
+    ego_lane = cor.offsets.index(0)
+    length = cor.ref.length
+    ahead = length - ego_s
+    if ahead < MIN_CORRIDOR_AHEAD:
+        raise CommonRoadImportError(
+            f"{src}: the corridor ends {ahead:.1f} m ahead of the ego (at the end of lanelet"
+            f" {cor.slices[-1][0]}): nothing to plan"
+        )
+    if abs(float(_wrap(ego_psi - ego_head[0]))) > math.radians(MAX_HEADING_DEG):
+        warnings.append(
+            f"the ego's heading differs from its lane's by"
+            f" {math.degrees(abs(float(_wrap(ego_psi - ego_head[0])))):.0f} deg"
+        )
+
+    # ---- horizon
+    if horizon_t is None:
+        goal_steps = [
+            _num(st.time_step.end) if hasattr(st.time_step, "end") else _num(st.time_step)
+            for st in pp.goal.state_list
+            if getattr(st, "time_step", None) is not None
+        ]
+        if goal_steps:
+            horizon_t = max(goal_steps) * dt - t0
+        else:
+            last = [
+                o.prediction.final_time_step
+                for o in cr_scenario.dynamic_obstacles
+                if getattr(o, "prediction", None) is not None
+            ]
+            horizon_t = (max(last) * dt - t0) if last else Planning().horizon_t
+        if not horizon_t > 0:
+            warnings.append(f"goal time lies before t0: horizon_t {Planning().horizon_t} s used")
+            horizon_t = Planning().horizon_t
+    if horizon_s is None:
+        horizon_s = min(HORIZON_S_CAP, ahead)
+    elif horizon_s > ahead + 1e-9:
+        warnings.append(
+            f"horizon_s {horizon_s:.1f} m reaches past the corridor's end ({ahead:.1f} m ahead)"
+        )
+    planning = replace(Planning(), horizon_s=round(float(horizon_s), 6), horizon_t=horizon_t)
+    if planning_overrides:
+        unknown = sorted(set(planning_overrides) - set(Planning.__dataclass_fields__))
+        if unknown:
+            raise CommonRoadImportError(f"planning_overrides: unknown setting {unknown[0]!r}")
+        planning = replace(planning, **planning_overrides)
+    horizon_t = planning.horizon_t
+
+    # ---- other road users
+    stride = max(1, int(math.floor(sample_dt / dt + 1e-9))) if sample_dt > 0 else 1
+    kept: list[OtherVehicle] = []
+    dropped: list[str] = []
+    overlapping: list[str] = []
+    crossing: list[str] = []
+    lights: list[TrafficLight] = []
+    ego_box = ({ego_lane}, ego_s - vehicle.length, ego_s)
+    boxes: list[tuple[set[int], float, float, str]] = []
+    obstacles = sorted(
+        list(cr_scenario.dynamic_obstacles) + list(cr_scenario.static_obstacles),
+        key=lambda o: int(o.obstacle_id),
+    )
+    for obs in obstacles:
+        oid = str(obs.obstacle_id)
+        if ego_obstacle is not None and obs.obstacle_id == ego_obstacle.obstacle_id:
+            continue
+        if getattr(obs.obstacle_type, "name", "") in _NOT_VEHICLES:
+            continue
+        try:
+            tr = _track(cor, obs, dt, stride)
+        except ValueError as e:
+            raise CommonRoadImportError(f"{src}: obstacle {oid}: {e}") from None
+        if tr is None:
+            dropped.append(oid)
+            continue
+        if not tr.aligned.any():
+            # crossing traffic: a virtual stop line where it meets the corridor
+            s_l = float(np.min(tr.s_lo))
+            if s_l < ego_s:
+                warnings.append(
+                    f"obstacle {oid} crosses the corridor at s = {s_l:.1f} m, behind the ego's"
+                    f" front bumper ({ego_s:.1f} m): ignored"
+                )
+                dropped.append(oid)
+                continue
+            a = float(tr.t[0]) - CROSSING_MARGIN
+            b = float(tr.t[-1]) + CROSSING_MARGIN
+            lights.append(
+                TrafficLight(f"x{oid}", round(s_l, 6), closed=((_round_t(a), _round_t(b)),))
+            )
+            crossing.append(oid)
+            continue
+        if not tr.aligned.all():
+            warnings.append(
+                f"obstacle {oid}: {int((~tr.aligned).sum())} transversal sample(s) left out"
+            )
+        ov = _vehicle_from_track(tr, tr.aligned)
+        s, lanes = position_at(ov, t0, t0)
+        box = (set(lanes), s - ov.length, s)
+        if _overlaps(*ego_box, *box):
+            warnings.append(
+                f"obstacle {oid} overlaps the ego at t0 in lane {min(box[0])}"
+                f" ([{box[1]:.2f}, {box[2]:.2f}] m vs [{ego_box[1]:.2f}, {ego_box[2]:.2f}] m):"
+                " dropped"
+            )
+            overlapping.append(oid)
+            continue
+        hit = next((b for b in boxes if _overlaps(b[0], b[1], b[2], *box)), None)
+        if hit is not None:
+            warnings.append(
+                f"obstacle {oid} overlaps obstacle {hit[3]} at t0 in lane"
+                f" {min(hit[0] & box[0])}: dropped"
+            )
+            overlapping.append(oid)
+            continue
+        boxes.append((box[0], box[1], box[2], oid))
+        kept.append(ov)
+
+    # ---- traffic lights
+    net = cr_scenario.lanelet_network
+    stops: dict[int, float] = {}
+    for lane in range(cor.lanes):
+        for lid in cor.lane_lanelets(lane):
+            ll = nt.get(lid)
+            refs = {int(x) for x in (ll.traffic_lights or ())}
+            stop = ll.stop_line
+            if stop is not None:
+                ref = getattr(stop, "traffic_light_ref", None)
+                if isinstance(ref, int):
+                    refs.add(ref)
+                elif ref:
+                    refs.update(int(x) for x in ref)
+            if not refs:
+                continue
+            if stop is not None and stop.start is not None and stop.end is not None:
+                p = 0.5 * (np.asarray(stop.start, float) + np.asarray(stop.end, float))
+            else:
+                p = np.asarray(ll.center_vertices, dtype=np.float64)[-1]
+            s_stop = float(cor.ref.project(p)[0][0])
+            for r in refs:
+                stops[r] = min(stops.get(r, math.inf), s_stop)
+    t_to = t0 + horizon_t
+    for tid in sorted(stops):
+        tl = net.find_traffic_light_by_id(tid)
+        if tl is None:
+            raise CommonRoadImportError(f"{src}: traffic light {tid} is referenced but missing")
+        s_l = stops[tid]
+        if s_l < ego_s:
+            warnings.append(
+                f"traffic light {tid} at s = {s_l:.1f} m is behind the ego's front bumper"
+                f" ({ego_s:.1f} m): skipped"
+            )
+            continue
+        cycle = tl.traffic_light_cycle
+        if not tl.active or cycle is None or not cycle.cycle_elements:
+            warnings.append(f"traffic light {tid} is inactive: skipped")
+            continue
+        period = sum(int(e.duration) for e in cycle.cycle_elements) * dt
+        closed, cyc = _light_closed(cycle, dt, t0, t_to + period)
+        if cyc is not None:
+            lights.append(
+                TrafficLight(str(tid), round(s_l, 6), cyc["cycle"], cyc["green"], cyc["yellow"],
+                             cyc["offset"], tuple(closed))
+            )
+        elif closed:
+            warnings.append(
+                f"traffic light {tid}: several green phases per cycle; closed intervals cover"
+                f" t <= {t_to + period:.1f} s only"
+            )
+            lights.append(TrafficLight(str(tid), round(s_l, 6), closed=tuple(closed)))
+        else:
+            lights.append(
+                TrafficLight(str(tid), round(s_l, 6), period, period, 0.0, 0.0)
+            )  # always green
+
+    limits = _speed_limits(nt, cor)
+    name = str(getattr(cr_scenario, "scenario_id", "") or Path(src).stem) or "commonroad"
+    sc = Scenario(
+        name=name,
+        road=Road(cor.lanes, tuple(limits), ()),
+        ego=EgoState(ego_lane, round(ego_s, 6), ego_v, t0),
+        vehicle=vehicle,
+        others=tuple(kept),
+        traffic_lights=tuple(lights),
+        planning=planning,
+        description=(
+            f"Imported from CommonRoad {Path(src).name} (planning problem {pp_id}): corridor of"
+            f" lanelets {[cor.lane_lanelets(i) for i in range(cor.lanes)]}, lane 0 rightmost,"
+            f" s = 0 at the corridor's start."
+        ),
+    )
+    try:  # validate exactly as a file would be
+        sc = scenario_from_dict(scenario_to_dict(sc))
+    except ScenarioError as e:
+        raise CommonRoadImportError(f"{src}: the imported scenario is invalid: {e}") from None
+    report = ImportReport(
+        source=src,
+        name=name,
+        planning_problem_id=int(pp_id),
+        corridor_length=length,
+        lanes=cor.lanes,
+        lanelets=tuple(cor.lane_lanelets(i) for i in range(cor.lanes)),
+        ego_lanelet=ego_lanelet,
+        ego_lane=ego_lane,
+        ego_s=ego_s,
+        horizon_s=planning.horizon_s,
+        horizon_t=planning.horizon_t,
+        vehicles_kept=tuple(o.id for o in kept),
+        vehicles_dropped=tuple(dropped),
+        vehicles_overlapping=tuple(overlapping),
+        crossing=tuple(crossing),
+        lights=tuple(tl.id for tl in lights if not tl.id.startswith("x")),
+        speed_limits=len(limits),
+        warnings=tuple(warnings),
+        seconds=time.perf_counter() - t_start,
+    )
+    return sc, report
+
+
+def import_commonroad(
+    path: str | Path,
+    *,
+    horizon_s: float | None = None,
+    horizon_t: float | None = None,
+    planning_overrides: dict[str, Any] | None = None,
+    planning_problem_id: int | None = None,
+    sample_dt: float = DEFAULT_SAMPLE_DT,
+) -> tuple[Scenario, ImportReport]:
+    """Read a CommonRoad XML file and convert it (see :func:`convert_commonroad`).
+
+    Raises :class:`CommonRoadImportError` (a :class:`~sbomp.scenario.ScenarioError`) for an
+    unreadable file, a missing ``commonroad-io``, or unsupported input, naming the culprit."""
+    t_start = time.perf_counter()
+    reader = _commonroad_reader()
+    p = Path(path)
+    if not p.is_file():
+        raise CommonRoadImportError(f"{p}: cannot read (no such file)")
+    try:
+        with _quiet_commonroad():
+            cr_scenario, pps = reader(str(p)).open()
+    except Exception as e:  # noqa: BLE001 - any reader failure is a bad file
+        raise CommonRoadImportError(
+            f"{p}: not a readable CommonRoad file ({type(e).__name__}: {e})"
+        ) from None
+    sc, report = convert_commonroad(
+        cr_scenario,
+        pps,
+        source=str(p),
+        planning_problem_id=planning_problem_id,
+        horizon_s=horizon_s,
+        horizon_t=horizon_t,
+        planning_overrides=planning_overrides,
+        sample_dt=sample_dt,
+    )
+    return sc, replace(report, seconds=time.perf_counter() - t_start)
+
+
+def is_commonroad_file(path: str | Path) -> bool:
+    """True for a path that names a CommonRoad XML file (by its ``.xml`` suffix)."""
+    return Path(path).suffix.lower() == ".xml"
+
+
+def cli_import(path: str | Path, out: str | Path | None, **kw: Any) -> int:
+    """``sbomp import-commonroad FILE.xml --out SCENARIO.json``: import, save (when ``out``
+    is given), print the report's summary to stdout. Returns the exit code: 0 on success, 2
+    on an import error (message on stderr, no traceback). ``kw`` go to
+    :func:`import_commonroad`."""
+    try:
+        sc, report = import_commonroad(path, **kw)
+        if out is not None:
+            save_scenario(sc, out)
+    except ScenarioError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: {out}: cannot write ({e.strerror})", file=sys.stderr)
+        return 2
+    print(report.summary())
+    if out is not None:
+        print(f"  wrote {out}")
+    return 0
