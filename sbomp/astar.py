@@ -24,6 +24,9 @@ from sbomp.kernels import (
 
 INF = np.inf
 
+#: relative tolerance below which a new g does not count as an improvement
+G_TOL = 1e-12
+
 STATUS_FOUND = 0
 STATUS_INFEASIBLE = 1
 STATUS_BUDGET = 2
@@ -246,7 +249,9 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                 stats[1] += 1
                 key = state_key(L, i1, nl, nc, j1, k1)
                 slot, nid = _lookup(tab_key, tab_id, key)
-                if nid >= 0 and g1 >= best_g[nid]:
+                # an improvement must beat float noise: equal-cost paths summed in another
+                # order differ in the last bits and must not trigger reopenings
+                if nid >= 0 and g1 >= best_g[nid] - G_TOL * (1.0 + best_g[nid]):
                     continue
                 if nid < 0:
                     if n_nodes == keys.shape[0]:

@@ -159,16 +159,27 @@ class PlanningInstance:
         )
         search_seconds = time.perf_counter() - t
         self.last_search = res
-        return self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
+        plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
+        plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
+        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
+        return plan
+
+    def tables_used(self, heuristic: str, anchor: str = "st") -> list[str]:
+        """Names of the tables a heuristic needs (V_free always: it is the terminal cost)."""
+        need = ["dp"]
+        if heuristic in ("mb", "st", "oracle"):
+            need.append(heuristic)
+        elif heuristic in BOUNDED:
+            need.append(anchor)
+            if heuristic == "clamped-oracle":
+                need.append("oracle")
+        return list(dict.fromkeys(need))
 
     def heuristic_build_seconds(self, heuristic: str, anchor: str = "st") -> float:
         """Seconds spent building the tables a heuristic needs (lattice excluded)."""
-        names = {"zero": [], "dp": ["dp"], "mb": ["dp", "mb"], "st": ["dp", "st"]}
-        names["oracle"] = ["dp", "oracle"]
-        need = names.get(heuristic, ["dp", anchor] + (["oracle"] if "oracle" in heuristic else []))
-        if heuristic != "zero":
-            need = list(dict.fromkeys(["dp", *need]))
-        return float(sum(self.build_seconds.get(n, 0.0) for n in need))
+        return float(
+            sum(self.build_seconds.get(n, 0.0) for n in self.tables_used(heuristic, anchor))
+        )
 
     def _to_plan(self, res: Any, name: str, eps: float, admissible: bool, secs: float) -> Plan:
         status_code, goal, keys, g, parent, acc, lcs, term, _order, stats, lb = res
