@@ -37,7 +37,10 @@ changes and the last one are always kept, positions are exact at the samples) be
 ``(t, s, lane)``. A sample's lane is the corridor lane whose lanelet polygons contain the
 obstacle's centre (the nearest centreline breaks ties on shared boundaries), or the nearest
 lane when the centre lies outside the corridor by at most half the obstacle's width (its body
-overlaps the lane); otherwise the sample is off the corridor. Samples whose heading differs from
+overlaps the lane); otherwise the sample is off the corridor. During a lane change the samples
+whose body straddles the two lanes are left out, so that the vehicle occupies both lanes (as
+DESIGN.md interpolates between samples of different lanes) for the whole time its body is over
+the lane line, not only while its centre crosses it. Samples whose heading differs from
 the corridor's by more than ``MAX_HEADING_DEG`` (crossing or oncoming traffic at an intersection)
 cannot be expressed as a vehicle in a lane: see ``crossing`` below. Obstacles with no sample on
 the corridor are dropped and counted. Before its first and after its last sample a vehicle moves
@@ -48,11 +51,15 @@ vehicles (a single sample). Vehicles that overlap the ego at ``t0`` (which would
 scenario invalid) are dropped with a warning and counted separately; so is the second of two
 vehicles that overlap each other at ``t0`` in a lane (a projection artefact).
 
-**Crossing traffic.** An obstacle whose on-corridor samples are all transversal (it crosses the
-corridor rather than driving along it) becomes a virtual stop line ``x<id>`` at the station
-where its body first meets the corridor, closed from ``CROSSING_MARGIN`` s before it meets the
-corridor until ``CROSSING_MARGIN`` s after it has left. An obstacle with some aligned and some
-transversal samples keeps its aligned samples only.
+**Crossing traffic.** An obstacle whose on-corridor samples are all transversal (its centre in a
+lane, turned more than ``MAX_HEADING_DEG`` from the corridor: crossing or oncoming traffic at an
+intersection) cannot be a vehicle in a lane. It becomes a virtual stop line ``x<id>`` at the
+smallest station its footprint covers on the corridor (or at the ego's front bumper, if that is
+further), closed from ``t0`` until its body and ``gap_min`` have cleared the corridor: its last
+on-corridor time plus ``(length / 2 + gap_min) / speed``. The ego yields: it cannot enter the
+conflict area before the crossing obstacle has left, whatever its speed. Crossings wholly behind
+the ego are ignored (warning; counted as dropped). An obstacle with both aligned and transversal
+samples keeps its aligned ones.
 
 **Traffic lights.** A light referenced by a corridor lanelet (``traffic_lights`` or its stop
 line's ``traffic_light_ref``) is a stop line at the station of that lanelet's stop line (or of
@@ -115,7 +122,6 @@ MAX_AHEAD = 400.0  # m ahead of the ego after which the corridor is not extended
 MAX_BEHIND = 150.0  # m behind the ego after which the corridor is not extended backwards
 MIN_CORRIDOR_AHEAD = 5.0  # m: less than this ahead of the ego leaves nothing to plan
 MAX_HEADING_DEG = 45.0  # deg: samples turned further from the corridor are transversal
-CROSSING_MARGIN = 1.0  # s added before and after a crossing obstacle's stay on the corridor
 DEFAULT_SAMPLE_DT = 0.5  # s between kept trajectory samples
 LANE_CHANGE_ROUTE_COST = 10.0  # m: cost of a lane change in the route search (a tie-breaker)
 _NOT_VEHICLES = ("ROAD_BOUNDARY", "BUILDING", "PILLAR", "MEDIAN_STRIP")
@@ -409,9 +415,7 @@ class _Corridor:
         return tuple(sl[d] for sl in self.slices)
 
 
-def _next_on_chain(
-    nt: _Net, cur: dict[int, int], dist: dict[int, float]
-) -> tuple[int | None, str]:
+def _next_on_chain(nt: _Net, cur: dict[int, int], dist: dict[int, float]) -> tuple[int | None, str]:
     """The chain's next lanelet after cross-section ``cur``, or (None, why)."""
     lid = cur[0]
     succ = nt.succ(lid)
@@ -476,13 +480,15 @@ def _build_corridor(
                 f" {ahead:.0f} m ahead of the ego: that lane is left out of the corridor"
             )
             offsets = cont
-        # lanes that join the chain's lanelet from outside: traffic merges in there
-        outside = [p for p in nt.pred(nxt) if p != cur[0]]
-        if outside:
-            warnings.append(
-                f"lanelet {nxt} also continues lanelet(s) {outside} (traffic merging there"
-                " enters the corridor)"
-            )
+        # lanelets outside the corridor that lead into it: traffic merges in there
+        inside = set(cur.values())
+        for d in sorted(offsets):
+            outside = [p for p in nt.pred(sl[d]) if p not in inside]
+            if outside:
+                warnings.append(
+                    f"lanelet {sl[d]} also continues lanelet(s) {outside} (traffic merging"
+                    " there enters the corridor)"
+                )
         slices.append(sl)
         visited.add(nxt)
         ahead += nt.length(nxt)
@@ -517,7 +523,13 @@ def _choose_ego_lanelet(
     nt: _Net, xy: np.ndarray, psi: float, dist: dict[int, float], src: str
 ) -> tuple[int, float]:
     """The ego's lanelet and the ego centre's station along that lanelet's centerline [m]."""
-    found = nt.net.find_lanelet_by_position([xy])[0]
+    found = list(nt.net.find_lanelet_by_position([xy])[0])
+    if not found:  # just outside every lanelet (a gap, or rounding): the nearest within 1 m
+        import shapely
+
+        pt = shapely.Point(float(xy[0]), float(xy[1]))
+        near = [(nt.get(i).polygon.shapely_object.distance(pt), i) for i in nt.ids]
+        found = [i for d, i in near if d <= 1.0]
     cands = []
     for lid in sorted(int(i) for i in found):
         line = _Polyline(np.asarray(nt.get(lid).center_vertices, dtype=np.float64))
@@ -537,39 +549,36 @@ def _choose_ego_lanelet(
 # ----------------------------------------------------------------------------- obstacles
 
 
-def _lanes_of(
-    cor: _Corridor, pts: np.ndarray, width: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Lane index of each point (-1: off the corridor) and its distance to that lane [m]."""
+def _lane_distances(cor: _Corridor, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances [m] of each point to each lane's polygons and centreline, (lanes, N) each."""
     import shapely
 
     geo = shapely.points(pts)
-    pd = np.stack([shapely.distance(p, geo) for p in cor.lane_polys])  # (lanes, N)
+    pd = np.stack([shapely.distance(p, geo) for p in cor.lane_polys])
     cd = np.stack([shapely.distance(c, geo) for c in cor.lane_centers])
-    lane = np.argmin(pd + 1e-6 * cd, axis=0)
-    dmin = pd[lane, np.arange(len(pts))]
-    lane = np.where(dmin <= 0.5 * width + 1e-9, lane, -1)
-    return lane, dmin
+    return pd, cd
 
 
 @dataclass
 class _Track:
+    """An obstacle's samples on the corridor (arrays over the kept samples)."""
+
     oid: str
     length: float
-    t: np.ndarray
-    s: np.ndarray  # front bumper
+    t: np.ndarray  # s, absolute
+    s: np.ndarray  # m, front bumper
     lane: np.ndarray
-    aligned: np.ndarray
-    s_lo: np.ndarray  # footprint's smallest station
-    s_hi: np.ndarray  # footprint's largest station
-    speed: float  # m/s of a single-state obstacle
+    speed: float  # m/s, of an obstacle with a single recorded state (else 0)
+    crossing: bool  # every on-corridor sample is transversal
+    s_lo: float  # m, the smallest station its footprint covers on the corridor
+    s_hi: float  # m, the largest
+    v_cross: float = 0.0  # m/s, mean speed of a crossing obstacle while on the corridor
 
 
-def _obstacle_states(obs: Any, dt: float) -> list[tuple[int, np.ndarray, float, float]]:
-    """(time step, position, orientation [rad], speed [m/s]) of every recorded state."""
+def _obstacle_states(obs: Any) -> list[tuple[int, np.ndarray, float, float]]:
+    """(time step, position [m], orientation [rad], speed [m/s]) of every recorded state."""
     states = [obs.initial_state]
-    pred = getattr(obs, "prediction", None)
-    traj = getattr(pred, "trajectory", None)
+    traj = getattr(getattr(obs, "prediction", None), "trajectory", None)
     if traj is not None:
         states += list(traj.state_list)
     out: dict[int, tuple[int, np.ndarray, float, float]] = {}
@@ -582,54 +591,79 @@ def _obstacle_states(obs: Any, dt: float) -> list[tuple[int, np.ndarray, float, 
 
 
 def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
-    """The obstacle's samples on the corridor, or None when it never touches it."""
+    """The obstacle's samples on the corridor, or None when it never touches it.
+
+    A sample is on the corridor when its centre lies in a corridor lane, or (driving along the
+    corridor) within half its width of one. Straddling samples (the body over two lanes) between
+    samples of different lanes are left out, so that the vehicle occupies both lanes for the
+    whole of its lane change; then every ``stride``-th time step is kept, plus the samples next
+    to a lane change and the first and last one."""
     oid = str(obs.obstacle_id)
     length, width, shift = _shape_dims(obs.obstacle_shape)
-    states = _obstacle_states(obs, dt)
+    states = _obstacle_states(obs)
     ks = np.array([x[0] for x in states])
     pos = np.array([x[1] for x in states])
     psi = np.array([x[2] for x in states])
     centre = pos - shift * np.stack([np.cos(psi), np.sin(psi)], axis=1)
     s_c, _d, head = cor.ref.project(centre)
-    lane, _dist = _lanes_of(cor, centre, width)
+    pd, cd = _lane_distances(cor, centre)
+    n = np.arange(len(ks))
+    lane = np.argmin(pd + 1e-6 * cd, axis=0)
+    dmin = pd[lane, n]
     rel = np.abs(_wrap(psi - head))
     aligned = rel <= math.radians(MAX_HEADING_DEG)
-    # footprint extent along the station (for crossing traffic)
-    half = 0.5 * (length * np.abs(np.cos(rel)) + width * np.abs(np.sin(rel)))
-    on = lane >= 0
+    on = np.where(aligned, dmin <= 0.5 * width + 1e-9, dmin <= 1e-9)
     if not on.any():
         return None
-    # subsample: every `stride`-th time step, plus lane changes and the ends of the stay
-    keep = ks % stride == 0
-    idx = np.flatnonzero(on)
-    keep[idx[0]] = keep[idx[-1]] = True
-    change = np.zeros(len(ks), dtype=bool)
-    change[1:] |= lane[1:] != lane[:-1]
-    change[:-1] |= lane[1:] != lane[:-1]
-    keep |= change
-    keep &= on
-    speed = states[0][3] if len(states) == 1 else 0.0
+    half = 0.5 * (length * np.abs(np.cos(rel)) + width * np.abs(np.sin(rel)))
+    crossing = not bool((on & aligned).any())
+    if crossing:
+        on_idx = np.flatnonzero(on)
+        a, b = int(on_idx[0]), int(on_idx[-1])
+        path = float(np.sum(np.linalg.norm(np.diff(centre[a : b + 1], axis=0), axis=1)))
+        span = float(ks[b] - ks[a]) * dt
+        v_cross = path / span if span > 0 else max(x[3] for x in states)
+        return _Track(
+            oid, length, ks[on] * dt, s_c[on], lane[on], 0.0, True,
+            float(np.min(s_c[on] - half[on])), float(np.max(s_c[on] + half[on])), v_cross,
+        )  # fmt: skip
+    idx = np.flatnonzero(on & aligned)
+    ln = lane[idx]
+    straddle = (np.sum(pd[:, idx] < 0.5 * width - 0.1, axis=0) >= 2) if cor.lanes > 1 else None
+    keep = np.ones(len(idx), dtype=bool)
+    if straddle is not None:
+        i = 0
+        while i < len(idx):
+            if not straddle[i]:
+                i += 1
+                continue
+            j = i
+            while j + 1 < len(idx) and straddle[j + 1]:
+                j += 1
+            if i > 0 and j + 1 < len(idx) and ln[i - 1] != ln[j + 1]:
+                keep[i : j + 1] = False
+            i = j + 1
+    idx, ln = idx[keep], ln[keep]
+    sel = ks[idx] % stride == 0
+    sel[0] = sel[-1] = True
+    sel[1:] |= ln[1:] != ln[:-1]
+    sel[:-1] |= ln[1:] != ln[:-1]
+    idx, ln = idx[sel], ln[sel]
+    speed = states[0][3] if len(states) == 1 and hasattr(obs, "prediction") else 0.0
     return _Track(
-        oid,
-        length,
-        ks[keep] * dt,
-        s_c[keep] + 0.5 * length,
-        lane[keep],
-        aligned[keep],
-        s_c[keep] - half[keep],
-        s_c[keep] + half[keep],
-        speed,
-    )
+        oid, length, ks[idx] * dt, s_c[idx] + 0.5 * length, ln, max(speed, 0.0), False,
+        float(np.min(s_c[idx] - half[idx])), float(np.max(s_c[idx] + half[idx])),
+    )  # fmt: skip
 
 
 def _round_t(t: float) -> float:
     return round(float(t), 9)
 
 
-def _vehicle_from_track(tr: _Track, sel: np.ndarray) -> OtherVehicle:
+def _vehicle_from_track(tr: _Track) -> OtherVehicle:
     samples = [
         TrajectorySample(_round_t(t), round(float(s), 6), int(ln))
-        for t, s, ln in zip(tr.t[sel], tr.s[sel], tr.lane[sel], strict=True)
+        for t, s, ln in zip(tr.t, tr.s, tr.lane, strict=True)
     ]
     if len(samples) == 1 and tr.speed > 0:
         x = samples[0]
@@ -754,9 +788,219 @@ def _speed_limits(nt: _Net, cor: _Corridor) -> list[SpeedLimit]:
 # ----------------------------------------------------------------------------- the import
 
 
-def _overlaps(sc_lanes: set[int], lo: float, hi: float, o_lanes: set[int], olo: float,
-              ohi: float) -> bool:
-    return bool(sc_lanes & o_lanes) and min(hi, ohi) - max(lo, olo) > 1e-9
+def _overlaps(a: tuple[set[int], float, float], b: tuple[set[int], float, float]) -> bool:
+    """Two (lanes, rear, front) boxes share a lane and overlap with positive length."""
+    return bool(a[0] & b[0]) and min(a[2], b[2]) - max(a[1], b[1]) > 1e-9
+
+
+@dataclass
+class _Ego:
+    xy: np.ndarray  # m, centre
+    psi: float  # rad
+    v: float  # m/s, clipped to [0, v_max]
+    t0: float  # s
+    vehicle: VehicleParams
+    obstacle_id: int | None  # the recorded obstacle that is the ego, if the file names one
+
+
+def _ego(cr_scenario: Any, pp: Any, dt: float, src: str, warnings: list[str]) -> _Ego:
+    st0 = pp.initial_state
+    try:
+        xy = _xy(st0.position)
+    except ValueError as e:
+        msg = f"{src}: planning problem {pp.planning_problem_id}: {e}"
+        raise CommonRoadImportError(msg) from None
+    psi = _num(getattr(st0, "orientation", 0.0) or 0.0)
+    v_raw = _num(getattr(st0, "velocity", 0.0) or 0.0)
+    t0 = _round_t(int(round(_num(st0.time_step))) * dt)
+    vehicle = VehicleParams()
+    ego_id = getattr(pp, "ego_id", None)
+    obstacle = cr_scenario.obstacle_by_id(int(ego_id)) if ego_id is not None else None
+    if obstacle is not None:
+        vehicle = replace(vehicle, length=_shape_dims(obstacle.obstacle_shape)[0])
+    v = min(max(v_raw, 0.0), vehicle.v_max)
+    if v != v_raw:
+        warnings.append(f"ego speed {v_raw:.3f} m/s clipped to {v:.3f} m/s")
+    return _Ego(xy, psi, v, t0, vehicle, None if obstacle is None else int(obstacle.obstacle_id))
+
+
+def _default_horizon_t(cr_scenario: Any, pp: Any, dt: float, t0: float) -> float:
+    """The latest goal time, else the recording's end, minus t0 [s] (None: neither > 0)."""
+    goal_steps = [
+        _num(st.time_step.end) if hasattr(st.time_step, "end") else _num(st.time_step)
+        for st in pp.goal.state_list
+        if getattr(st, "time_step", None) is not None
+    ]
+    if goal_steps:
+        return max(goal_steps) * dt - t0
+    last = [
+        o.prediction.final_time_step
+        for o in cr_scenario.dynamic_obstacles
+        if getattr(o, "prediction", None) is not None
+    ]
+    return max(last) * dt - t0 if last else -1.0
+
+
+@dataclass
+class _Others:
+    kept: list[OtherVehicle] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)
+    overlapping: list[str] = field(default_factory=list)
+    crossing: list[str] = field(default_factory=list)
+    lines: list[TrafficLight] = field(default_factory=list)  # crossing traffic's stop lines
+
+
+def _other_road_users(
+    cr_scenario: Any,
+    cor: _Corridor,
+    ego: _Ego,
+    ego_box: tuple[set[int], float, float],
+    gap_min: float,
+    stride: int,
+    warnings: list[str],
+    src: str,
+) -> _Others:
+    """Every obstacle as a sampled vehicle, a crossing stop line, or dropped (module docstring)."""
+    from sbomp.prediction import position_at
+
+    dt = float(cr_scenario.dt)
+    t0, ego_s, ego_len = ego.t0, ego_box[2], ego.vehicle.length
+    out = _Others()
+    boxes: list[tuple[tuple[set[int], float, float], str]] = []
+    obstacles = sorted(
+        list(cr_scenario.dynamic_obstacles) + list(cr_scenario.static_obstacles),
+        key=lambda o: int(o.obstacle_id),
+    )
+    for obs in obstacles:
+        oid = str(obs.obstacle_id)
+        if int(obs.obstacle_id) == ego.obstacle_id:
+            continue
+        if getattr(obs.obstacle_type, "name", "") in _NOT_VEHICLES:
+            continue
+        try:
+            tr = _track(cor, obs, dt, stride)
+        except ValueError as e:
+            raise CommonRoadImportError(f"{src}: obstacle {oid}: {e}") from None
+        if tr is None:
+            out.dropped.append(oid)
+            continue
+        if tr.crossing:
+            if tr.s_hi <= ego_s - ego_len:
+                warnings.append(
+                    f"obstacle {oid} crosses the corridor behind the ego"
+                    f" (s {tr.s_lo:.1f}..{tr.s_hi:.1f} m): ignored"
+                )
+                out.dropped.append(oid)
+                continue
+            if tr.s_lo < ego_s:
+                warnings.append(
+                    f"obstacle {oid} crosses the corridor at s {tr.s_lo:.1f}..{tr.s_hi:.1f} m,"
+                    f" over the ego's front bumper ({ego_s:.1f} m): its stop line is put there"
+                )
+            clear = min((0.5 * tr.length + gap_min) / max(tr.v_cross, 0.5), 10.0)
+            until = _round_t(float(tr.t[-1]) + clear)
+            line = TrafficLight(f"x{oid}", round(max(tr.s_lo, ego_s), 6), closed=((t0, until),))
+            out.lines.append(line)
+            out.crossing.append(oid)
+            continue
+        ov = _vehicle_from_track(tr)
+        s, lanes = position_at(ov, t0, t0)
+        box = (set(lanes), s - ov.length, s)
+        if _overlaps(ego_box, box):
+            warnings.append(
+                f"obstacle {oid} overlaps the ego at t0 in lane {min(box[0])}"
+                f" ([{box[1]:.2f}, {box[2]:.2f}] m vs [{ego_box[1]:.2f}, {ego_box[2]:.2f}] m):"
+                " dropped"
+            )
+            out.overlapping.append(oid)
+            continue
+        hit = next((other for b, other in boxes if _overlaps(b, box)), None)
+        if hit is not None:
+            warnings.append(f"obstacle {oid} overlaps obstacle {hit} at t0: dropped")
+            out.overlapping.append(oid)
+            continue
+        boxes.append((box, oid))
+        out.kept.append(ov)
+    return out
+
+
+def _traffic_lights(
+    nt: _Net,
+    cor: _Corridor,
+    ego_s: float,
+    t0: float,
+    horizon_t: float,
+    dt: float,
+    warnings: list[str],
+) -> list[TrafficLight]:
+    """The lights referenced by corridor lanelets, as stop lines (module docstring)."""
+    stops: dict[int, float] = {}
+    for lane in range(cor.lanes):
+        for lid in cor.lane_lanelets(lane):
+            ll = nt.get(lid)
+            refs = {int(x) for x in (ll.traffic_lights or ())}
+            stop = ll.stop_line
+            ref = getattr(stop, "traffic_light_ref", None)
+            if isinstance(ref, int):
+                refs.add(ref)
+            elif ref:
+                refs.update(int(x) for x in ref)
+            if not refs:
+                continue
+            if stop is not None and stop.start is not None and stop.end is not None:
+                p = 0.5 * (np.asarray(stop.start, float) + np.asarray(stop.end, float))
+            else:
+                p = np.asarray(ll.center_vertices, dtype=np.float64)[-1]
+            s_stop = float(cor.ref.project(p)[0][0])
+            for r in refs:
+                stops[r] = min(stops.get(r, math.inf), s_stop)
+    out = []
+    for tid in sorted(stops):
+        tl = nt.net.find_traffic_light_by_id(tid)
+        if tl is None:
+            raise CommonRoadImportError(
+                f"{nt.source}: traffic light {tid} is referenced but missing"
+            )
+        s_l = round(stops[tid], 6)
+        if s_l < ego_s:
+            warnings.append(
+                f"traffic light {tid} at s = {s_l:.1f} m is behind the ego's front bumper"
+                f" ({ego_s:.1f} m): skipped"
+            )
+            continue
+        cycle = tl.traffic_light_cycle
+        if not tl.active or cycle is None or not cycle.cycle_elements:
+            warnings.append(f"traffic light {tid} is inactive: skipped")
+            continue
+        period = sum(int(e.duration) for e in cycle.cycle_elements) * dt
+        t_to = t0 + horizon_t + period
+        closed, cyc = _light_closed(cycle, dt, t0, t_to)
+        if cyc is not None:
+            c = cyc
+            out.append(
+                TrafficLight(str(tid), s_l, c["cycle"], c["green"], c["yellow"], c["offset"],
+                             tuple(closed))
+            )  # fmt: skip
+            continue
+        warnings.append(
+            f"traffic light {tid}: several green phases per cycle; its closed intervals cover"
+            f" t <= {t_to:.1f} s only"
+        )
+        out.append(TrafficLight(str(tid), s_l, closed=tuple(closed)))
+    return out
+
+
+def _choose_planning_problem(pps: Any, wanted: int | None, src: str) -> tuple[int, Any]:
+    probs = dict(getattr(pps, "planning_problem_dict", {}) or {})
+    if not probs:
+        raise CommonRoadImportError(f"{src}: the file has no planning problem (no ego)")
+    if wanted is None:
+        return min(probs), probs[min(probs)]
+    if wanted not in probs:
+        raise CommonRoadImportError(
+            f"{src}: no planning problem {wanted} (the file has {sorted(probs)})"
+        )
+    return wanted, probs[wanted]
 
 
 def convert_commonroad(
@@ -771,98 +1015,54 @@ def convert_commonroad(
     sample_dt: float = DEFAULT_SAMPLE_DT,
 ) -> tuple[Scenario, ImportReport]:
     """Convert commonroad-io objects (a ``Scenario`` and a ``PlanningProblemSet``) to a
-    :class:`~sbomp.scenario.Scenario` and an :class:`ImportReport`. See the module docstring
-    for every mapping choice; ``horizon_s`` [m], ``horizon_t`` [s] and ``planning_overrides``
-    (any :class:`~sbomp.scenario.Planning` field) override the chosen planning settings,
-    ``sample_dt`` [s] is the spacing of kept trajectory samples (0: every recorded step)."""
-    from sbomp.prediction import position_at
+    :class:`~sbomp.scenario.Scenario` and an :class:`ImportReport`.
 
+    See the module docstring for every mapping choice. ``horizon_s`` [m], ``horizon_t`` [s]
+    and ``planning_overrides`` (any :class:`~sbomp.scenario.Planning` field) override the
+    chosen planning settings; ``sample_dt`` [s] is the spacing of the kept trajectory samples
+    (0: every recorded step). Raises :class:`CommonRoadImportError`."""
     t_start = time.perf_counter()
     src = source
     dt = float(cr_scenario.dt)
     if not dt > 0:
         raise CommonRoadImportError(f"{src}: scenario time step dt = {dt} must be > 0")
-    pps = dict(getattr(planning_problems, "planning_problem_dict", {}) or {})
-    if not pps:
-        raise CommonRoadImportError(f"{src}: the file has no planning problem (no ego)")
-    if planning_problem_id is None:
-        pp_id = min(pps)
-    elif planning_problem_id in pps:
-        pp_id = planning_problem_id
-    else:
-        raise CommonRoadImportError(
-            f"{src}: no planning problem {planning_problem_id} (the file has {sorted(pps)})"
-        )
-    pp = pps[pp_id]
+    pp_id, pp = _choose_planning_problem(planning_problems, planning_problem_id, src)
     nt = _Net(cr_scenario.lanelet_network, src)
     if not nt.ids:
         raise CommonRoadImportError(f"{src}: the lanelet network is empty")
     warnings: list[str] = []
 
-    # ---- ego
-    st0 = pp.initial_state
-    try:
-        ego_xy = _xy(st0.position)
-    except ValueError as e:
-        raise CommonRoadImportError(f"{src}: planning problem {pp_id}: {e}") from None
-    ego_psi = _num(getattr(st0, "orientation", 0.0) or 0.0)
-    ego_v_raw = _num(getattr(st0, "velocity", 0.0) or 0.0)
-    t0 = _round_t(int(round(_num(st0.time_step))) * dt)
-    vehicle = VehicleParams()
-    ego_obstacle_id = getattr(pp, "ego_id", None)
-    ego_obstacle = None
-    if ego_obstacle_id is not None:
-        ego_obstacle = cr_scenario.obstacle_by_id(int(ego_obstacle_id))
-        if ego_obstacle is not None:
-            length, _w, _shift = _shape_dims(ego_obstacle.obstacle_shape)
-            vehicle = replace(vehicle, length=length)
-    ego_v = min(max(ego_v_raw, 0.0), vehicle.v_max)
-    if ego_v != ego_v_raw:
-        warnings.append(f"ego speed {ego_v_raw:.3f} m/s clipped to {ego_v:.3f} m/s")
-
+    # ---- ego, route, corridor
+    ego = _ego(cr_scenario, pp, dt, src, warnings)
     goal = _goal_lanelets(nt, pp)
     dist = _route_distances(nt, goal) if goal else {}
     if not goal:
         warnings.append("no goal lanelets or position: the ego's heading sets the direction")
-    ego_lanelet, ego_local = _choose_ego_lanelet(nt, ego_xy, ego_psi, dist, src)
+    ego_lanelet, ego_local = _choose_ego_lanelet(nt, ego.xy, ego.psi, dist, src)
     if goal and ego_lanelet not in dist:
         warnings.append(f"the goal lanelets {sorted(goal)} are not reachable from the ego")
-    cor = _build_corridor(nt, ego_lanelet, ego_local + 0.5 * vehicle.length, dist)
+    cor = _build_corridor(nt, ego_lanelet, ego_local + 0.5 * ego.vehicle.length, dist)
     warnings += cor.warnings
-    ego_sc, _d, ego_head = cor.ref.project(ego_xy)
-    ego_s = float(ego_sc[0]) + 0.5 * vehicle.length
+    ego_sc, _d, ego_head = cor.ref.project(ego.xy)
+    ego_s = round(float(ego_sc[0]) + 0.5 * ego.vehicle.length, 6)
     ego_lane = cor.offsets.index(0)
-    length = cor.ref.length
-    ahead = length - ego_s
+    ahead = cor.ref.length - ego_s
     if ahead < MIN_CORRIDOR_AHEAD:
         raise CommonRoadImportError(
             f"{src}: the corridor ends {ahead:.1f} m ahead of the ego (at the end of lanelet"
             f" {cor.slices[-1][0]}): nothing to plan"
         )
-    if abs(float(_wrap(ego_psi - ego_head[0]))) > math.radians(MAX_HEADING_DEG):
+    turn = abs(float(_wrap(ego.psi - ego_head[0])))
+    if turn > math.radians(MAX_HEADING_DEG):
         warnings.append(
-            f"the ego's heading differs from its lane's by"
-            f" {math.degrees(abs(float(_wrap(ego_psi - ego_head[0])))):.0f} deg"
+            f"the ego's heading differs from its lane's by {math.degrees(turn):.0f} deg"
         )
 
-    # ---- horizon
+    # ---- planning settings
     if horizon_t is None:
-        goal_steps = [
-            _num(st.time_step.end) if hasattr(st.time_step, "end") else _num(st.time_step)
-            for st in pp.goal.state_list
-            if getattr(st, "time_step", None) is not None
-        ]
-        if goal_steps:
-            horizon_t = max(goal_steps) * dt - t0
-        else:
-            last = [
-                o.prediction.final_time_step
-                for o in cr_scenario.dynamic_obstacles
-                if getattr(o, "prediction", None) is not None
-            ]
-            horizon_t = (max(last) * dt - t0) if last else Planning().horizon_t
+        horizon_t = _default_horizon_t(cr_scenario, pp, dt, ego.t0)
         if not horizon_t > 0:
-            warnings.append(f"goal time lies before t0: horizon_t {Planning().horizon_t} s used")
+            warnings.append(f"no goal time after t0: horizon_t {Planning().horizon_t} s used")
             horizon_t = Planning().horizon_t
     if horizon_s is None:
         horizon_s = min(HORIZON_S_CAP, ahead)
@@ -876,151 +1076,34 @@ def convert_commonroad(
         if unknown:
             raise CommonRoadImportError(f"planning_overrides: unknown setting {unknown[0]!r}")
         planning = replace(planning, **planning_overrides)
-    horizon_t = planning.horizon_t
 
-    # ---- other road users
+    # ---- road users, lights, limits
     stride = max(1, int(math.floor(sample_dt / dt + 1e-9))) if sample_dt > 0 else 1
-    kept: list[OtherVehicle] = []
-    dropped: list[str] = []
-    overlapping: list[str] = []
-    crossing: list[str] = []
-    lights: list[TrafficLight] = []
-    ego_box = ({ego_lane}, ego_s - vehicle.length, ego_s)
-    boxes: list[tuple[set[int], float, float, str]] = []
-    obstacles = sorted(
-        list(cr_scenario.dynamic_obstacles) + list(cr_scenario.static_obstacles),
-        key=lambda o: int(o.obstacle_id),
+    ego_box = ({ego_lane}, ego_s - ego.vehicle.length, ego_s)
+    others = _other_road_users(
+        cr_scenario, cor, ego, ego_box, planning.gap_min, stride, warnings, src
     )
-    for obs in obstacles:
-        oid = str(obs.obstacle_id)
-        if ego_obstacle is not None and obs.obstacle_id == ego_obstacle.obstacle_id:
-            continue
-        if getattr(obs.obstacle_type, "name", "") in _NOT_VEHICLES:
-            continue
-        try:
-            tr = _track(cor, obs, dt, stride)
-        except ValueError as e:
-            raise CommonRoadImportError(f"{src}: obstacle {oid}: {e}") from None
-        if tr is None:
-            dropped.append(oid)
-            continue
-        if not tr.aligned.any():
-            # crossing traffic: a virtual stop line where it meets the corridor
-            s_l = float(np.min(tr.s_lo))
-            if s_l < ego_s:
-                warnings.append(
-                    f"obstacle {oid} crosses the corridor at s = {s_l:.1f} m, behind the ego's"
-                    f" front bumper ({ego_s:.1f} m): ignored"
-                )
-                dropped.append(oid)
-                continue
-            a = float(tr.t[0]) - CROSSING_MARGIN
-            b = float(tr.t[-1]) + CROSSING_MARGIN
-            lights.append(
-                TrafficLight(f"x{oid}", round(s_l, 6), closed=((_round_t(a), _round_t(b)),))
-            )
-            crossing.append(oid)
-            continue
-        if not tr.aligned.all():
-            warnings.append(
-                f"obstacle {oid}: {int((~tr.aligned).sum())} transversal sample(s) left out"
-            )
-        ov = _vehicle_from_track(tr, tr.aligned)
-        s, lanes = position_at(ov, t0, t0)
-        box = (set(lanes), s - ov.length, s)
-        if _overlaps(*ego_box, *box):
-            warnings.append(
-                f"obstacle {oid} overlaps the ego at t0 in lane {min(box[0])}"
-                f" ([{box[1]:.2f}, {box[2]:.2f}] m vs [{ego_box[1]:.2f}, {ego_box[2]:.2f}] m):"
-                " dropped"
-            )
-            overlapping.append(oid)
-            continue
-        hit = next((b for b in boxes if _overlaps(b[0], b[1], b[2], *box)), None)
-        if hit is not None:
-            warnings.append(
-                f"obstacle {oid} overlaps obstacle {hit[3]} at t0 in lane"
-                f" {min(hit[0] & box[0])}: dropped"
-            )
-            overlapping.append(oid)
-            continue
-        boxes.append((box[0], box[1], box[2], oid))
-        kept.append(ov)
-
-    # ---- traffic lights
-    net = cr_scenario.lanelet_network
-    stops: dict[int, float] = {}
-    for lane in range(cor.lanes):
-        for lid in cor.lane_lanelets(lane):
-            ll = nt.get(lid)
-            refs = {int(x) for x in (ll.traffic_lights or ())}
-            stop = ll.stop_line
-            if stop is not None:
-                ref = getattr(stop, "traffic_light_ref", None)
-                if isinstance(ref, int):
-                    refs.add(ref)
-                elif ref:
-                    refs.update(int(x) for x in ref)
-            if not refs:
-                continue
-            if stop is not None and stop.start is not None and stop.end is not None:
-                p = 0.5 * (np.asarray(stop.start, float) + np.asarray(stop.end, float))
-            else:
-                p = np.asarray(ll.center_vertices, dtype=np.float64)[-1]
-            s_stop = float(cor.ref.project(p)[0][0])
-            for r in refs:
-                stops[r] = min(stops.get(r, math.inf), s_stop)
-    t_to = t0 + horizon_t
-    for tid in sorted(stops):
-        tl = net.find_traffic_light_by_id(tid)
-        if tl is None:
-            raise CommonRoadImportError(f"{src}: traffic light {tid} is referenced but missing")
-        s_l = stops[tid]
-        if s_l < ego_s:
-            warnings.append(
-                f"traffic light {tid} at s = {s_l:.1f} m is behind the ego's front bumper"
-                f" ({ego_s:.1f} m): skipped"
-            )
-            continue
-        cycle = tl.traffic_light_cycle
-        if not tl.active or cycle is None or not cycle.cycle_elements:
-            warnings.append(f"traffic light {tid} is inactive: skipped")
-            continue
-        period = sum(int(e.duration) for e in cycle.cycle_elements) * dt
-        closed, cyc = _light_closed(cycle, dt, t0, t_to + period)
-        if cyc is not None:
-            lights.append(
-                TrafficLight(str(tid), round(s_l, 6), cyc["cycle"], cyc["green"], cyc["yellow"],
-                             cyc["offset"], tuple(closed))
-            )
-        elif closed:
-            warnings.append(
-                f"traffic light {tid}: several green phases per cycle; closed intervals cover"
-                f" t <= {t_to + period:.1f} s only"
-            )
-            lights.append(TrafficLight(str(tid), round(s_l, 6), closed=tuple(closed)))
-        else:
-            lights.append(
-                TrafficLight(str(tid), round(s_l, 6), period, period, 0.0, 0.0)
-            )  # always green
-
+    lights = _traffic_lights(nt, cor, ego_s, ego.t0, planning.horizon_t, dt, warnings)
     limits = _speed_limits(nt, cor)
-    name = str(getattr(cr_scenario, "scenario_id", "") or Path(src).stem) or "commonroad"
+    lanelets = tuple(cor.lane_lanelets(i) for i in range(cor.lanes))
+    cr_id = str(getattr(cr_scenario, "scenario_id", "") or "")
+    name = (Path(src).stem if src != "<memory>" else cr_id) or cr_id or "commonroad"
     sc = Scenario(
         name=name,
         road=Road(cor.lanes, tuple(limits), ()),
-        ego=EgoState(ego_lane, round(ego_s, 6), ego_v, t0),
-        vehicle=vehicle,
-        others=tuple(kept),
-        traffic_lights=tuple(lights),
+        ego=EgoState(ego_lane, ego_s, ego.v, ego.t0),
+        vehicle=ego.vehicle,
+        others=tuple(others.kept),
+        traffic_lights=tuple(others.lines + lights),
         planning=planning,
         description=(
-            f"Imported from CommonRoad {Path(src).name} (planning problem {pp_id}): corridor of"
-            f" lanelets {[cor.lane_lanelets(i) for i in range(cor.lanes)]}, lane 0 rightmost,"
-            f" s = 0 at the corridor's start."
+            f"Imported from CommonRoad {Path(src).name} (scenario {cr_id}, planning problem"
+            f" {pp_id}) by"
+            f" sbomp.commonroad: lanes (0 rightmost) of lanelets {[list(x) for x in lanelets]},"
+            " s = 0 at the corridor's start."
         ),
     )
-    try:  # validate exactly as a file would be
+    try:  # validate exactly as a file is validated
         sc = scenario_from_dict(scenario_to_dict(sc))
     except ScenarioError as e:
         raise CommonRoadImportError(f"{src}: the imported scenario is invalid: {e}") from None
@@ -1028,19 +1111,19 @@ def convert_commonroad(
         source=src,
         name=name,
         planning_problem_id=int(pp_id),
-        corridor_length=length,
+        corridor_length=cor.ref.length,
         lanes=cor.lanes,
-        lanelets=tuple(cor.lane_lanelets(i) for i in range(cor.lanes)),
+        lanelets=lanelets,
         ego_lanelet=ego_lanelet,
         ego_lane=ego_lane,
         ego_s=ego_s,
         horizon_s=planning.horizon_s,
         horizon_t=planning.horizon_t,
-        vehicles_kept=tuple(o.id for o in kept),
-        vehicles_dropped=tuple(dropped),
-        vehicles_overlapping=tuple(overlapping),
-        crossing=tuple(crossing),
-        lights=tuple(tl.id for tl in lights if not tl.id.startswith("x")),
+        vehicles_kept=tuple(o.id for o in others.kept),
+        vehicles_dropped=tuple(others.dropped),
+        vehicles_overlapping=tuple(others.overlapping),
+        crossing=tuple(others.crossing),
+        lights=tuple(tl.id for tl in lights),
         speed_limits=len(limits),
         warnings=tuple(warnings),
         seconds=time.perf_counter() - t_start,
