@@ -181,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", default=None, help="write the plan (sbomp.plan/1) here")
     pp.add_argument("--plot", default=None, help="write an s-t / v-t plot (PNG) here")
     pp.add_argument("--no-reopen", action="store_true", help="never reopen closed nodes")
-    pp.add_argument("--max-expansions", type=int, default=20_000_000)
+    pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)
     pp.set_defaults(func=cmd_plan)
 

@@ -42,7 +42,7 @@ class SearchOptions:
     heuristics), expansion and wall-time budgets [s]."""
 
     reopen: bool = True
-    max_expansions: int = 20_000_000
+    max_expansions: int = 5_000_000
     max_seconds: float = 60.0
 
 
