@@ -660,3 +660,213 @@ def test_cli_invalid_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert proc.returncode == 2
     assert "scenario.schema" in proc.stderr and "'foo'" in proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
+
+
+# ----------------------------------------------------------------------------- refined plans
+
+OCP_FIXTURES = Path(__file__).parent / "fixtures" / "ocp"
+
+
+def refined_rollout(
+    sc: dict[str, Any],
+    k: int,
+    accels: list[float] | None = None,
+    changes: dict[int, int] | None = None,
+    extra_steps: int = 0,
+) -> dict[str, Any]:
+    """A continuous plan with ``k`` control steps of ``dt / k`` per planner step: the given
+    accelerations per control step (then 0) and lane changes {control step: +-1}, until a
+    problem state ``states[k i]`` reaches the goal (then ``extra_steps`` more planner steps);
+    its cost by quadrature."""
+    accels = accels or []
+    changes = changes or {}
+    pl = {"dt": 1.0, "lane_change_steps": 2, "lane_change_cost": 5000.0}
+    pl.update(sc["planning"])
+    h = pl["dt"] / k
+    n_lc = pl["lane_change_steps"] * k
+    ego = sc["ego"]
+    t, s, v, lane, to_lane, progress = ego["t"], ego["s"], ego["v"], ego["lane"], ego["lane"], 0
+    goal_s = ego["s"] + pl["horizon_s"] - 1e-9
+    states = [dict(t=t, s=s, v=v, lane=lane, to_lane=to_lane)]
+    actions: list[dict[str, Any]] = []
+    cost = 0.0
+    i, n_steps = 0, -1  # n_steps: the number of control steps, once the goal is reached
+    while i != n_steps:
+        if n_steps < 0 and not i % k and s >= goal_s:
+            n_steps = i + k * extra_steps
+            continue
+        a = accels[i] if i < len(accels) else 0.0
+        c = changes.get(i, 0)
+        cost += quad_step(v, a, h) + (pl["lane_change_cost"] if c else 0.0)
+        t, s, v = t + h, s + v * h + 0.5 * a * h * h, v + a * h
+        if c:
+            to_lane, progress = lane + c, 1
+        elif progress:
+            progress += 1
+        if progress >= n_lc:
+            lane, progress = to_lane, 0
+        actions.append(dict(a=a, lane_change=c))
+        states.append(dict(t=t, s=s, v=v, lane=lane, to_lane=to_lane))
+        i += 1
+    assert t < ego["t"] + pl["horizon_t"] - 1e-9  # the goal, not the time horizon: no V_free
+    return {
+        "schema": "sbomp.plan/1",
+        "status": "optimal",
+        "cost": cost,
+        "lower_bound": None,
+        "heuristic": "ocp",
+        "epsilon": 1.0,
+        "control_dt": h,
+        "dt": pl["dt"],
+        "refine": k,
+        "terminal_cost": 0.0,
+        "states": states,
+        "actions": actions,
+        "stats": {"iterations": 0, "seconds": 0.0},
+    }
+
+
+def test_continuous_k1_keeps_the_old_behaviour_on_an_ocp_fixture() -> None:
+    """k = 1 (control_dt = dt): the report of a corrupted OCP fixture is the one the checker
+    gave before refined plans were judged on the planner's grid (pinned)."""
+    from sbomp.suite import builtin_dict
+
+    plan = json.loads((OCP_FIXTURES / "overtake_2_lanes.reference.json").read_text())
+    assert plan["refine"] == 1 and plan["control_dt"] == 1.0
+    sc = builtin_dict(plan["scenario"])
+    for o in sc["others"]:
+        o["s"] -= 6.0
+    sc["road"].setdefault("speed_limits", []).append({"from": 40.0, "to": 70.0, "v_max": 13.0})
+    report = check_plan(sc, plan, continuous=True)
+    got = [(v.kind, v.step) for v in report.violations]
+    assert got == [("safety", 1), ("safety", 2), ("speed_limit", 3), ("speed_limit", 4)]
+    assert [v.t for v in report.violations] == pytest.approx([2.0, 2.75, 3.0, 4.0], abs=1e-12)
+    # the same rules, the same code in lattice mode (which uses k = 1 always)
+    lattice = check_plan(sc, plan)
+    same = [v.to_dict() for v in lattice.violations if v.kind in ("safety", "speed_limit")]
+    assert same == [v.to_dict() for v in report.violations]
+    # control_dt absent means dt: the same report
+    bare = {key: val for key, val in plan.items() if key not in ("control_dt", "refine")}
+    assert check_plan(sc, bare, continuous=True).to_dict() == report.to_dict()
+
+
+def test_refined_k2_plan_is_valid() -> None:
+    """k = 2: a lane change starting mid-step (control step 3), a green light, a vehicle,
+    and the goal first reached at control node 19 (not a problem state: no horizon rule)."""
+    sc = scenario(lanes=2, horizon_s=95.0)
+    sc["others"] = [{"id": "lead", "lane": 0, "s": 60.0, "v": 10.0}]
+    sc["traffic_lights"] = [{"id": "tl", "s": 50.0, "cycle": 10.0, "green": 6.0}]
+    plan = refined_rollout(sc, 2, accels=[0.4, -0.4] * 10, changes={3: +1})
+    states = plan["states"]
+    assert len(plan["actions"]) == 20 and plan["control_dt"] == 0.5
+    assert states[2]["s"] == pytest.approx(10.1) and states[1]["v"] == pytest.approx(10.2)
+    assert [(st["lane"], st["to_lane"]) for st in states[3:8]] == [(0, 0)] + [(0, 1)] * 3 + [(1, 1)]
+    assert states[19]["s"] >= 95.0 > states[18]["s"]  # node 19 is terminal, state 10 is node 20
+    report = assert_valid(sc, plan, continuous=True)
+    assert report.terminal_cost == 0.0
+    steps = sum(quad_step(10.0 + 0.2 * (i % 2), 0.4 - 0.8 * (i % 2), 0.5) for i in range(20))
+    assert report.recomputed_cost == pytest.approx(steps + 5000.0, rel=1e-9)
+    # going on past a terminal problem state breaks the horizon rule at that state
+    longer = refined_rollout(sc, 2, accels=[0.4, -0.4] * 10, changes={3: +1}, extra_steps=1)
+    assert len(longer["actions"]) == 22
+    bad = check_plan(sc, longer, continuous=True)
+    assert bad.kinds() == {"horizon"} and [v.step for v in bad.violations] == [20]
+
+
+def test_refined_speed_limit_only_at_problem_states() -> None:
+    sc = scenario()
+    sc["road"]["speed_limits"] = [{"from": 0.0, "to": 1000.0, "v_max": 10.0}]
+    between = refined_rollout(sc, 2, accels=[1.0, -1.0])  # 10.5 m/s at control node 1
+    assert between["states"][1]["v"] == 10.5 and between["states"][2]["v"] == 10.0
+    assert_valid(sc, between, continuous=True)
+    at_state = refined_rollout(sc, 2, accels=[0.0, 1.0, -1.0])  # 10.5 m/s at states[2]
+    assert at_state["states"][2]["v"] == 10.5
+    report = check_plan(sc, at_state, continuous=True)
+    assert report.kinds() == {"speed_limit"}
+    (v,) = report.violations
+    assert (v.step, v.t, v.value, v.limit) == (2, 1.0, 10.5, 10.0)
+
+
+def test_refined_collision_at_a_global_instant_inside_a_control_step() -> None:
+    """k = 3, substeps = 4: the check instant t = 0.75 lies inside control step 2 (of
+    [2/3, 1]); a fast vehicle makes it unsafe, and only it, of 0, 0.25, 0.5, 0.75, 1."""
+    sc = scenario(s0=50.0, substeps=4)
+    sc["others"] = [{"id": "fast", "lane": 0, "s": -11.5, "v": 110.0, "length": 4.5}]
+    accels = [0.3, -0.6, 0.9]
+    plan = refined_rollout(sc, 3, accels=accels)
+    h = 1.0 / 3.0
+
+    def ego(t: float) -> tuple[float, float]:
+        """Ego (s, v) at t by hand: the control step containing t (earlier one at nodes)."""
+        c = max(0, math.ceil(t / h - 1e-9) - 1)
+        st = plan["states"][c]
+        a, tau = plan["actions"][c]["a"], t - c * h
+        return st["s"] + st["v"] * tau + 0.5 * a * tau * tau, st["v"] + a * tau
+
+    def shortfall(t: float) -> float:
+        s_e, v_e = ego(t)
+        s_o = -11.5 + 110.0 * t
+        return min((2.0 + v_e) - (s_o - 4.5 - s_e), 2.0 - (s_e - 4.5 - s_o))
+
+    assert [shortfall(t) > 0 for t in (0.0, 0.25, 0.5, 0.75, 1.0)] == [0, 0, 0, 1, 0]
+    assert shortfall(2 / 3) > 0  # control node 2 is unsafe too, but is no check instant
+    report = check_plan(sc, plan, continuous=True)
+    assert report.kinds() == {"safety"}
+    (v,) = report.violations
+    s_e, v_e = ego(0.75)
+    assert v.step == 2 and v.t == pytest.approx(0.75, abs=1e-12)
+    assert v.value == pytest.approx(-11.5 + 110.0 * 0.75 - 4.5 - s_e, abs=1e-9)  # gap ahead
+    assert v.limit == pytest.approx(2.0 + v_e, abs=1e-12)
+    # the check instants are the planner's, t0 + n dt / substeps: at 0, 0.5, 1 it is safe
+    sc["planning"]["substeps"] = 2
+    assert_valid(sc, plan, continuous=True)
+
+
+def test_refined_plan_format() -> None:
+    sc = scenario(lanes=2)
+    # control_dt = 0.4 divides the 2 s lane change but not dt = 1 s: k = 2.5
+    plan = rollout(sc, dt=0.4)
+    plan["control_dt"] = 0.4
+    report = check_plan(sc, plan, continuous=True)
+    assert report.kinds() == {"format"} and "integer k" in report.violations[0].message
+    # a whole number of planner steps is required
+    plan = refined_rollout(sc, 2)
+    assert_valid(sc, plan, continuous=True)
+    odd = copy.deepcopy(plan)
+    del odd["states"][-1], odd["actions"][-1]
+    odd["cost"] -= quad_step(10.0, 0.0, 0.5)
+    assert kinds(sc, odd, continuous=True) == {"format"}
+    # the file's refine must be dt / control_dt
+    wrong = copy.deepcopy(plan)
+    wrong["refine"] = 1
+    assert kinds(sc, wrong, continuous=True) == {"format"}
+
+
+@pytest.mark.parametrize(
+    "path", sorted(OCP_FIXTURES.glob("*.reference.json")), ids=lambda p: p.name.split(".")[0]
+)
+def test_ocp_fixtures_pass_continuous_mode(path: Path) -> None:
+    from sbomp.suite import builtin_dict
+
+    plan = json.loads(path.read_text())
+    assert_valid(builtin_dict(plan["scenario"]), plan, continuous=True)
+
+
+@pytest.mark.parametrize("name", ["speed_limit_drop", "overtake_2_lanes", "merging_truck"])
+def test_refined_ocp_references_pass_continuous_mode(name: str) -> None:
+    """refine = 2 references: their control nodes between problem states exceed limits or
+    are checked against vehicles at other instants, which is not a violation."""
+    pytest.importorskip("casadi")
+    from ocp_reference.reference import compute_reference
+    from sbomp.suite import builtin_dict, builtin_scenario
+
+    ref = compute_reference(builtin_scenario(name), refine=2).to_dict()
+    assert ref["status"] == "optimal" and ref["refine"] == 2
+    assert len(ref["actions"]) % 2 == 0 and ref["control_dt"] == pytest.approx(ref["dt"] / 2)
+    sc = builtin_dict(name)
+    assert_valid(sc, ref, continuous=True)
+    if name == "speed_limit_drop":  # an intermediate node above its limit (not a state)
+        s = np.array([st["s"] for st in ref["states"]])
+        v = np.array([st["v"] for st in ref["states"]])
+        lim = checker.lane_speed_limits(parse_scenario(sc), s)[np.arange(s.size), 0]
+        assert np.any((v > lim + 1e-3)[1::2]) and not np.any((v > lim + 1e-6)[2::2])

@@ -10,7 +10,8 @@ What is checked (``docs/CONVENTIONS.md`` item numbers in brackets), each rule it
 :attr:`Violation.kind`:
 
 ``format``        schema strings, status, field types, finite numbers, lane indices in range,
-                  ``len(states) == len(actions) + 1``
+                  ``len(states) == len(actions) + 1``; in continuous mode ``control_dt`` as
+                  described below
 ``start``         ``states[0]`` is the scenario's ego (lane, s, v, t), not mid-lane-change
 ``dynamics``      ``t' = t + dt``, ``v' = v + a dt``, ``s' = s + v dt + a dt^2/2``, ``v >= 0``,
                   ``a_min <= a <= a_max``
@@ -20,8 +21,8 @@ What is checked (``docs/CONVENTIONS.md`` item numbers in brackets), each rule it
 ``ban_zone``      lane changes in ``no_lane_change`` zones [7]
 ``safety``        gaps at every check instant against every other vehicle [8, 9]
 ``traffic_light`` crossings only while green / outside closed intervals [10]
-``speed_limit``   at every state but the start, in every lane it occupies [2, 5]
-``horizon``       the last state is terminal and no earlier one is [3]
+``speed_limit``   at every (problem) state but the start, in every lane it occupies [2, 5]
+``horizon``       the last state is terminal and no earlier (problem) state is [3]
 ``cost``          the plan's cost is the recomputed cost; ``lower_bound <= cost`` [11, 12]
 
 Tolerances (:class:`Tolerances`) are applied in the plan's favour: a violation is reported only
@@ -31,12 +32,33 @@ instant is ``t`` itself whenever the stop line is a state's station, which is th
 that can sit on a boundary).
 
 Continuous mode (``continuous=True``, for OCP references): accelerations are free (bounds still
-apply), the step length is the plan's ``control_dt`` (default the scenario's ``dt``), safety is
-checked at ``substeps`` instants of every control step, a lane change lasts
-``lane_change_steps * dt / control_dt`` control steps, and the terminal cost is the plan's own
-``terminal_cost`` when given (only checked to be ``>= 0``); otherwise it is ``V_free`` at the
-lattice cell at or below the final state in both s and v (an approximation, not a proven bound:
-the final state of a continuous plan is generally off the lattice).
+apply) and there is no lattice rule. The plan may be *refined*: its control step is
+``h = control_dt`` (default the scenario's ``dt``) with ``k = dt / control_dt`` an integer >= 1
+(within 1e-9; else ``format``), ``control_dt`` must also divide the lane-change duration, the
+plan must hold ``k N`` actions and ``k N + 1`` states for a whole number N of planner steps
+(else ``format``), and a ``refine`` field, when present, must equal k. The problem's rules live
+on the planner's grid (CONVENTIONS 15); the nodes between ``states[k i]`` are control nodes,
+not states of the problem:
+
+* safety is checked at the planner's instants ``T_n = t0 + n dt / substeps``,
+  n = 0 .. N substeps, and nowhere else. The ego at ``T_n`` (n > 0) comes from the control step
+  ``[t_c, t_c + h]`` that contains it (the earlier one when ``T_n`` is a control node; the
+  instant is taken as ``t_c + tau``, the plan's own clock) and its constant acceleration,
+  ``s = s_c + v_c tau + a_c tau^2 / 2``, ``v = v_c + a_c tau``; at a control node the
+  node's own state is used. Occupied lanes: at a problem state
+  (n a multiple of ``substeps``) those of ``states[k n / substeps]``; otherwise the union of
+  those of ``states[k p]`` and ``states[k (p + 1)]``, ``p = floor(n / substeps)``. A violation's
+  ``step`` is the control step's index;
+* speed limits and the horizon rule apply to the problem states ``states[k i]`` only (the last
+  state is ``states[k N]``; a control node in between may be past the goal or above a limit);
+* dynamics, acceleration bounds, ``v >= 0``, lane-change progress (a change lasts
+  ``lane_change_steps k`` control steps), ban zones, traffic lights and the cost are checked per
+  control step, as in lattice mode.
+
+With ``k = 1`` this is exactly lattice mode's treatment of these rules. The terminal cost is
+the plan's own ``terminal_cost`` when given (only checked to be ``>= 0``); otherwise it is
+``V_free`` at the lattice cell at or below the final state in both s and v (an approximation,
+not a proven bound: the final state of a continuous plan is generally off the lattice).
 
 Command line::
 
@@ -926,28 +948,40 @@ def _check_bans(p: Problem, x: _Plan, tol: Tolerances) -> list[Violation]:
     return out
 
 
-def _check_safety(p: Problem, x: _Plan, h: float, tol: Tolerances) -> list[Violation]:
-    """Gaps at the start and at ``q h / substeps``, q = 1..substeps, of every step."""
+def _check_safety(p: Problem, x: _Plan, h: float, k: int, tol: Tolerances) -> list[Violation]:
+    """Gaps at the start and at ``q dt / substeps``, q = 1..substeps, of every planner step.
+
+    The plan has ``k`` control steps of length ``h = dt / k`` per planner step (``k = 1``:
+    the plan's steps are the planner's). The instant ``q dt / substeps`` into planner step
+    ``p`` lies in control step ``c = k p + ceil(q k / substeps) - 1`` (the earlier one at a
+    control node), at ``tau = h (q k - (c - k p) substeps) / substeps`` into it; at a node
+    (``tau = h``) the node's state is used itself. Occupied lanes are those of the problem
+    states ``states[k p]`` and ``states[k (p + 1)]`` (both inside, the latter at the end).
+    """
     pl, veh = p.planning, p.vehicle
     n_q = pl.substeps
-    n_steps = x.a.size
+    n_big = x.a.size // k  # planner steps
     eye = np.eye(p.lanes, dtype=bool)
-    occ_state = eye[x.lane] | eye[x.to_lane]  # (n_states, lanes)
-    # instants: the start, then for each step q = 1..n_q
+    occ_state = (eye[x.lane] | eye[x.to_lane])[::k]  # problem states: (n_big + 1, lanes)
+    # instants: the start, then for each planner step q = 1..n_q
     q = np.arange(1, n_q + 1)
-    tau = h * q / n_q  # (n_q,)
-    s_i, v_i, a_i = x.s[:-1, None], x.v[:-1, None], x.a[:, None]
+    sub = -(-(q * k) // n_q) - 1  # control step within the planner step: ceil(q k / n_q) - 1
+    m = q * k - sub * n_q  # tau = h m / n_q, 1 <= m <= n_q (m = q when k = 1)
+    tau = h * m / n_q  # (n_q,)
+    ctrl = k * np.arange(n_big)[:, None] + sub[None, :]  # (n_big, n_q) control step indices
+    s_i, v_i, a_i = x.s[ctrl], x.v[ctrl], x.a[ctrl]
     s_e = s_i + v_i * tau + 0.5 * a_i * tau * tau
     v_e = v_i + a_i * tau
-    s_e[:, -1], v_e[:, -1] = x.s[1:], x.v[1:]
-    t_e = x.t[:-1, None] + tau
+    at_node = m == n_q  # the instant is a control node: its state, exactly
+    s_e[:, at_node], v_e[:, at_node] = x.s[ctrl[:, at_node] + 1], x.v[ctrl[:, at_node] + 1]
+    t_e = x.t[ctrl] + tau
     occ = np.repeat((occ_state[:-1] | occ_state[1:])[:, None, :], n_q, axis=1)
     occ[:, -1, :] = occ_state[1:]
     t_all = np.concatenate([x.t[:1], t_e.ravel()])
     s_all = np.concatenate([x.s[:1], s_e.ravel()])
     v_all = np.concatenate([x.v[:1], v_e.ravel()])
-    occ_all = np.concatenate([occ_state[:1], occ.reshape(n_steps * n_q, p.lanes)])
-    step_all = np.concatenate([[0], np.repeat(np.arange(n_steps), n_q)])
+    occ_all = np.concatenate([occ_state[:1], occ.reshape(n_big * n_q, p.lanes)])
+    step_all = np.concatenate([[0], ctrl.ravel()])
     out = []
     for o in p.others:
         s_o, occ_o = other_positions(o, t_all, p.t0, p.lanes)
@@ -1008,10 +1042,11 @@ def _check_lights(p: Problem, x: _Plan, h: float) -> list[Violation]:
     return out
 
 
-def _check_speed_limits(p: Problem, x: _Plan, v_tol: float) -> list[Violation]:
+def _check_speed_limits(p: Problem, x: _Plan, v_tol: float, k: int) -> list[Violation]:
+    """Speed limits at the problem states ``states[k i]``, i >= 1 (not at control nodes)."""
     out = []
     lim = lane_speed_limits(p, x.s)
-    for i in range(1, x.s.size):
+    for i in range(k, x.s.size, k):
         lanes = sorted({int(x.lane[i]), int(x.to_lane[i])})
         lane = min(lanes, key=lambda ln: lim[i, ln])
         v, vmax = float(x.v[i]), float(lim[i, lane])
@@ -1028,12 +1063,14 @@ def _terminal_flags(p: Problem, x: _Plan) -> tuple[BoolArray, BoolArray]:
     return goal, timed
 
 
-def _check_horizon(p: Problem, x: _Plan) -> list[Violation]:
+def _check_horizon(p: Problem, x: _Plan, k: int) -> list[Violation]:
+    """The last state is terminal; no earlier problem state ``states[k i]`` is."""
     goal, timed = _terminal_flags(p, x)
     terminal = goal | timed
     out = []
     pl = p.planning
-    for i in np.flatnonzero(terminal[:-1]):
+    earlier = np.arange(0, x.s.size - 1, k)
+    for i in earlier[terminal[earlier]]:
         msg = (
             f"states[{i}] is already terminal (s = {x.s[i]:.6g} m, t = {x.t[i]:.6g} s) "
             f"but the plan goes on"
@@ -1161,7 +1198,7 @@ def check_plan(
         return CheckReport(tuple(out), 0.0, 0.0)
 
     pl = p.planning
-    h, n_change = pl.dt, pl.lane_change_steps
+    h, k, n_change = pl.dt, 1, pl.lane_change_steps
     if continuous:
         control_dt = _finite(plan.get("control_dt", pl.dt))
         if control_dt is None or control_dt <= 0:
@@ -1169,11 +1206,32 @@ def check_plan(
             out.append(Violation("format", None, None, msg))
             return CheckReport(tuple(out), math.nan, math.nan)
         h = control_dt
+        ratio = pl.dt / h
+        k = round(ratio)
+        if abs(ratio - k) > 1e-9 or k < 1:
+            msg = (
+                f"plan.control_dt {h!r} s is not dt / k for an integer k >= 1 "
+                f"(dt = {pl.dt!r} s, dt / control_dt = {ratio!r})"
+            )
+            out.append(Violation("format", None, None, msg))
+            return CheckReport(tuple(out), math.nan, math.nan)
         ratio = pl.lane_change_steps * pl.dt / h
         n_change = round(ratio)
         if abs(ratio - n_change) > 1e-9 or n_change < 1:
             msg = f"plan.control_dt {h!r} s does not divide the lane change duration"
             out.append(Violation("format", None, None, msg))
+            return CheckReport(tuple(out), math.nan, math.nan)
+        refine = plan.get("refine", k)
+        if isinstance(refine, bool) or refine != k:
+            msg = f"plan.refine {refine!r} is not dt / control_dt = {k}"
+            out.append(Violation("format", None, None, msg, _finite(refine), float(k)))
+            return CheckReport(tuple(out), math.nan, math.nan)
+        if x.a.size % k:
+            msg = (
+                f"{x.a.size} actions are not a whole number of planner steps "
+                f"({k} control steps of {h!r} s each)"
+            )
+            out.append(Violation("format", None, None, msg, float(x.a.size), float(k)))
             return CheckReport(tuple(out), math.nan, math.nan)
     v_tol = tol.speed_continuous if continuous else tol.speed
 
@@ -1183,10 +1241,10 @@ def check_plan(
         out += _check_lattice(p, x, tol)
     out += _check_lane_changes(p, x, n_change)
     out += _check_bans(p, x, tol)
-    out += _check_safety(p, x, h, tol)
+    out += _check_safety(p, x, h, k, tol)
     out += _check_lights(p, x, h)
-    out += _check_speed_limits(p, x, v_tol)
-    out += _check_horizon(p, x)
+    out += _check_speed_limits(p, x, v_tol, k)
+    out += _check_horizon(p, x, k)
     total, terminal, cost_violations = _check_cost(p, x, plan, h, continuous, tol)
     out += cost_violations
     return CheckReport(tuple(out), total, terminal)
