@@ -1,4 +1,4 @@
-"""A* over the exact integer lattice, in numba: array binary heap, open-addressing hash map.
+"""A* over the exact integer lattice, in numba: array binary heap, dense state index.
 
 The kernel :func:`astar` is heuristic-agnostic: it reads a table ``h_order`` (the heuristic
 that orders OPEN, multiplied by ``weight``) and a table ``h_bound`` (an admissible heuristic:
@@ -39,36 +39,9 @@ def _now() -> float:
     return t
 
 
-@numba.njit(cache=True, inline="always")
-def _hash(key, mask):  # type: ignore[no-untyped-def]
-    h = np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)
-    return np.int64((h >> np.uint64(29)) & np.uint64(mask))
-
-
-@numba.njit(cache=True)
-def _lookup(tab_key, tab_id, key):  # type: ignore[no-untyped-def]
-    mask = tab_key.shape[0] - 1
-    h = _hash(key, mask)
-    while True:
-        kk = tab_key[h]
-        if kk == key:
-            return h, tab_id[h]
-        if kk == -1:
-            return h, -1
-        h = (h + 1) & mask
-
-
-@numba.njit(cache=True)
-def _rehash(tab_key, tab_id):  # type: ignore[no-untyped-def]
-    cap = tab_key.shape[0] * 2
-    nk = np.full(cap, -1, dtype=np.int64)
-    ni = np.full(cap, -1, dtype=np.int64)
-    for h in range(tab_key.shape[0]):
-        if tab_key[h] != -1:
-            slot, _ = _lookup(nk, ni, tab_key[h])
-            nk[slot] = tab_key[h]
-            ni[slot] = tab_id[h]
-    return nk, ni
+def state_index_size(L) -> int:  # type: ignore[no-untyped-def]
+    """Number of cells of the dense state index (every lattice state, terminal layer included)."""
+    return int((L.i_horizon + 1) * L.n_lanes * L.n_lc * L.n_j * L.n_k)
 
 
 @numba.njit(cache=True)
@@ -129,7 +102,7 @@ def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust):  # type: ignore[no-untyped-def]
+def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust, index):  # type: ignore[no-untyped-def]
     """Search the lattice from the exact start state.
 
     Returns ``(status, goal, keys, g, parent, acc, lcs, term, order, stats, lower_bound)``:
@@ -139,6 +112,10 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
     the expansion rank of every node (-1: never expanded) and ``stats`` = [expanded,
     generated, reopened, nodes]. With ``exhaust`` the search runs until OPEN is empty (the
     paper's dataset Algorithm 1); ``goal`` is then the cheapest terminal found.
+
+    ``index`` is a zeroed int32 array with one cell per lattice state (node id + 1, 0 = not
+    generated): see :func:`state_index_size`. It is passed in so that NumPy's lazily zeroed
+    (calloc) pages are only touched where the search goes.
     """
     t_start = _now()
     cap = 1 << 14
@@ -153,8 +130,6 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
     closed = np.zeros(cap, dtype=np.bool_)
     incons = np.zeros(cap, dtype=np.bool_)
     order = np.empty(cap, dtype=np.int64)
-    tab_key = np.full(cap * 2, -1, dtype=np.int64)
-    tab_id = np.full(cap * 2, -1, dtype=np.int64)
     hcap = 1 << 14
     hf = np.empty(hcap, dtype=np.float64)
     hg = np.empty(hcap, dtype=np.float64)
@@ -248,7 +223,7 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                     continue
                 stats[1] += 1
                 key = state_key(L, i1, nl, nc, j1, k1)
-                slot, nid = _lookup(tab_key, tab_id, key)
+                nid = np.int64(index[key]) - 1
                 # an improvement must beat float noise: equal-cost paths summed in another
                 # order differ in the last bits and must not trigger reopenings
                 if nid >= 0 and g1 >= best_g[nid] - G_TOL * (1.0 + best_g[nid]):
@@ -274,10 +249,7 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                     order[nid] = -1
                     term[nid] = tc
                     hb[nid] = hbv
-                    tab_key[slot] = key
-                    tab_id[slot] = nid
-                    if 2 * n_nodes > tab_key.shape[0]:
-                        tab_key, tab_id = _rehash(tab_key, tab_id)
+                    index[key] = nid + 1
                 elif closed[nid]:
                     if not reopen:
                         # ARA*'s INCONS: keep the better g for the lower bound only

@@ -119,7 +119,9 @@ def estimate_memory(sc: Scenario, full_tables: bool = True) -> int:
     layer = d["j_goal"] * d["n_k"]
     st = d["i_horizon"] * layer * (8 + 2 + 1)
     oracle = d["i_horizon"] * d["n_lanes"] * d["n_lc"] * layer * (8 + 1) if full_tables else 0
-    return int(st + oracle + d["n_j"] * d["n_k"] * 8 * 4)
+    # the search's dense state index: int32 per lattice state (lazily zeroed pages)
+    index = (d["i_horizon"] + 1) * d["n_lanes"] * d["n_lc"] * d["n_j"] * d["n_k"] * 4
+    return int(st + oracle + index + d["n_j"] * d["n_k"] * 8 * 4)
 
 
 def check_size(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, oracle: bool = True) -> None:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sbomp.astar import STATUS_BUDGET, STATUS_FOUND, astar
+from sbomp.astar import STATUS_BUDGET, STATUS_FOUND, astar, state_index_size
 from sbomp.heuristics import (
     free_cost_to_go,
     model_based_bound,
@@ -156,6 +156,7 @@ class PlanningInstance:
             options.max_expansions,
             options.max_seconds,
             exhaust,
+            np.zeros(state_index_size(self.lattice), dtype=np.int32),
         )
         search_seconds = time.perf_counter() - t
         self.last_search = res
