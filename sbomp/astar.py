@@ -208,6 +208,8 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
             s1 = L.s_base + j1 * L.ds
             i1 = i + 1
             tc = terminal_cost(L, i1, j1, k1, vfree)
+            if tc == INF:
+                continue  # a time-horizon state from which the goal is unreachable: a dead end
             for q in range(n_tr):
                 nl, nc, sd = out_lane[q], out_c[q], out_start[q]
                 g1 = g[node] + step_cost + (L.lc_cost if sd != 0 else 0.0)
