@@ -94,7 +94,9 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     scen = tmp_path / "q.json"
     assert main(["scenarios", "export", "merging_truck", "--out", str(scen)]) == 0
     plan_path, png = tmp_path / "plan.json", tmp_path / "plan.png"
-    rc = main(["plan", str(scen), "--heuristic", "st", "--json", str(plan_path), "--plot", str(png)])
+    rc = main(
+        ["plan", str(scen), "--heuristic", "st", "--json", str(plan_path), "--plot", str(png)]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert "optimal" in out and "kJ" in out and "expanded" in out
