@@ -1,0 +1,218 @@
+"""Heuristics side by side: h_DP, h_MB, h_ST, weighted A*, h_ML and the clamped oracle.
+
+One run over held-out random scenarios with traffic (default lattice; seeds never used for
+training: ``900_000_000 + n``) and over the built-in suite. For each heuristic: total and
+median expansions, wall time split into table build (the tables that heuristic needs: h_DP,
+h_MB, h_ST, h_*, h_ML's situation grid, the clamped tables), inference (h_ML's model) and
+search, and the realized cost / C*. Then the issue's targets per anchor and epsilon:
+h_ML needs fewer expansions and less total wall time than weighted A* at the same epsilon,
+reaches >= 70 % of the clamped oracle's reduction in total expansions relative to its anchor,
+and never costs more than epsilon C*.
+
+    .venv/bin/python benchmarks/heuristics.py                  # 200 random + built-in suite
+    .venv/bin/python benchmarks/heuristics.py --scenarios 20   # quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sbomp.learning.heuristic import load_checkpoint, plan_with_learned_heuristic  # noqa: E402
+from sbomp.planner import PlanningInstance  # noqa: E402
+from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
+
+SEED_BASE = 900_000_000
+EPSILONS = (1.05, 1.1, 1.25, 1.5)
+ANCHOR_TABLES = {"dp": ("dp",), "st": ("dp", "st")}
+
+
+def methods(epsilons: tuple[float, ...]) -> list[tuple[str, str, str, float]]:
+    """(label, kind, anchor, epsilon) of every heuristic compared."""
+    out = [("h_DP", "dp", "dp", 1.0), ("h_MB", "mb", "dp", 1.0), ("h_ST", "st", "st", 1.0)]
+    for anchor in ("dp", "st"):
+        for eps in epsilons:
+            a = anchor.upper()
+            out.append((f"w{eps:g}*h_{a}", "weighted", anchor, eps))
+            out.append((f"h_ML[{a}] {eps:g}", "ml", anchor, eps))
+            out.append((f"oracle[{a}] {eps:g}", "clamped-oracle", anchor, eps))
+    return out
+
+
+def run_one(
+    inst: PlanningInstance, kind: str, anchor: str, eps: float, ckpt: str | None, c_star: float
+) -> dict[str, float]:
+    """One search; the build times of the tables it needs are taken from the instance."""
+    b = inst.build_seconds
+    if kind == "ml":
+        t = time.perf_counter()
+        plan = plan_with_learned_heuristic(inst, checkpoint=ckpt, epsilon=eps, anchor=anchor)
+        wall = time.perf_counter() - t
+        build = sum(b[n] for n in ANCHOR_TABLES[anchor]) + plan.stats["table_seconds"]
+        infer = plan.stats["inference_seconds"]
+        search = plan.stats["search_seconds"]
+        # what the wall clock saw beyond the parts (bookkeeping) is counted as search
+        search += max(wall - plan.stats["table_seconds"] - infer - search, 0.0)
+    else:
+        t = time.perf_counter()
+        plan = inst.plan(kind, epsilon=eps, anchor=anchor)
+        wall = time.perf_counter() - t
+        search = plan.stats["seconds"]
+        infer = 0.0
+        names = {
+            "dp": ("dp",),
+            "mb": ("dp", "mb"),
+            "st": ("dp", "st"),
+            "weighted": ANCHOR_TABLES[anchor],
+            "clamped-oracle": ANCHOR_TABLES[anchor] + ("oracle",),
+        }[kind]
+        # clamping (clamped oracle) happens inside plan() but outside the search timer
+        build = sum(b[n] for n in names) + max(wall - search, 0.0) * (kind == "clamped-oracle")
+    ratio = plan.cost / c_star if math.isfinite(c_star) and c_star > 0 else math.nan
+    if math.isinf(c_star):
+        ratio = 1.0 if plan.status == "infeasible" else math.inf
+    return {
+        "expanded": float(plan.stats["expanded"]),
+        "build": build,
+        "inference": infer,
+        "search": search,
+        "total": build + infer + search,
+        "ratio": ratio,
+    }
+
+
+def held_out(n: int) -> list[Any]:
+    """The first n seeds from SEED_BASE whose scenario has traffic and a plan."""
+    out = []
+    seed = SEED_BASE
+    while len(out) < n:
+        sc = random_scenario(seed, small=False)
+        seed += 1
+        if not sc.others:
+            continue
+        inst = PlanningInstance(sc)
+        if not math.isfinite(inst.oracle()[1]):
+            continue
+        out.append(sc)
+    return out
+
+
+def bench(
+    scenarios: list[Any], ms: list[tuple[str, str, str, float]], ckpt: str | None, label: str
+) -> dict[str, dict[str, list[float]]]:
+    res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
+    t0 = time.perf_counter()
+    for q, sc in enumerate(scenarios):
+        inst = PlanningInstance(sc)
+        for name in ("dp", "mb", "st"):
+            {"dp": inst.free_cost_to_go, "mb": inst.model_based, "st": inst.spatiotemporal}[name]()
+        c_star = inst.oracle()[1]
+        for m_label, kind, anchor, eps in ms:
+            r = run_one(inst, kind, anchor, eps, ckpt, c_star)
+            for k, v in r.items():
+                res[m_label].setdefault(k, []).append(v)
+        el = time.perf_counter() - t0
+        sys.stderr.write(f"\r{label}: {q + 1}/{len(scenarios)} scenarios  {el:6.1f}s")
+        sys.stderr.flush()
+    sys.stderr.write("\n")
+    return res
+
+
+def table(res: dict[str, dict[str, list[float]]], title: str) -> str:
+    lines = [
+        title,
+        f"{'heuristic':18s} {'expanded':>10s} {'median':>7s} {'build s':>8s} "
+        f"{'infer s':>8s} {'search s':>8s} {'total s':>8s} {'cost/C* mean':>12s} "
+        f"{'max':>7s}",
+    ]
+    for name, r in res.items():
+        e = np.array(r["expanded"])
+        ratio = np.array(r["ratio"])
+        ok = np.isfinite(ratio)
+        lines.append(
+            f"{name:18s} {int(e.sum()):10d} {np.median(e):7.0f} {sum(r['build']):8.3f} "
+            f"{sum(r['inference']):8.3f} {sum(r['search']):8.3f} {sum(r['total']):8.3f} "
+            f"{ratio[ok].mean() if ok.any() else math.nan:12.5f} "
+            f"{ratio[ok].max() if ok.any() else math.nan:7.4f}"
+        )
+    return "\n".join(lines)
+
+
+def targets(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
+    lines = [
+        "targets (h_ML vs weighted A* and the clamped oracle, same anchor and epsilon):",
+        f"{'anchor':6s} {'eps':>5s} {'exp<w':>6s} {'wall<w':>7s} {'of oracle gain':>15s} "
+        f"{'>=70%':>6s} {'cost<=eps':>9s}",
+    ]
+    for anchor in ("dp", "st"):
+        a = anchor.upper()
+        base = sum(res[f"h_{a}"]["expanded"])
+        for eps in epsilons:
+            ml = res[f"h_ML[{a}] {eps:g}"]
+            w = res[f"w{eps:g}*h_{a}"]
+            co = res[f"oracle[{a}] {eps:g}"]
+            gain_oracle = base - sum(co["expanded"])
+            gain_ml = base - sum(ml["expanded"])
+            frac = gain_ml / gain_oracle if gain_oracle > 0 else math.nan
+            ratio = np.array(ml["ratio"])
+            worst = np.nanmax(ratio) if np.isfinite(ratio).any() else 1.0
+            lines.append(
+                f"{anchor:6s} {eps:5g} {str(sum(ml['expanded']) < sum(w['expanded'])):>6s} "
+                f"{str(sum(ml['total']) < sum(w['total'])):>7s} "
+                f"{frac * 100:14.1f}% {str(frac >= 0.7) if gain_oracle > 0 else 'n/a':>6s} "
+                f"{str(worst <= eps * (1 + 1e-9)):>9s}"
+            )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenarios", type=int, default=200, help="held-out random scenarios")
+    p.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
+    p.add_argument("--epsilons", default=",".join(f"{e:g}" for e in EPSILONS))
+    p.add_argument("--no-builtin", action="store_true")
+    p.add_argument("--json", default=None, help="write all per-scenario numbers here")
+    args = p.parse_args(argv)
+    epsilons = tuple(float(x) for x in args.epsilons.split(","))
+    ck = load_checkpoint(args.checkpoint)
+    ms = methods(epsilons)
+    warnings.simplefilter("ignore")
+    t0 = time.perf_counter()
+    # compile / load every kernel before timing
+    warm = PlanningInstance(builtin_scenarios()[4])
+    warm.oracle()
+    for _m, kind, anchor, eps in ms:
+        run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
+    print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
+    scen = held_out(args.scenarios)
+    groups = {
+        f"held-out random scenarios with traffic (n={len(scen)}, seeds from {SEED_BASE})": scen
+    }
+    if not args.no_builtin:
+        groups[f"built-in suite (n={len(builtin_scenarios())})"] = builtin_scenarios()
+    out: dict[str, Any] = {}
+    for title, scs in groups.items():
+        res = bench(scs, ms, args.checkpoint, title.split(" (")[0])
+        out[title] = res
+        print()
+        print(table(res, title))
+        print()
+        print(targets(res, epsilons))
+    print(f"\nbenchmark wall time {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1, allow_nan=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""The learned heuristic h_ML (Ajanovic et al. 2018, "Safe learning-based optimal motion
+planning for automated driving"), finished and made to pay for itself.
+
+Modules, bottom up:
+
+* :mod:`~sbomp.learning.representation` -- the situation grid (lane x s x t in physical units,
+  cells marked by type) and the node's virtual obstacle; :func:`plot_situation`;
+* :mod:`~sbomp.learning.features` -- node features: the grid seen from the virtual obstacle,
+  plus the anchor's own-lane walks (real feasible plans, hence upper bounds on h_* and
+  certificates of h_* = h_A);
+* :mod:`~sbomp.learning.dataset` -- datasets (paper mode: Algorithm 1, exhaustive search and
+  branch labels; exact mode: the oracle h_*), HDF5 shards, manifest, parallel and resumable;
+* :mod:`~sbomp.learning.model` -- the MLP per anchor: excess over the anchor and a dead-end
+  logit;
+* :mod:`~sbomp.learning.train` -- ``sbomp train``;
+* :mod:`~sbomp.learning.heuristic` -- h_ML in the search, clamped to [h_A, eps h_A]
+  (:func:`plan_with_learned_heuristic`, used by ``sbomp plan --heuristic ml``);
+* :mod:`~sbomp.learning.cli` -- the ``dataset`` and ``train`` subcommands.
+
+The shipped checkpoint ``sbomp/data/h_ml.pt`` (and its JSON twin ``h_ml.json``, which the
+planner reads) is reproduced by (about 5 minutes on 2 cores)::
+
+    sbomp dataset generate --scenarios 600 --seed 1 --mode exact --workers 2 --out data/h_ml
+    sbomp train data/h_ml --out sbomp/data/h_ml.pt
+"""
+
+from sbomp.learning.representation import RepresentationConfig
+
+__all__ = ["RepresentationConfig"]

@@ -1,0 +1,301 @@
+"""Node features of h_ML: the situation features plus the anchor's own-lane walks.
+
+The anchor's walks give upper bounds on h_* that h_A cannot: from a state, follow the anchor's
+greedy policy (at each step the first *feasible* action in the order of step cost + h_A of the
+successor) without starting a lane change (finishing one under way), with every rule checked:
+
+* ``U_own``   -- the cost of that walk to the horizon (inf when it runs into a dead end);
+* ``U_left``, ``U_right`` -- start a lane change towards the left / right on the first step
+  (paying the lane-change cost), then walk.
+
+Each is the cost of a real feasible plan, so h_A <= h_* <= U_min = min(U_own, U_left, U_right).
+Where U_min equals h_A the state is *certified*: h_* = h_A exactly, and the learned heuristic
+returns h_A without asking the model. Otherwise the model's estimate is capped at U_min.
+Walks are memoised per state (the greedy policy is memoryless, so walks from neighbouring
+states merge and each state is walked once per instance).
+
+:func:`node_features` writes :func:`feature_names` (the situation features of
+:mod:`sbomp.learning.representation` and six walk features: for each of own/left/right, whether
+the walk is feasible and (U - h_A) in units of ``e_scale`` = the energy of 10 m at the lowest
+energy per metre, capped at 20).
+"""
+
+from __future__ import annotations
+
+import mmap
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from sbomp.kernels import (
+    lane_mask,
+    lc_code,
+    lc_dir,
+    lc_progress,
+    safe_instant,
+    speed_ok,
+    step_feasible,
+    terminal_cost,
+)
+from sbomp.lattice import Lattice
+from sbomp.learning.representation import (
+    RepresentationConfig,
+    situation_feature_names,
+    situation_features,
+)
+
+INF = np.inf
+#: relative tolerance of the certificate U_min <= h_A
+CERT_TOL = 1e-9
+#: cap of the walk features and of the learned excess, in units of e_scale
+EXCESS_CAP = 20.0
+
+WALK_FEATURES = (
+    "own_walk_ok",
+    "own_walk_excess",
+    "left_walk_ok",
+    "left_walk_excess",
+    "right_walk_ok",
+    "right_walk_excess",
+)
+
+
+def feature_names(cfg: RepresentationConfig) -> list[str]:
+    """All node features, in order."""
+    return situation_feature_names(cfg) + (list(WALK_FEATURES) if cfg.walks else [])
+
+
+class AnchorContext(NamedTuple):
+    """What the walks read besides the lattice: the anchor tables, their memo and buffers.
+
+    (The lattice is passed separately to every kernel: binding a named tuple of arrays held in
+    another one to a variable costs numba a reference-count update per array.)"""
+
+    vfree: np.ndarray  # [n_j, n_k] [J]
+    h_st: np.ndarray  # [i, j, k] [J] (1x1x1 when the anchor is h_DP)
+    use_st: bool
+    walk_memo: np.ndarray  # [i, lane, c, j, k]: U_own + 1 (0: not walked yet)
+    path: np.ndarray  # int64 [i_horizon + 1, 5] buffer
+    costs: np.ndarray  # float64 [i_horizon + 1] buffer
+    vals: np.ndarray  # float64 [n_actions] buffer
+    e_scale: float  # [J]
+
+
+def lazy_zeros(shape: tuple[int, ...]) -> np.ndarray:
+    """A float64 array of zeros whose pages are mapped only when touched (4 KiB pages, unlike
+    large NumPy allocations, which ask for 2 MiB huge pages: a sparse first touch then costs
+    ~0.3 ms per page)."""
+    n = int(np.prod(shape))
+    mm = mmap.mmap(-1, max(8 * n, 8), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    return np.frombuffer(mm, dtype=np.float64, count=n).reshape(shape)
+
+
+def anchor_context(
+    L: Lattice, vfree: np.ndarray, h_st: np.ndarray | None, e_ref: float
+) -> AnchorContext:
+    """A fresh context (``h_st`` None: the anchor is h_DP)."""
+    shape = (L.i_horizon, L.n_lanes, L.n_lc, L.j_goal, L.n_k)
+    use_st = h_st is not None
+    hs = np.ascontiguousarray(h_st) if h_st is not None else np.zeros((1, 1, 1))
+    return AnchorContext(
+        np.ascontiguousarray(vfree),
+        hs,
+        use_st,
+        lazy_zeros(shape),
+        np.zeros((L.i_horizon + 1, 5), dtype=np.int64),
+        np.zeros(L.i_horizon + 1),
+        np.zeros(L.m_hi - L.m_lo + 1),
+        10.0 * e_ref,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def anchor_value(A, i, j, k):  # type: ignore[no-untyped-def]
+    if A.use_st:
+        return A.h_st[i, j, k]
+    return A.vfree[j, k]
+
+
+@numba.njit(cache=True, inline="always")
+def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-def]
+    """First feasible action in the anchor's order: (col, next lane, next code, j1, k1, cost);
+    col = -1 when none is feasible."""
+    if c == 0:
+        if start_dir == 0:
+            nl, nc = lane, 0
+        else:
+            if not 0 <= lane + start_dir < L.n_lanes:
+                return -1, 0, 0, 0, 0, INF
+            if L.lc_steps == 1:
+                nl, nc = lane + start_dir, 0
+            else:
+                nl, nc = lane, lc_code(L, start_dir, 1)
+    else:
+        d = lc_dir(L, c)
+        p = lc_progress(L, c)
+        if p + 1 == L.lc_steps:
+            nl, nc = lane + d, 0
+        else:
+            nl, nc = lane, lc_code(L, d, p + 1)
+    n_m = L.m_hi - L.m_lo + 1
+    vals = A.vals
+    for col in range(n_m):
+        vals[col] = INF
+        m = L.m_lo + col
+        k1 = k + m
+        if k1 < 0 or k1 >= L.n_k:
+            continue
+        j1 = j + 2 * k + m
+        if k1 > L.kcap_relaxed[j1]:
+            continue
+        tc = terminal_cost(L, i + 1, j1, k1, A.vfree)
+        rest = tc if tc >= 0.0 else anchor_value(A, i + 1, j1, k1)
+        vals[col] = L.cost_table[k, col] + rest
+    s = L.s_base + j * L.ds
+    v = k * L.dv
+    for _ in range(n_m):
+        best = -1
+        bv = INF
+        for col in range(n_m):
+            if vals[col] < bv:
+                bv = vals[col]
+                best = col
+        if best < 0:
+            break
+        vals[best] = INF
+        m = L.m_lo + best
+        k1 = k + m
+        j1 = j + 2 * k + m
+        if step_feasible(
+            L, i, lane, c, s, v, m * L.da, L.s_base + j1 * L.ds, nl, nc, start_dir, j1, k1
+        ):
+            cost = L.cost_table[k, best] + (L.lc_cost if start_dir != 0 else 0.0)
+            return best, nl, nc, j1, k1, cost
+    return -1, 0, 0, 0, 0, INF
+
+
+@numba.njit(cache=True)
+def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """U_own of a non-terminal state [J] (memoised; inf: the walk meets a dead end)."""
+    n = 0
+    tail = INF
+    ci, cl, cc, cj, ck = i, lane, c, j, k
+    while True:
+        mem = A.walk_memo[ci, cl, cc, cj, ck]
+        if mem != 0.0:
+            tail = mem - 1.0
+            break
+        col, nl, nc, j1, k1, cost = _greedy_step(L, A, ci, cl, cc, cj, ck, 0)
+        if col < 0:
+            A.walk_memo[ci, cl, cc, cj, ck] = INF
+            tail = INF
+            break
+        A.path[n, 0] = ci
+        A.path[n, 1] = cl
+        A.path[n, 2] = cc
+        A.path[n, 3] = cj
+        A.path[n, 4] = ck
+        A.costs[n] = cost
+        n += 1
+        tc = terminal_cost(L, ci + 1, j1, k1, A.vfree)
+        if tc >= 0.0:
+            tail = tc
+            break
+        ci, cl, cc, cj, ck = ci + 1, nl, nc, j1, k1
+    acc = tail
+    for q in range(n - 1, -1, -1):
+        acc = A.costs[q] + acc
+        A.walk_memo[A.path[q, 0], A.path[q, 1], A.path[q, 2], A.path[q, 3], A.path[q, 4]] = (
+            acc + 1.0
+        )
+    return acc
+
+
+@numba.njit(cache=True, inline="always")
+def _change_walk(L, A, i, lane, c, j, k, d):  # type: ignore[no-untyped-def]
+    if c != 0:
+        return INF
+    col, nl, nc, j1, k1, cost = _greedy_step(L, A, i, lane, c, j, k, d)
+    if col < 0:
+        return INF
+    tc = terminal_cost(L, i + 1, j1, k1, A.vfree)
+    if tc >= 0.0:
+        return cost + tc
+    return cost + walk_value(L, A, i + 1, nl, nc, j1, k1)
+
+
+@numba.njit(cache=True, inline="always")
+def walk_value(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """U_own from the memo, walking only when it is not there yet."""
+    mem = A.walk_memo[i, lane, c, j, k]
+    if mem != 0.0:
+        return mem - 1.0
+    return own_walk(L, A, i, lane, c, j, k)
+
+
+@numba.njit(cache=True, inline="always")
+def node_features(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-def]
+    """Write all features of state (i, lane, c, j, k) into ``out``; return (h_A, h_DP, U_min).
+
+    When h_A is inf nothing is written. The walks run (memoised) on every call.
+    """
+    h_a = anchor_value(A, i, j, k)
+    h_dp = A.vfree[j, k]
+    if not h_a < INF:
+        return h_a, h_dp, INF
+    situation_features(S, i, lane, c, j, k, h_a, h_dp, out)
+    if not S.walks:
+        return h_a, h_dp, INF
+    q = out.shape[0] - 6
+    u_own = walk_value(L, A, i, lane, c, j, k)
+    u_left = _change_walk(L, A, i, lane, c, j, k, 1)
+    u_right = _change_walk(L, A, i, lane, c, j, k, -1)
+    u_min = min(u_own, min(u_left, u_right))
+    for u in (u_own, u_left, u_right):
+        if u < INF:
+            out[q] = 1.0
+            out[q + 1] = min((u - h_a) / A.e_scale, EXCESS_CAP) / EXCESS_CAP
+        else:
+            out[q] = 0.0
+            out[q + 1] = 1.0
+        q += 2
+    return h_a, h_dp, u_min
+
+
+@numba.njit(cache=True)
+def state_ok(L, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """The state itself keeps its lanes' speed limits and is safe at its own instant (no step
+    into it can be feasible otherwise, so the search never uses its value)."""
+    mask = lane_mask(L, lane, c)
+    if not speed_ok(L, mask, j, k):
+        return False
+    return safe_instant(L, i * L.substeps, mask, L.s_base + j * L.ds, k * L.dv)
+
+
+@numba.njit(cache=True, inline="always")
+def certified(h_a, u_min):  # type: ignore[no-untyped-def]
+    """h_* = h_A is proven (a feasible walk costs no more than h_A)."""
+    return u_min <= h_a * (1.0 + CERT_TOL)
+
+
+@numba.njit(cache=True)
+def batch_features(S, L, A, idx, n_features):  # type: ignore[no-untyped-def]
+    """Features of many states: idx int [n, 5] -> (X float32 [n, F], h_A, h_DP, U_min)."""
+    n = idx.shape[0]
+    X = np.zeros((n, n_features), dtype=np.float32)
+    h_a = np.empty(n)
+    h_dp = np.empty(n)
+    u_min = np.empty(n)
+    buf = np.zeros(n_features)
+    for r in range(n):
+        ha, hd, um = node_features(
+            S, L, A, idx[r, 0], idx[r, 1], idx[r, 2], idx[r, 3], idx[r, 4], buf
+        )
+        h_a[r] = ha
+        h_dp[r] = hd
+        u_min[r] = um
+        if ha < INF:
+            for f in range(n_features):
+                X[r, f] = buf[f]
+    return X, h_a, h_dp, u_min

@@ -1,0 +1,742 @@
+"""h_ML in the search: the learned heuristic clamped to [h_A, eps * h_A].
+
+The value of a state is computed on demand, inside the planner's numba A* kernel, the first
+time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c, j, k]`` and
+:class:`LazyField` (a numba StructRef with an ``operator.getitem`` overload) answers with
+
+    h = h_A                                        where a walk certifies h_* = h_A,
+    h = clamp(min(h_A + e_scale * max(z, 0), U_min), h_A, eps * h_A)   otherwise,
+    h = eps * h_A                                  where the dead-end logit fires (U_min = inf),
+
+from the node's features (:func:`sbomp.learning.features.node_features`: the situation grid
+seen from the node's virtual obstacle, and the anchor's own-lane walks with their upper
+bounds U) and the exported MLP weights, evaluated in numba. It is a value field over the whole
+state space that costs only what the search touches: a dense field over all reachable states
+costs far more than a whole A* run on the default lattice (``dense=True`` computes it, for
+comparison). Because every value lies in the band, A* with reopening returns a plan of cost
+<= eps * C* (DESIGN.md).
+
+Checkpoints are read from their JSON twin (no torch import); a ``.pt`` without a twin is read
+with torch. A checkpoint whose representation config, hash or feature version is not the one
+asked for is refused (:class:`CheckpointError`, naming the field). A scenario outside what the
+model supports (its planning settings far outside the training data's, or a grid too large)
+falls back to the anchor with a warning.
+
+numba: the kernel's cached specialisation for :class:`LazyField` embeds this module's and the
+feature code's machine code; their source hash is part of the LazyField type, so an edit
+recompiles it instead of running stale cached code.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import operator
+import time
+import warnings
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+from numba.core import cgutils, types
+from numba.experimental import structref
+from numba.extending import intrinsic, overload
+
+from sbomp.learning.features import (
+    AnchorContext,
+    anchor_context,
+    anchor_value,
+    certified,
+    feature_names,
+    lazy_zeros,
+    node_features,
+    state_ok,
+)
+from sbomp.learning.representation import (
+    FEATURE_VERSION,
+    RepresentationConfig,
+    Situation,
+    build_grid,
+    build_situation,
+    config_difference,
+    grid_shape,
+    instance_scalars,
+)
+
+CHECKPOINT_FORMAT = "sbomp.h_ml/1"
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"
+#: the largest grid (cells) the planner builds before falling back to the anchor
+MAX_GRID_CELLS = 20_000_000
+#: how far (factor) outside the training data's range of a planning setting the model is used
+SUPPORT_FACTOR = 2.0
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used (the message names the field)."""
+
+
+# ------------------------------------------------------------------------------ checkpoint
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A loaded h_ML checkpoint: configs, exported weights per anchor, support, metrics."""
+
+    path: str
+    representation: RepresentationConfig
+    dead_threshold: float
+    weights: dict[str, tuple[np.ndarray, ...]]  # anchor -> (W1, b1, W2, b2, W3, b3)
+    support: dict[str, list[float]]
+    meta: dict[str, Any]
+
+
+def _validate(meta: dict[str, Any], path: str, expect: RepresentationConfig | None) -> None:
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"checkpoint {path}: format {meta.get('format')!r} is not {CHECKPOINT_FORMAT!r}"
+        )
+    rep_d = meta.get("representation")
+    if not isinstance(rep_d, dict):
+        raise CheckpointError(f"checkpoint {path}: field 'representation' missing")
+    try:
+        rep = RepresentationConfig.from_dict(rep_d)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: representation: {e}") from None
+    if rep.hash() != meta.get("representation_hash"):
+        raise CheckpointError(
+            f"checkpoint {path}: field 'representation_hash' {meta.get('representation_hash')!r}"
+            f" does not match its representation config (hash {rep.hash()!r})"
+        )
+    if rep.version != FEATURE_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path}: field 'representation.version' is {rep.version}, the planner's "
+            f"features are version {FEATURE_VERSION}; retrain (see sbomp.learning)"
+        )
+    if meta.get("features") != feature_names(rep):
+        raise CheckpointError(
+            f"checkpoint {path}: field 'features' does not match the "
+            "planner's feature list for this representation"
+        )
+    if expect is not None and expect.hash() != rep.hash():
+        diff = config_difference(rep.to_dict(), expect.to_dict())
+        detail = ", ".join(
+            f"'{k}' is {rep_d.get(k)!r} in the checkpoint, {expect.to_dict().get(k)!r} requested"
+            for k in diff
+        )
+        raise CheckpointError(
+            f"checkpoint {path}: representation config mismatch (hash {rep.hash()} vs "
+            f"{expect.hash()}): {detail}"
+        )
+
+
+def load_checkpoint(
+    path: str | Path | None = None, *, expect: RepresentationConfig | None = None
+) -> Checkpoint:
+    """Load (and validate) a checkpoint; ``None`` = the shipped default.
+
+    ``expect``: the representation the caller asks for; a checkpoint trained on another is
+    refused with :class:`CheckpointError` naming the differing fields.
+    """
+    p = Path(path) if path is not None else DEFAULT_CHECKPOINT
+    ck = _load_cached(str(p.resolve()) if p.exists() else str(p), _mtime(p))
+    _validate(ck.meta, ck.path, expect)
+    return ck
+
+
+def _mtime(p: Path) -> float:
+    try:
+        return p.stat().st_mtime
+    except OSError:
+        return -1.0
+
+
+@lru_cache(maxsize=8)
+def _load_cached(path: str, _mtime: float) -> Checkpoint:
+    p = Path(path)
+    twin = p.with_suffix(".json")
+    if p.suffix == ".json" or twin.exists():
+        src = p if p.suffix == ".json" else twin
+        if not src.exists():
+            raise CheckpointError(f"checkpoint {src}: no such file")
+        try:
+            meta = json.loads(src.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise CheckpointError(f"checkpoint {src}: unreadable ({e})") from None
+        if not isinstance(meta, dict):
+            raise CheckpointError(f"checkpoint {src}: must be a JSON object")
+        raw = meta.get("weights")
+    elif p.exists():
+        import torch
+
+        from sbomp.learning.model import HMLNet, ModelConfig
+
+        try:
+            meta = torch.load(p, map_location="cpu", weights_only=True)
+        except Exception as e:  # noqa: BLE001 - any unreadable file is a checkpoint error
+            raise CheckpointError(f"checkpoint {p}: unreadable ({e})") from None
+        if not isinstance(meta, dict) or "state_dict" not in meta or "model" not in meta:
+            raise CheckpointError(f"checkpoint {p}: field 'state_dict' missing")
+        net = HMLNet(ModelConfig.from_dict(meta["model"]))
+        net.load_state_dict(meta["state_dict"])
+        raw = {a: {k: v.tolist() for k, v in w.items()} for a, w in net.export().items()}
+        src = p
+    else:
+        raise CheckpointError(f"checkpoint {p}: no such file")
+    _validate(meta, str(src), None)
+    if not isinstance(raw, dict) or set(raw) != {"dp", "st"}:
+        raise CheckpointError(f"checkpoint {src}: field 'weights' must hold anchors dp and st")
+    n_f = len(meta["features"])
+    weights = {}
+    for a, w in raw.items():
+        arrs = tuple(
+            np.ascontiguousarray(np.asarray(w[k], dtype=np.float64))
+            for k in ("W1", "b1", "W2", "b2", "W3", "b3")
+        )
+        if arrs[0].shape[1] != n_f or arrs[4].shape[0] != 2:
+            raise CheckpointError(f"checkpoint {src}: field 'weights.{a}' has the wrong shape")
+        weights[a] = arrs
+    model = meta.get("model", {})
+    rep = RepresentationConfig.from_dict(meta["representation"])
+    return Checkpoint(
+        str(src),
+        rep,
+        float(model.get("dead_threshold", 2.0)),
+        weights,
+        dict(meta.get("support", {})),
+        {k: v for k, v in meta.items() if k not in ("weights", "state_dict")},
+    )
+
+
+def support_problem(ck: Checkpoint, inst: Any) -> str | None:
+    """Why an instance is outside what a checkpoint supports, or None."""
+    sc = inst.scenario
+    p = sc.planning
+    have = {
+        "dt": p.dt,
+        "da": p.da,
+        "lane_change_duration": p.lane_change_steps * p.dt,
+        "horizon_t": p.horizon_t,
+        "v_max": sc.vehicle.v_max,
+    }
+    for key, val in have.items():
+        rng = ck.support.get(key)
+        if rng is None:
+            continue
+        lo, hi = rng
+        if not lo / SUPPORT_FACTOR - 1e-9 <= val <= hi * SUPPORT_FACTOR + 1e-9:
+            return (
+                f"planning setting {key} = {val:g} is outside the model's support "
+                f"[{lo / SUPPORT_FACTOR:g}, {hi * SUPPORT_FACTOR:g}]"
+            )
+    cells = int(np.prod(grid_shape(inst.lattice, ck.representation)))
+    if cells > MAX_GRID_CELLS:
+        return f"situation grid of {cells} cells exceeds {MAX_GRID_CELLS}"
+    return None
+
+
+# --------------------------------------------------------------------------- the lazy field
+
+
+def _source_fingerprint() -> str:
+    """Hash of the sources compiled into the A* kernel's specialisation for LazyField.
+
+    numba's cache of the kernel is keyed by the kernel's own file and argument types only;
+    making this hash part of LazyField's type (a field name) recompiles it when they change.
+    """
+    import hashlib
+
+    here = Path(__file__).resolve()
+    files = [
+        here,
+        here.with_name("features.py"),
+        here.with_name("representation.py"),
+        here.parents[1] / "kernels.py",
+    ]
+    h = hashlib.sha256()
+    for f in files:
+        try:
+            h.update(f.read_bytes())
+        except OSError:
+            pass
+    return h.hexdigest()[:12]
+
+
+_ABI_FIELD = f"abi_{_source_fingerprint()}"
+
+
+@structref.register
+class LazyFieldType(types.StructRef):
+    def preprocess_fields(self, fields: Any) -> Any:
+        return tuple((n, types.unliteral(t)) for n, t in fields)
+
+
+class LazyField(structref.StructRefProxy):
+    """The clamped h_ML value field of one instance (read by the A* kernel; see module doc).
+
+    Built by :func:`_new_field`; its arrays are *unmanaged* views (no reference count), so
+    reading them in the kernel costs no atomic reference-count updates (which otherwise
+    dominate: every field read of a named tuple of arrays updates one count per array). The
+    :class:`FieldHandle` keeps the underlying arrays alive.
+    """
+
+
+structref.define_boxing(LazyFieldType, LazyField)
+
+FIELD_NAMES = (
+    "sit",
+    "lat",
+    "ctx",
+    "W1",
+    "b1",
+    "W2",
+    "b2",
+    "W3",
+    "b3",
+    "memo",
+    "eps",
+    "dead_threshold",
+    "buf",
+    "h1",
+    "h2",
+    "counter",
+    "log",
+    _ABI_FIELD,
+)
+
+
+def _strip(context: Any, builder: Any, ty: Any, value: Any) -> Any:
+    if isinstance(ty, types.Array):
+        ary = context.make_array(ty)(context, builder, value=value)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        out = value
+        for n, t in enumerate(getattr(ty, "types", ())):
+            item = builder.extract_value(value, n)
+            out = builder.insert_value(out, _strip(context, builder, t, item), n)
+        return out
+    return value
+
+
+@intrinsic
+def unmanaged(typingctx, val):  # type: ignore[no-untyped-def]
+    """The same value with every array's reference count detached (NULL meminfo)."""
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        return _strip(context, builder, sig.args[0], args[0])
+
+    return val(val), codegen
+
+
+_BUILDERS: dict[Any, Any] = {}
+
+
+def _new_field(values: tuple[Any, ...]) -> LazyField:
+    """A LazyField holding unmanaged views of ``values`` (in FIELD_NAMES order)."""
+    from numba import typeof
+
+    ty = LazyFieldType(
+        [(n, types.unliteral(typeof(v))) for n, v in zip(FIELD_NAMES, values, strict=True)]
+    )
+    build = _BUILDERS.get(ty)
+    if build is None:
+        src = [
+            "def build(" + ", ".join(f"a{q}" for q in range(len(values))) + "):",
+            "    st = structref.new(TYPE)",
+        ]
+        src += [f"    st.{n} = unmanaged(a{q})" for q, n in enumerate(FIELD_NAMES)]
+        src += ["    return st"]
+        ns: dict[str, Any] = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
+        exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
+        build = numba.njit(ns["build"])
+        _BUILDERS[ty] = build
+    field = build(*values)
+    field._keep = values  # the unmanaged views point into these: they live as long as field
+    return field  # type: ignore[no-any-return]
+
+
+@numba.njit(cache=True, fastmath=True)
+def mlp_forward(W1, b1, W2, b2, W3, b3, x, h1, h2):  # type: ignore[no-untyped-def]
+    """The exported MLP on one feature vector: (excess z, dead logit)."""
+    for u in range(W1.shape[0]):
+        acc = b1[u]
+        for f in range(W1.shape[1]):
+            acc += W1[u, f] * x[f]
+        h1[u] = acc if acc > 0.0 else 0.0
+    for u in range(W2.shape[0]):
+        acc = b2[u]
+        for f in range(W2.shape[1]):
+            acc += W2[u, f] * h1[f]
+        h2[u] = acc if acc > 0.0 else 0.0
+    r = b3[0]
+    z = b3[1]
+    for f in range(W3.shape[1]):
+        r += W3[0, f] * h2[f]
+        z += W3[1, f] * h2[f]
+    return r, z
+
+
+@numba.njit(cache=True)
+def _estimate(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """(clamped value, model evaluated?) of one state."""
+    h_a = anchor_value(F.ctx, i, j, k)
+    if not h_a < np.inf:
+        return np.inf, False
+    if not state_ok(F.lat, i, lane, c, j, k):  # never entered: any value in the band will do
+        return h_a, False
+    h_a, _h_dp, u_min = node_features(F.sit, F.lat, F.ctx, i, lane, c, j, k, F.buf)
+    if certified(h_a, u_min):
+        return h_a, False
+    z, logit = mlp_forward(F.W1, F.b1, F.W2, F.b2, F.W3, F.b3, F.buf, F.h1, F.h2)
+    if logit > F.dead_threshold and not u_min < np.inf:
+        h = F.eps * h_a
+    else:
+        h = min(h_a + F.ctx.e_scale * max(z, 0.0), u_min)
+    return min(max(h, h_a), F.eps * h_a), True
+
+
+@numba.njit(cache=True)
+def field_value(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """The clamped value of one state, memoised (inf where the anchor is inf)."""
+    m = F.memo[i, lane, c, j, k]
+    if m != 0.0:
+        return m
+    h, used_model = _estimate(F, i, lane, c, j, k)
+    if h < np.inf:
+        F.memo[i, lane, c, j, k] = h
+    if used_model:
+        n = F.counter[0]
+        if n < F.log.shape[0]:
+            F.log[n, 0] = i
+            F.log[n, 1] = lane
+            F.log[n, 2] = c
+            F.log[n, 3] = j
+            F.log[n, 4] = k
+        F.counter[0] = n + 1
+    return h
+
+
+@overload(operator.getitem, inline="always")
+def _field_getitem(obj, idx):  # type: ignore[no-untyped-def]
+    if isinstance(obj, LazyFieldType):
+
+        def impl(obj, idx):  # type: ignore[no-untyped-def]
+            m = obj.memo[idx]
+            if m != 0.0:
+                return m
+            return field_value(obj, idx[0], idx[1], idx[2], idx[3], idx[4])
+
+        return impl
+    return None
+
+
+@numba.njit(cache=True)
+def _retime(F, log, n):  # type: ignore[no-untyped-def]
+    """Evaluate the model on the first n logged states again (for the inference time)."""
+    acc = 0.0
+    for q in range(n):
+        h, _ = _estimate(F, log[q, 0], log[q, 1], log[q, 2], log[q, 3], log[q, 4])
+        acc += h
+    return acc
+
+
+@numba.njit(cache=True)
+def dense_field(F, reach):  # type: ignore[no-untyped-def]
+    """The field on every state where ``reach`` [i, lane, c, j, k] is True (else the anchor)."""
+    n_i, n_l, n_c, n_j, n_k = reach.shape
+    out = np.empty(reach.shape)
+    A = F.ctx
+    for i in range(n_i):
+        for lane in range(n_l):
+            for c in range(n_c):
+                for j in range(n_j):
+                    for k in range(n_k):
+                        if reach[i, lane, c, j, k]:
+                            out[i, lane, c, j, k] = field_value(F, i, lane, c, j, k)
+                        else:
+                            out[i, lane, c, j, k] = A.h_st[i, j, k] if A.use_st else A.vfree[j, k]
+    return out
+
+
+def situation_of(inst: Any, rep: RepresentationConfig) -> Situation:
+    """The situation look-up tables of a planning instance."""
+    from sbomp.model import min_energy_per_metre
+
+    L = inst.lattice
+    grid = build_grid(L, rep)
+    return build_situation(
+        grid, instance_scalars(L, min_energy_per_metre(inst.scenario.vehicle)), rep
+    )
+
+
+def make_field(
+    inst: Any,
+    ck: Checkpoint,
+    anchor: str,
+    epsilon: float,
+    sit: Situation | None = None,
+    log_size: int = 2048,
+) -> FieldHandle:
+    """The lazy clamped field of an instance (anchor tables are built if needed)."""
+    from sbomp.model import min_energy_per_metre
+
+    vfree = inst.free_cost_to_go()
+    h_st = inst.spatiotemporal()[0] if anchor == "st" else None
+    ctx = anchor_context(inst.lattice, vfree, h_st, min_energy_per_metre(inst.scenario.vehicle))
+    sit = sit if sit is not None else situation_of(inst, ck.representation)
+    W1, b1, W2, b2, W3, b3 = ck.weights[anchor]
+    memo = lazy_zeros(inst.shape)  # only the pages the search touches are ever mapped
+    counter = np.zeros(1, dtype=np.int64)
+    log = np.zeros((log_size, 5), dtype=np.int64)
+    values = (
+        sit,
+        inst.lattice,
+        ctx,
+        W1,
+        b1,
+        W2,
+        b2,
+        W3,
+        b3,
+        memo,
+        float(epsilon),
+        float(ck.dead_threshold),
+        np.zeros(W1.shape[1]),
+        np.zeros(W1.shape[0]),
+        np.zeros(W2.shape[0]),
+        counter,
+        log,
+        0,
+    )
+    return FieldHandle(_new_field(values), ctx, counter, log, memo, values)
+
+
+@dataclass
+class FieldHandle:
+    """A :class:`LazyField` with Python-side views of its counter, log and memo arrays."""
+
+    field: LazyField
+    ctx: AnchorContext
+    counter: np.ndarray  # [1]: model evaluations
+    log: np.ndarray  # [n, 5]: the first states evaluated
+    memo: np.ndarray  # the memoised values (0: not evaluated)
+    keep: tuple[Any, ...]  # what the field's unmanaged views point into
+
+    @property
+    def evaluations(self) -> int:
+        return int(self.counter[0])
+
+
+# ------------------------------------------------------------------------------- planning
+
+
+def plan_with_learned_heuristic(
+    inst: Any,
+    *,
+    checkpoint: str | None = None,
+    epsilon: float = 1.1,
+    anchor: str = "st",
+    options: Any = None,
+    dense: bool = False,
+    probe: bool = False,
+    expect: RepresentationConfig | None = None,
+) -> Any:
+    """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
+
+    ``checkpoint`` None = the shipped default. ``anchor`` dp (the paper) or st. The plan's
+    heuristic is ``ml-<anchor>``; its stats add ``table_seconds`` (situation grid and look-up
+    tables, plus the anchor tables built for this call), ``inference_seconds`` (the part of
+    the search spent evaluating the model, measured by re-timing the evaluated states),
+    ``search_seconds`` (the rest) and ``evaluations``. ``dense=True`` computes the field on
+    every reachable state first and plans through ``inst.plan("table")`` (same result,
+    slower: for tests and the benchmark). ``probe=True`` first runs A* with the anchor alone
+    under a budget of :func:`probe_budget` expansions and returns its (optimal) plan when it
+    finishes, so that instances the anchor already solves pay no model overhead (its
+    expansions count). Outside the model's support the anchor's own A* is run, with a
+    warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
+    """
+    from sbomp.planner import ANCHORS, SearchOptions
+
+    if anchor not in ANCHORS:
+        raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
+    if not epsilon >= 1.0:
+        raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
+    options = options or SearchOptions()
+    label = f"ml-{anchor}"
+    ck = load_checkpoint(checkpoint, expect=expect)
+    t0 = time.perf_counter()
+    built_before = dict(inst.build_seconds)
+    why = support_problem(ck, inst)
+    if why is not None:
+        warnings.warn(f"h_ML: {why}; falling back to the anchor h_{anchor.upper()}", stacklevel=2)
+        plan = inst.plan(anchor, options=options, label=f"{label}(fallback)")
+        return _with_stats(
+            plan,
+            {
+                "table_seconds": _new_build(inst, built_before),
+                "inference_seconds": 0.0,
+                "evaluations": 0,
+                "search_seconds": plan.stats["seconds"],
+                "fallback": 1,
+            },
+        )
+    vfree = inst.free_cost_to_go()
+    h_bound = inst.table(anchor)
+    probe_expanded = 0
+    probe_seconds = 0.0
+    if probe and not dense:
+        budget = probe_budget(inst)
+        p0 = inst.plan(anchor, options=replace(options, max_expansions=budget), label=label)
+        if p0.status in ("optimal", "infeasible"):
+            return _with_stats(
+                p0,
+                {
+                    "table_seconds": _new_build(inst, built_before),
+                    "inference_seconds": 0.0,
+                    "evaluations": 0,
+                    "search_seconds": p0.stats["seconds"],
+                    "probe_expanded": p0.stats["expanded"],
+                    "wall_seconds": time.perf_counter() - t0,
+                },
+            )
+        probe_expanded = int(p0.stats["expanded"])
+        probe_seconds = float(p0.stats["seconds"])
+    t1 = time.perf_counter()
+    sit = situation_of(inst, ck.representation)
+    field = make_field(inst, ck, anchor, epsilon, sit)
+    rep_seconds = time.perf_counter() - t1
+    if dense:
+        from sbomp.graph import reachable_states
+
+        t2 = time.perf_counter()
+        table = dense_field(field.field, reachable_states(inst.lattice))
+        inf_s = time.perf_counter() - t2
+        plan = inst.plan(
+            "table",
+            order_table=table,
+            epsilon=epsilon,
+            anchor=anchor,
+            options=options,
+            label=f"{label}(dense)",
+        )
+        search_s = plan.stats["seconds"]
+        n_eval = field.evaluations
+        stats = {
+            "table_seconds": _new_build(inst, built_before) + rep_seconds,
+            "inference_seconds": inf_s,
+            "search_seconds": search_s,
+            "evaluations": n_eval,
+        }
+        return _with_stats(plan, stats)
+    t2 = time.perf_counter()
+    res = run_astar(inst, vfree, field.field, h_bound, options)
+    secs = time.perf_counter() - t2
+    inst.last_search = res
+    plan = inst._to_plan(res, label, float(epsilon), False, secs)  # noqa: SLF001
+    if probe_expanded:
+        plan.stats["expanded"] += probe_expanded
+        plan.stats["seconds"] += probe_seconds
+        secs += probe_seconds
+    n_eval = field.evaluations
+    n_log = min(n_eval, field.log.shape[0])
+    if n_log:
+        t3 = time.perf_counter()
+        _retime(field.field, field.log, n_log)
+        inf_s = (time.perf_counter() - t3) * n_eval / n_log
+    else:
+        inf_s = 0.0
+    inf_s = min(inf_s, secs)
+    stats = {
+        "table_seconds": _new_build(inst, built_before) + rep_seconds,
+        "inference_seconds": inf_s,
+        "search_seconds": secs - inf_s,
+        "evaluations": n_eval,
+        "probe_expanded": probe_expanded,
+        "wall_seconds": time.perf_counter() - t0,
+    }
+    return _with_stats(plan, stats)
+
+
+def probe_budget(inst: Any) -> int:
+    """Expansions of the anchor-only probe: twice the path length, plus a little."""
+    return int(2 * inst.lattice.i_horizon + 10)
+
+
+def run_astar(inst: Any, vfree: np.ndarray, h_order: Any, h_bound: np.ndarray, options: Any) -> Any:
+    """The planner's A* kernel on an instance with an ordering heuristic that is already in
+    the band (weight 1), called as :meth:`sbomp.planner.PlanningInstance.plan` calls it."""
+    import inspect
+
+    from sbomp import astar as astar_mod
+
+    kernel = astar_mod.astar
+    args: dict[str, Any] = {
+        "L": inst.lattice,
+        "vfree": vfree,
+        "h_order": h_order,
+        "h_bound": h_bound,
+        "weight": 1.0,
+        "reopen": options.reopen,
+        "max_expansions": options.max_expansions,
+        "max_seconds": options.max_seconds,
+        "exhaust": False,
+    }
+    params = list(inspect.signature(kernel.py_func).parameters)
+    if "index" in params:
+        n = int(astar_mod.state_index_size(inst.lattice))
+        args["index"] = lazy_zeros((n // 2 + 1,)).view(np.int32)[:n]
+    missing = [p for p in params if p not in args]
+    if missing:
+        raise RuntimeError(
+            f"h_ML: the A* kernel wants arguments {missing} this module "
+            "does not know; update sbomp.learning.heuristic.run_astar"
+        )
+    return kernel(*(args[p] for p in params))
+
+
+def _new_build(inst: Any, before: dict[str, float]) -> float:
+    return float(sum(v for k, v in inst.build_seconds.items() if k not in before))
+
+
+def _with_stats(plan: Any, extra: dict[str, float]) -> Any:
+    from sbomp.plan import Plan
+
+    stats = dict(plan.stats)
+    stats.update(extra)
+    return Plan(
+        plan.status,
+        plan.cost,
+        plan.lower_bound,
+        plan.heuristic,
+        plan.epsilon,
+        plan.states,
+        plan.actions,
+        stats,
+    )
+
+
+def warm_up() -> None:
+    """Compile (or load from the numba cache) the kernels h_ML uses."""
+    from sbomp.planner import PlanningInstance
+    from sbomp.suite import builtin_scenario
+
+    inst = PlanningInstance(builtin_scenario("overtake_2_lanes"))
+    if DEFAULT_CHECKPOINT.exists():
+        plan_with_learned_heuristic(inst, epsilon=1.1, anchor="st")
+
+
+__all__ = [
+    "Checkpoint",
+    "CheckpointError",
+    "DEFAULT_CHECKPOINT",
+    "LazyField",
+    "load_checkpoint",
+    "make_field",
+    "plan_with_learned_heuristic",
+    "support_problem",
+    "math",
+]

@@ -1,0 +1,649 @@
+"""Situation representation (paper §3.1): a lane x s x t grid of the planning horizon, plus the
+node's "virtual obstacle".
+
+The grid is computed once per planning instance from the lattice arrays, in physical units:
+cells of ``cell_s`` metres by ``cell_t`` seconds, from ``behind`` metres behind the start to
+``ahead`` metres beyond the goal, and from t0 to the time horizon plus the longest look-ahead.
+Its channels (``uint8``, shape ``[4, lanes, n_t, n_s]``):
+
+* ``VEHICLE``  -- cells where the ego's *front bumper* would be unsafe next to another vehicle
+  (its body plus the speed-independent safety envelope ``[s_o - L_o - gap_min, s_o + L_e +
+  gap_min]``; the speed-dependent headway is added per node from the node's own speed);
+* ``RED``      -- the stop-line cell of a traffic light while it may not be crossed (all lanes);
+* ``BAN``      -- row ``l``: a lane change between lanes ``l`` and ``l + 1`` is banned here;
+* ``SPEED``    -- the speed limit of the lane at the cell in units of 0.5 m/s (vehicle v_max
+  included).
+
+The node-specific part is the virtual obstacle: the node continuing at its speed ``v`` from its
+station ``s`` at time ``t``. :func:`situation_features` samples the grid along it, in the
+node's own lane and its neighbours, at the look-ahead times of :class:`RepresentationConfig`,
+giving dimensionless numbers (:func:`situation_feature_names`). Nothing depends on the
+lattice's indices: a scenario on another lattice gets the same features for the same physical
+situation. :func:`build_situation` derives the O(1) look-up tables (free distance ahead and
+behind, time to green, ban extents, speed limits ahead) from a grid, so that features are
+computed the same way from a stored grid (training) and from a live instance (planning).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numba
+import numpy as np
+
+from sbomp.lattice import Lattice
+
+#: bump when the meaning of a feature changes (part of the config hash)
+FEATURE_VERSION = 2
+
+VEHICLE, RED, BAN, SPEED = 0, 1, 2, 3
+N_CHANNELS = 4
+SPEED_UNIT = 0.5  # m/s per unit of the SPEED channel
+
+
+@dataclass(frozen=True)
+class RepresentationConfig:
+    """Resolution and extent of the situation grid and of the node features (SI units).
+
+    cell_s [m] and cell_t [s] the grid resolution; behind [m] the extent behind the start and
+    ahead [m] beyond the goal; lookahead [s] the virtual obstacle's sample times for the gaps
+    ahead (own and neighbouring lanes), lookbehind [s] those for the gaps behind (neighbouring
+    lanes); gap_cap [m] the distance at which a lane counts as free; speed_window [m] the
+    distance ahead over which the lowest speed limit is taken; walks: add the anchor's
+    own-lane walks (:mod:`sbomp.learning.features`) to the node features.
+    """
+
+    cell_s: float = 2.0
+    cell_t: float = 0.5
+    behind: float = 60.0
+    ahead: float = 100.0
+    lookahead: tuple[float, ...] = (0.0, 1.0, 2.0, 4.0, 8.0)
+    lookbehind: tuple[float, ...] = (0.0, 1.0, 2.0)
+    gap_cap: float = 100.0
+    speed_window: float = 50.0
+    walks: bool = True
+    version: int = FEATURE_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["lookahead"] = list(self.lookahead)
+        d["lookbehind"] = list(self.lookbehind)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RepresentationConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"representation: unknown field(s) {', '.join(sorted(unknown))}")
+        kw = dict(d)
+        for key in ("lookahead", "lookbehind"):
+            if key in kw:
+                kw[key] = tuple(float(x) for x in kw[key])
+        return cls(**kw)
+
+    def hash(self) -> str:
+        """A short stable hash of the configuration (16 hex digits)."""
+        return config_hash(self.to_dict())
+
+
+def config_hash(obj: Any) -> str:
+    """sha256 (first 16 hex digits) of the canonical JSON of ``obj``."""
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def config_difference(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """Names of the fields in which two configuration dictionaries differ."""
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+
+
+def situation_feature_names(cfg: RepresentationConfig) -> list[str]:
+    """Names of the situation features, in order (see :func:`situation_features`)."""
+    names = [
+        "v",
+        "time_left",
+        "dist_left",
+        "anchor_per_metre",
+        "anchor_over_dp",
+        "lc_cost_over_anchor",
+        "lc_duration",
+        "lc_direction",
+        "lc_remaining",
+        "lanes_right",
+        "lanes_left",
+        "stop_distance",
+        "headway_gap",
+    ]
+    for r in ("right", "own", "left"):
+        names += [f"gap_ahead_{r}_{tau:g}s" for tau in cfg.lookahead]
+    for r in ("right", "left"):
+        names += [f"gap_behind_{r}_{tau:g}s" for tau in cfg.lookbehind]
+    names += ["light_dist", "light_wait_now", "light_wait_arrival", "light_arrival_time"]
+    names += ["ban_len_right", "ban_next_right", "ban_len_left", "ban_next_left"]
+    names += ["limit_margin", "limit_margin_ahead"]
+    return names
+
+
+# --------------------------------------------------------------------------------- the grid
+
+
+class SituationGrid(NamedTuple):
+    """The grid of one planning instance and where it lies: cell 0 starts at ``origin_s`` [m]
+    and is centred at ``origin_t`` [s] (both absolute)."""
+
+    channels: np.ndarray  # uint8 [N_CHANNELS, lanes, n_t, n_s]
+    origin_s: float
+    origin_t: float
+    cell_s: float
+    cell_t: float
+
+
+def grid_shape(L: Lattice, cfg: RepresentationConfig) -> tuple[int, int, int, int]:
+    """Shape of the grid of a lattice (without building it)."""
+    t_span = L.i_horizon * L.dt + max(cfg.lookahead + cfg.lookbehind + (0.0,))
+    n_t = int(math.ceil(t_span / cfg.cell_t - 1e-9)) + 1
+    n_s = int(math.ceil((L.s_goal - L.s0 + cfg.behind + cfg.ahead) / cfg.cell_s - 1e-9))
+    return (N_CHANNELS, L.n_lanes, n_t, max(n_s, 1))
+
+
+@numba.njit(cache=True)
+def _fill_grid(L, out, origin_s, cell_s, cell_t):  # type: ignore[no-untyped-def]
+    _, n_lanes, n_t, n_s = out.shape
+    n_inst = L.obs_s.shape[0]
+    n_obs = L.obs_len.shape[0]
+    q_dt = L.dt / L.substeps
+    for n in range(n_t):
+        t_rel = n * cell_t
+        # other vehicles: interpolate the lattice's check instants, extrapolate linearly after
+        x = t_rel / q_dt
+        a = int(math.floor(x))
+        if a >= n_inst - 1:
+            a = max(n_inst - 2, 0)
+        b = min(a + 1, n_inst - 1)
+        w = x - a
+        near = a if w < 0.5 else b
+        for o in range(n_obs):
+            if n_inst == 1:
+                so = L.obs_s[0, o]
+            else:
+                so = L.obs_s[a, o] + w * (L.obs_s[b, o] - L.obs_s[a, o])
+            mask = L.obs_mask[min(near, n_inst - 1), o]
+            lo = so - L.obs_len[o] - L.gap_min
+            hi = so + L.ego_length + L.gap_min
+            c_lo = int(math.floor((lo - origin_s) / cell_s))
+            c_hi = int(math.floor((hi - origin_s) / cell_s))
+            if c_hi < 0 or c_lo >= n_s:
+                continue
+            c_lo = max(c_lo, 0)
+            c_hi = min(c_hi, n_s - 1)
+            for lane in range(n_lanes):
+                if mask & (np.int64(1) << lane):
+                    for c in range(c_lo, c_hi + 1):
+                        out[0, lane, n, c] = 1
+        # traffic lights: the stop-line cell while the light may not be crossed
+        t_abs = L.t0 + t_rel
+        for m in range(L.light_s.shape[0]):
+            red = False
+            if L.light_cycle[m] > 0.0:
+                phase = (t_abs + L.light_offset[m]) % L.light_cycle[m]
+                if not phase < L.light_green[m]:
+                    red = True
+            for r in range(L.light_ptr[m], L.light_ptr[m + 1]):
+                if L.closed_lo[r] <= t_abs <= L.closed_hi[r]:
+                    red = True
+            c = int(math.floor((L.light_s[m] - origin_s) / cell_s))
+            if red and 0 <= c < n_s:
+                for lane in range(n_lanes):
+                    out[1, lane, n, c] = 1
+    # lane-change bans (row l: between l and l + 1) and speed limits; time-invariant
+    for c in range(n_s):
+        s_lo = origin_s + c * cell_s
+        s_hi = s_lo + cell_s
+        s_mid = s_lo + 0.5 * cell_s
+        for lane in range(n_lanes - 1):
+            pair = (np.int64(1) << lane) | (np.int64(1) << (lane + 1))
+            banned = False
+            for z in range(L.ban_lo.shape[0]):
+                if (L.ban_mask[z] & pair) == pair and s_lo < L.ban_hi[z] and s_hi > L.ban_lo[z]:
+                    banned = True
+            if banned:
+                for n in range(n_t):
+                    out[2, lane, n, c] = 1
+        j = int(round((s_mid - L.s_base) / L.ds))
+        j = min(max(j, 0), L.n_j - 1)
+        for lane in range(n_lanes):
+            units = min(int(math.floor(L.kcap[lane, j] * L.dv / 0.5 + 1e-9)), 255)
+            for n in range(n_t):
+                out[3, lane, n, c] = units
+
+
+def build_grid(L: Lattice, cfg: RepresentationConfig) -> SituationGrid:
+    """The situation grid of a planning instance (see the module docstring)."""
+    out = np.zeros(grid_shape(L, cfg), dtype=np.uint8)
+    origin_s = L.s0 - cfg.behind
+    _fill_grid(L, out, origin_s, cfg.cell_s, cfg.cell_t)
+    return SituationGrid(out, origin_s, L.t0, cfg.cell_s, cfg.cell_t)
+
+
+# ------------------------------------------------------------------ look-up tables, features
+
+
+class Situation(NamedTuple):
+    """What :func:`situation_features` reads: grid look-up tables and the instance scalars."""
+
+    dist_ahead: np.ndarray  # float32 [lanes, n_t, n_s]: free distance from the cell start [m]
+    dist_behind: np.ndarray  # float32 [lanes, n_t, n_s]: free distance behind the cell end [m]
+    light_next: np.ndarray  # float32 [n_s]: distance to the next stop line from the cell start
+    wait_green: np.ndarray  # float32 [n_t, n_s]: time until the stop line is crossable [s]
+    ban_len: np.ndarray  # float32 [lanes, n_s]: banned distance left from the cell start [m]
+    ban_next: np.ndarray  # float32 [lanes, n_s]: distance to the next banned cell [m]
+    vlim: np.ndarray  # float32 [lanes, n_s]: speed limit [m/s]
+    vlim_ahead: np.ndarray  # float32 [lanes, n_s]: lowest limit over speed_window ahead [m/s]
+    lookahead: np.ndarray  # float64 [n_a] [s]
+    lookbehind: np.ndarray  # float64 [n_b] [s]
+    origin_s: float
+    origin_t: float
+    cell_s: float
+    cell_t: float
+    gap_cap: float
+    n_lanes: int
+    walks: bool
+    # lattice and vehicle scalars
+    t0: float
+    dt: float
+    s_base: float
+    ds: float
+    dv: float
+    s_goal: float
+    t_end: float
+    lc_steps: int
+    lc_cost: float
+    headway: float
+    brake: float  # |a_min| [m/s^2]
+    e_ref: float  # lowest dissipated energy per metre [J/m]
+
+
+#: scalars a Situation needs beyond the grid (stored with each dataset scenario)
+SCALAR_FIELDS = (
+    "t0",
+    "dt",
+    "s_base",
+    "ds",
+    "dv",
+    "s_goal",
+    "t_end",
+    "lc_steps",
+    "lc_cost",
+    "headway",
+    "brake",
+    "e_ref",
+)
+
+
+def instance_scalars(L: Lattice, e_ref: float) -> dict[str, float]:
+    """The scalars of :class:`Situation` for a lattice; ``e_ref`` [J/m] from the vehicle."""
+    return {
+        "t0": L.t0,
+        "dt": L.dt,
+        "s_base": L.s_base,
+        "ds": L.ds,
+        "dv": L.dv,
+        "s_goal": L.s_goal,
+        "t_end": L.t0 + L.i_horizon * L.dt,
+        "lc_steps": L.lc_steps,
+        "lc_cost": L.lc_cost,
+        "headway": L.headway,
+        "brake": max(-L.m_lo * L.da, 1e-3),
+        "e_ref": float(e_ref),
+    }
+
+
+@numba.njit(cache=True)
+def _tables(ch, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def]
+    _, n_lanes, n_t, n_s = ch.shape
+    ahead = np.empty((n_lanes, n_t, n_s), dtype=np.float32)
+    behind = np.empty((n_lanes, n_t, n_s), dtype=np.float32)
+    for lane in range(n_lanes):
+        for n in range(n_t):
+            d = gap_cap
+            for c in range(n_s - 1, -1, -1):
+                if ch[0, lane, n, c]:
+                    d = 0.0
+                else:
+                    d = min(d + cell_s, gap_cap)
+                ahead[lane, n, c] = d
+            d = gap_cap
+            for c in range(n_s):
+                if ch[0, lane, n, c]:
+                    d = 0.0
+                else:
+                    d = min(d + cell_s, gap_cap)
+                behind[lane, n, c] = d
+    line = np.zeros(n_s, dtype=np.bool_)
+    for c in range(n_s):
+        for n in range(n_t):
+            if ch[1, 0, n, c]:
+                line[c] = True
+    light_next = np.empty(n_s, dtype=np.float32)
+    d = gap_cap
+    for c in range(n_s - 1, -1, -1):
+        d = 0.0 if line[c] else min(d + cell_s, gap_cap)
+        light_next[c] = d
+    wait = np.zeros((n_t, n_s), dtype=np.float32)
+    for c in range(n_s):
+        if not line[c]:
+            continue
+        w = 0.0
+        for n in range(n_t - 1, -1, -1):
+            w = w + cell_t if ch[1, 0, n, c] else 0.0
+            wait[n, c] = w
+    ban_len = np.zeros((n_lanes, n_s), dtype=np.float32)
+    ban_next = np.zeros((n_lanes, n_s), dtype=np.float32)
+    vlim = np.empty((n_lanes, n_s), dtype=np.float32)
+    vlim_ahead = np.empty((n_lanes, n_s), dtype=np.float32)
+    w_cells = max(int(round(window / cell_s)), 1)
+    for lane in range(n_lanes):
+        run = 0.0
+        nxt = gap_cap
+        for c in range(n_s - 1, -1, -1):
+            if lane < n_lanes - 1 and ch[2, lane, 0, c]:
+                run = min(run + cell_s, gap_cap)
+                nxt = 0.0
+            else:
+                run = 0.0
+                nxt = min(nxt + cell_s, gap_cap)
+            ban_len[lane, c] = run
+            ban_next[lane, c] = nxt
+        for c in range(n_s):
+            vlim[lane, c] = ch[3, lane, 0, c] * 0.5
+        for c in range(n_s):
+            m = vlim[lane, c]
+            for e in range(c, min(c + w_cells, n_s)):
+                if vlim[lane, e] < m:
+                    m = vlim[lane, e]
+            vlim_ahead[lane, c] = m
+    return ahead, behind, light_next, wait, ban_len, ban_next, vlim, vlim_ahead
+
+
+def build_situation(
+    grid: SituationGrid, scalars: dict[str, float], cfg: RepresentationConfig
+) -> Situation:
+    """The look-up tables of a grid, with the instance's scalars (see :data:`SCALAR_FIELDS`)."""
+    ch = np.ascontiguousarray(grid.channels, dtype=np.uint8)
+    tabs = _tables(
+        ch, float(grid.cell_s), float(grid.cell_t), float(cfg.gap_cap), float(cfg.speed_window)
+    )
+    ahead, behind, light_next, wait_green, ban_len, ban_next, vlim, vlim_ahead = tabs
+    return Situation(
+        dist_ahead=ahead,
+        dist_behind=behind,
+        light_next=light_next,
+        wait_green=wait_green,
+        ban_len=ban_len,
+        ban_next=ban_next,
+        vlim=vlim,
+        vlim_ahead=vlim_ahead,
+        lookahead=np.asarray(cfg.lookahead, dtype=np.float64),
+        lookbehind=np.asarray(cfg.lookbehind, dtype=np.float64),
+        origin_s=float(grid.origin_s),
+        origin_t=float(grid.origin_t),
+        cell_s=float(grid.cell_s),
+        cell_t=float(grid.cell_t),
+        gap_cap=float(cfg.gap_cap),
+        n_lanes=int(ch.shape[1]),
+        walks=bool(cfg.walks),
+        t0=float(scalars["t0"]),
+        dt=float(scalars["dt"]),
+        s_base=float(scalars["s_base"]),
+        ds=float(scalars["ds"]),
+        dv=float(scalars["dv"]),
+        s_goal=float(scalars["s_goal"]),
+        t_end=float(scalars["t_end"]),
+        lc_steps=int(scalars["lc_steps"]),
+        lc_cost=float(scalars["lc_cost"]),
+        headway=float(scalars["headway"]),
+        brake=float(scalars["brake"]),
+        e_ref=float(scalars["e_ref"]),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _tcell(S, t):  # type: ignore[no-untyped-def]
+    n = int(round((t - S.origin_t) / S.cell_t))
+    return min(max(n, 0), S.dist_ahead.shape[1] - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def _scell(S, s):  # type: ignore[no-untyped-def]
+    x = (s - S.origin_s) / S.cell_s
+    c = int(math.floor(x))
+    if c < 0:
+        return 0, 0.0
+    if c >= S.dist_ahead.shape[2]:
+        return S.dist_ahead.shape[2] - 1, S.cell_s
+    return c, (x - c) * S.cell_s
+
+
+@numba.njit(cache=True)
+def situation_features(S, i, lane, c, j, k, h_anchor, h_dp, out):  # type: ignore[no-untyped-def]
+    """Write the situation features of lattice state (i, lane, c, j, k) into ``out[0:]``.
+
+    ``h_anchor`` and ``h_dp`` [J] are the anchor heuristic and h_DP at the state. The names
+    are :func:`situation_feature_names`; all are dimensionless (metres / 100, seconds / 10,
+    m/s / 10).
+    """
+    N = S.lc_steps
+    t = S.t0 + i * S.dt
+    s = S.s_base + j * S.ds
+    v = k * S.dv
+    d = 0
+    p = 0
+    if c != 0:
+        if c < N:
+            d = -1
+            p = c
+        else:
+            d = 1
+            p = c - N + 1
+    own = lane + d
+    cap = S.gap_cap
+    dist_left = max(S.s_goal - s, 0.0)
+    out[0] = v / 10.0
+    out[1] = (S.t_end - t) / 10.0
+    out[2] = dist_left / 100.0
+    out[3] = h_anchor / (S.e_ref * max(dist_left, 10.0))
+    out[4] = h_anchor / h_dp if h_dp > 0.0 else 1.0
+    out[5] = 10.0 * S.lc_cost / h_anchor if h_anchor > 0.0 else 0.0
+    out[6] = N * S.dt / 4.0
+    out[7] = d
+    out[8] = (N - p) / N if d != 0 else 0.0
+    out[9] = min(own, 2) / 2.0
+    out[10] = min(S.n_lanes - 1 - own, 2) / 2.0
+    out[11] = v * v / (2.0 * S.brake) / 100.0
+    hw = S.headway * v
+    out[12] = hw / 10.0
+    q = 13
+    n_a = S.lookahead.shape[0]
+    for r in range(-1, 2):
+        ln = own + r
+        for a in range(n_a):
+            tau = S.lookahead[a]
+            if ln < 0 or ln >= S.n_lanes:
+                out[q] = -1.0
+            else:
+                tc = _tcell(S, t + tau)
+                sc, off = _scell(S, s + v * tau)
+                g = S.dist_ahead[ln, tc, sc]
+                if g > 0.0:
+                    g = g - off
+                out[q] = (min(g, cap) - hw) / cap
+            q += 1
+    n_b = S.lookbehind.shape[0]
+    for r in (-1, 1):
+        ln = own + r
+        for b in range(n_b):
+            tau = S.lookbehind[b]
+            if ln < 0 or ln >= S.n_lanes:
+                out[q] = -1.0
+            else:
+                tc = _tcell(S, t + tau)
+                sc, off = _scell(S, s + v * tau)
+                g = S.dist_behind[ln, tc, sc]
+                if g > 0.0:
+                    g = g - (S.cell_s - off)
+                out[q] = min(max(g, 0.0), cap) / cap
+            q += 1
+    # traffic lights along the virtual obstacle
+    sc, off = _scell(S, s)
+    raw = S.light_next[sc]
+    dl = max(raw - off, 0.0) if raw > 0.0 else 0.0
+    if raw < cap:
+        out[q] = dl / cap
+        sl = s + dl
+        lc, _ = _scell(S, sl)
+        out[q + 1] = S.wait_green[_tcell(S, t), lc] / 10.0
+        t_arr = dl / max(v, 0.5)
+        out[q + 2] = S.wait_green[_tcell(S, t + t_arr), lc] / 10.0
+        out[q + 3] = min(t_arr, 30.0) / 10.0
+    else:
+        out[q] = 1.0
+        out[q + 1] = 0.0
+        out[q + 2] = 0.0
+        out[q + 3] = 3.0
+    q += 4
+    # lane-change bans towards the right (pair own-1, own) and the left (pair own, own+1)
+    for pair in (own - 1, own):
+        if pair < 0 or pair >= S.n_lanes - 1:
+            out[q] = 1.0
+            out[q + 1] = 0.0
+        else:
+            bl = S.ban_len[pair, sc]
+            bn = S.ban_next[pair, sc]
+            out[q] = max(bl - off, 0.0) / cap if bl > 0.0 else 0.0
+            out[q + 1] = max(bn - off, 0.0) / cap if bn > 0.0 else 0.0
+        q += 2
+    own_c = min(max(own, 0), S.n_lanes - 1)
+    out[q] = (S.vlim[own_c, sc] - v) / 10.0
+    out[q + 1] = (S.vlim_ahead[own_c, sc] - v) / 10.0
+
+
+# ------------------------------------------------------------------------------------ plot
+
+
+def plot_situation(
+    grid: SituationGrid,
+    path: str | Path,
+    *,
+    title: str = "",
+    node: tuple[float, float, float, int] | None = None,
+    horizon_t: float | None = None,
+) -> None:
+    """Write the grid as per-lane s-t images (top = leftmost lane) to a PNG at ``path``.
+
+    Grey: other vehicles with their safety envelope; red: stop lines while closed; blue hatch:
+    lane-change ban towards the lane above; background shade: the speed limit. ``node`` =
+    (t [s], s [m], v [m/s], lane) draws that node's virtual obstacle (continuing at v).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    ch = grid.channels
+    _, n_lanes, n_t, n_s = ch.shape
+    t_lo = grid.origin_t - 0.5 * grid.cell_t
+    t_hi = t_lo + n_t * grid.cell_t
+    s_lo = grid.origin_s
+    s_hi = s_lo + n_s * grid.cell_s
+    extent = (t_lo, t_hi, s_lo, s_hi)
+    fig, axes = plt.subplots(n_lanes, 1, figsize=(7.5, 2.4 * n_lanes), sharex=True, squeeze=False)
+    for row, lane in enumerate(range(n_lanes - 1, -1, -1)):
+        ax = axes[row, 0]
+        speed = ch[SPEED, lane].T.astype(float) * SPEED_UNIT
+        ax.imshow(
+            speed,
+            origin="lower",
+            aspect="auto",
+            extent=extent,
+            cmap="Greens",
+            alpha=0.35,
+            vmin=0.0,
+            vmax=max(float(speed.max()), 1.0),
+        )
+        veh = np.ma.masked_where(ch[VEHICLE, lane].T == 0, ch[VEHICLE, lane].T)
+        ax.imshow(
+            veh,
+            origin="lower",
+            aspect="auto",
+            extent=extent,
+            cmap=ListedColormap(["0.35"]),
+            interpolation="nearest",
+        )
+        red = np.ma.masked_where(ch[RED, lane].T == 0, ch[RED, lane].T)
+        ax.imshow(
+            red,
+            origin="lower",
+            aspect="auto",
+            extent=extent,
+            cmap=ListedColormap(["red"]),
+            interpolation="nearest",
+        )
+        ban = ch[BAN, lane, 0] > 0
+        if ban.any():
+            s_cells = s_lo + grid.cell_s * np.arange(n_s)
+            ax.fill_between(
+                [t_lo, t_hi],
+                s_cells[ban].min(),
+                s_cells[ban].max() + grid.cell_s,
+                color="tab:blue",
+                alpha=0.12,
+                hatch="//",
+                label="no lane change (up)",
+            )
+        if node is not None:
+            t_n, s_n, v_n, lane_n = node
+            if lane_n == lane:
+                tt = np.linspace(t_n, t_hi, 50)
+                ax.plot(
+                    tt,
+                    s_n + v_n * (tt - t_n),
+                    "--",
+                    color="tab:orange",
+                    lw=1.5,
+                    label="virtual obstacle",
+                )
+        if horizon_t is not None:
+            ax.axvline(horizon_t, color="k", lw=0.8, ls=":")
+        ax.set_ylabel(f"lane {lane}\ns [m]")
+        ax.set_ylim(s_lo, s_hi)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="upper left")
+    axes[0, 0].set_title(title or "situation grid")
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.tight_layout()
+    _save_figure(fig, path)
+    plt.close(fig)
+
+
+def _save_figure(fig: Any, path: str | Path) -> None:
+    import os
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

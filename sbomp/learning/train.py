@@ -1,0 +1,394 @@
+"""Training of h_ML: ``sbomp train DATA --out CKPT``.
+
+One short loop per anchor (nanoGPT style; every knob in :class:`TrainConfig`): features from
+the stored grids (and the anchors' walks on the stored scenario), a validation split by
+scenario, AdamW, L1 loss on the excess (h_* - h_A) / e_scale (ratio capped at r_max) of the
+rows the model is asked about (finite anchor, not certified by a walk) plus binary
+cross-entropy on the dead-end logit, early stopping on the validation loss, seeded and
+deterministic on the CPU.
+
+The checkpoint is written twice: ``CKPT`` (torch, ``torch.save`` of tensors and plain data,
+loadable with ``weights_only=True``) and its JSON twin ``CKPT`` with suffix ``.json`` (the
+exported float64 weights, the representation config and hash, metrics and the support of the
+training data), which is what the planner reads, without importing torch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sbomp.learning.dataset import iter_scenarios, load_manifest, scenario_scalars
+from sbomp.learning.features import feature_names
+from sbomp.learning.representation import (
+    FEATURE_VERSION,
+    RepresentationConfig,
+    build_situation,
+)
+
+CHECKPOINT_FORMAT = "sbomp.h_ml/1"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training knobs: epochs (max), batch_size, lr (Adam), weight_decay, seed, val_fraction
+    (share of scenarios held out), patience (epochs without improvement before stopping),
+    dead_weight (weight of the dead-end loss), dead_threshold (logit above which the planner
+    treats a state as a dead end), threads (torch CPU threads), hidden sizes and
+    r_max of the model."""
+
+    epochs: int = 60
+    batch_size: int = 2048
+    lr: float = 3e-3
+    weight_decay: float = 1e-5
+    seed: int = 0
+    val_fraction: float = 0.15
+    patience: int = 8
+    dead_weight: float = 0.1
+    dead_threshold: float = 2.0
+    threads: int = 2
+    hidden: tuple[int, int] = (32, 16)
+    r_max: float = 3.0
+
+
+def scenario_context(
+    attrs: dict[str, Any], grid: Any, rep: RepresentationConfig, anchor: str
+) -> tuple[Any, Any, Any]:
+    """(instance, Situation, AnchorContext) of a stored dataset scenario.
+
+    The situation comes from the stored grid; the lattice and the anchor tables (for the
+    walks) are rebuilt from the stored scenario JSON.
+    """
+    from sbomp.learning.features import anchor_context
+    from sbomp.model import min_energy_per_metre
+    from sbomp.planner import PlanningInstance
+    from sbomp.scenario import scenario_from_dict
+
+    sc = scenario_from_dict(json.loads(attrs["scenario"]))
+    inst = PlanningInstance(sc)
+    S = build_situation(grid, scenario_scalars(attrs), rep)
+    h_st = inst.spatiotemporal()[0] if anchor == "st" else None
+    A = anchor_context(inst.lattice, inst.free_cost_to_go(), h_st, min_energy_per_metre(sc.vehicle))
+    return inst, S, A
+
+
+def load_features(
+    data: str | Path, rep: RepresentationConfig, r_max: float = 3.0
+) -> dict[str, dict[str, np.ndarray]]:
+    """Per anchor, the rows the model is asked about (finite anchor, not certified):
+    X float32 [n, F], excess target (h_* - h_A) / e_scale (capped at r_max h_A), dead (bool),
+    scenario id, h_A, e_scale, U_min [J]; and ``certified`` counts."""
+    from sbomp.learning.features import EXCESS_CAP, batch_features, feature_names
+
+    keys = ("X", "excess", "dead", "scenario", "h_a", "e_scale", "u_min", "h_star")
+    out: dict[str, dict[str, list[np.ndarray]]] = {a: {k: [] for k in keys} for a in ("dp", "st")}
+    n_cert = {"dp": 0, "st": 0}
+    n_f = len(feature_names(rep))
+    for sid, scen in enumerate(iter_scenarios(data)):
+        rows = scen["rows"]
+        if scen["grid"] is None or rows["i"].size == 0:
+            continue
+        idx = np.stack([rows[c].astype(np.int64) for c in ("i", "lane", "c", "j", "k")], axis=1)
+        idx = np.ascontiguousarray(idx)
+        for a in ("dp", "st"):
+            inst, S, A = scenario_context(scen["attrs"], scen["grid"], rep, a)
+            X, h_a, _h_dp, u_min = batch_features(S, inst.lattice, A, idx, n_f)
+            ok = np.isfinite(h_a) & (h_a > 0.0)
+            cert = ok & (u_min <= h_a * (1.0 + 1e-9))
+            n_cert[a] += int(cert.sum())
+            use = ok & ~cert
+            label = rows["label"][use]
+            dead = ~np.isfinite(label)
+            ha = h_a[use]
+            excess = np.where(dead, 0.0, np.minimum(label, r_max * ha) - ha) / A.e_scale
+            d = out[a]
+            d["X"].append(X[use])
+            d["excess"].append(np.clip(excess, 0.0, EXCESS_CAP).astype(np.float32))
+            d["dead"].append(dead)
+            d["scenario"].append(np.full(int(use.sum()), sid))
+            d["h_a"].append(ha)
+            d["e_scale"].append(np.full(int(use.sum()), A.e_scale))
+            d["u_min"].append(u_min[use])
+            d["h_star"].append(label)
+    res: dict[str, dict[str, np.ndarray]] = {}
+    for a, d in out.items():
+        if not d["X"]:
+            raise ValueError(f"data: {data} has no scenario with rows")
+        res[a] = {k: np.concatenate(v) for k, v in d.items()}
+        res[a]["certified"] = np.array([n_cert[a]])
+        res[a]["n_scenarios"] = np.array([sid + 1])
+    return res
+
+
+def data_support(data: str | Path) -> dict[str, list[float]]:
+    """Ranges of the planning settings in a dataset's scenarios (what the model has seen)."""
+    keys: dict[str, list[float]] = {
+        "dt": [],
+        "da": [],
+        "lanes": [],
+        "lane_change_duration": [],
+        "horizon_t": [],
+        "horizon_s": [],
+        "v_max": [],
+        "substeps": [],
+    }
+    m = load_manifest(data)
+    import h5py
+
+    for entry in m["shards"]:
+        with h5py.File(Path(data) / entry["file"], "r") as f:
+            for g in f["scenarios"].values():
+                sc = json.loads(g.attrs["scenario"])
+                p = sc["planning"]
+                keys["dt"].append(p["dt"])
+                keys["da"].append(p["da"])
+                keys["lanes"].append(sc["road"]["lanes"])
+                keys["lane_change_duration"].append(p["lane_change_steps"] * p["dt"])
+                keys["horizon_t"].append(p["horizon_t"])
+                keys["horizon_s"].append(p["horizon_s"])
+                keys["v_max"].append(sc["vehicle"]["v_max"])
+                keys["substeps"].append(p["substeps"])
+    return {k: [float(min(v)), float(max(v))] for k, v in keys.items() if v}
+
+
+def _metrics(
+    z: np.ndarray,
+    logit: np.ndarray,
+    d: dict[str, np.ndarray],
+    idx: np.ndarray,
+    r_max: float,
+    dead_threshold: float,
+) -> dict[str, float]:
+    """Metrics of predictions on rows ``idx``: MAE of the ratio h/h_A against h_*/h_A (both
+    capped at r_max; the estimate capped at U_min as in the planner), the same inside the bands
+    eps = 1.1 and 1.5, the fraction of raw predictions below the anchor (z < 0, clamped to it),
+    the dead-end accuracy."""
+    dead = d["dead"][idx]
+    live = ~dead
+    h_a = d["h_a"][idx]
+    h_hat = np.minimum(h_a + d["e_scale"][idx] * np.maximum(z, 0.0), d["u_min"][idx])
+    r_hat = np.minimum(h_hat / h_a, r_max)
+    r = np.where(live, np.minimum(d["h_star"][idx] / h_a, r_max), r_max)
+    out = {
+        "mae_ratio": float(np.mean(np.abs(r_hat[live] - r[live]))) if live.any() else 0.0,
+        "below_anchor": float(np.mean(z < 0.0)),
+        "dead_accuracy": float(
+            np.mean(((logit > dead_threshold) & ~np.isfinite(d["u_min"][idx])) == dead)
+        ),
+        "dead_fraction": float(np.mean(dead)),
+    }
+    for eps in (1.1, 1.5):
+        rb = np.clip(r_hat, 1.0, eps)
+        rb = np.where((logit > dead_threshold) & ~np.isfinite(d["u_min"][idx]), eps, rb)
+        out[f"mae_band_{eps:g}"] = float(np.mean(np.abs(rb - np.clip(r, 1.0, eps))))
+    return out
+
+
+def _train_head(
+    model: Any,
+    anchor: str,
+    d: dict[str, np.ndarray],
+    tr: np.ndarray,
+    va: np.ndarray,
+    cfg: TrainConfig,
+    progress: bool,
+) -> dict[str, Any]:
+    import torch
+
+    head = model.heads[anchor]
+    if len(tr) == 0:  # every row certified (or none): the head keeps predicting the anchor
+        return {
+            "metrics": {
+                "epochs": 0,
+                "best_epoch": 0,
+                "rows_train": 0,
+                "rows_val": int(len(va)),
+                "rows_certified": int(d["certified"][0]),
+                "seconds": 0.0,
+            },
+            "history": [],
+        }
+    X = torch.from_numpy(d["X"])
+    y = torch.from_numpy(d["excess"].astype(np.float32))
+    dead = torch.from_numpy(d["dead"].astype(np.float32))
+    Xtr = X[tr]
+    head.mean.copy_(Xtr.mean(0))
+    head.std.copy_(Xtr.std(0).clamp_min(1e-3))
+    opt = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    tr_t = torch.from_numpy(tr)
+    va_t = torch.from_numpy(va)
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
+        z, logit = head(X[idx])
+        live = 1.0 - dead[idx]
+        l1 = (torch.abs(torch.relu(z) - y[idx]) * live).sum() / live.sum().clamp_min(1.0)
+        bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, dead[idx])
+        return l1 + cfg.dead_weight * bce
+
+    def val_loss() -> float:
+        with torch.no_grad():
+            return float(loss_of(va_t)) if len(va) else float("nan")
+
+    best = (math.inf, 0)
+    best_state = {k: v.clone() for k, v in head.state_dict().items()}
+    history = []
+    epoch = 0
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
+    t0 = time.perf_counter()
+    for epoch in range(1, cfg.epochs + 1):
+        perm = tr_t[torch.randperm(len(tr_t), generator=gen)]
+        total, n = 0.0, 0
+        for b in range(0, len(perm), cfg.batch_size):
+            idx = perm[b : b + cfg.batch_size]
+            loss = loss_of(idx)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+            n += len(idx)
+        sched.step()
+        vl = val_loss() if len(va) else total / max(n, 1)
+        history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": vl})
+        if progress:
+            sys.stderr.write(
+                f"\r{anchor}: epoch {epoch:3d}  train {total / max(n, 1):.4f}  "
+                f"val {vl:.4f}  {time.perf_counter() - t0:5.1f}s"
+            )
+            sys.stderr.flush()
+        if vl < best[0] - 1e-5:
+            best = (vl, epoch)
+            best_state = {k: v.clone() for k, v in head.state_dict().items()}
+        elif epoch - best[1] >= cfg.patience:
+            break
+    if progress:
+        sys.stderr.write("\n")
+    head.load_state_dict(best_state)
+    out: dict[str, Any] = {}
+    with torch.no_grad():
+        for name, idx in (("train", tr_t), ("val", va_t)):
+            if len(idx) == 0:
+                continue
+            z, logit = head(X[idx])
+            m = _metrics(
+                z.numpy().astype(np.float64),
+                logit.numpy().astype(np.float64),
+                d,
+                idx.numpy(),
+                cfg.r_max,
+                cfg.dead_threshold,
+            )
+            out.update({f"{name}_{k}": v for k, v in m.items()})
+    out.update(
+        {
+            "epochs": epoch,
+            "best_epoch": best[1],
+            "rows_train": int(len(tr)),
+            "rows_val": int(len(va)),
+            "rows_certified": int(d["certified"][0]),
+            "seconds": time.perf_counter() - t0,
+        }
+    )
+    return {"metrics": out, "history": history}
+
+
+#: representation fields that shape the stored grid (the others only shape the features)
+GRID_FIELDS = ("cell_s", "cell_t", "behind", "ahead")
+
+
+def train(
+    data: str | Path,
+    out: str | Path,
+    cfg: TrainConfig | None = None,
+    *,
+    progress: bool = True,
+    representation: RepresentationConfig | None = None,
+) -> dict[str, Any]:
+    """Train both anchors' heads on a dataset and write the checkpoint (+ JSON twin).
+
+    ``representation`` overrides the dataset's for the feature-only fields (the grid fields
+    :data:`GRID_FIELDS` and the longest look-ahead must be the dataset's).
+    """
+    import torch
+
+    cfg = cfg or TrainConfig()
+    manifest = load_manifest(data)
+    rep = RepresentationConfig.from_dict(manifest["config"]["representation"])
+    if rep.hash() != manifest["representation_hash"]:
+        raise ValueError("data: manifest representation hash does not match its config")
+    if representation is not None:
+        for f in GRID_FIELDS:
+            if getattr(representation, f) != getattr(rep, f):
+                raise ValueError(
+                    f"representation: field {f!r} differs from the dataset's "
+                    f"({getattr(representation, f)} vs {getattr(rep, f)})"
+                )
+        if max(representation.lookahead + representation.lookbehind) != max(
+            rep.lookahead + rep.lookbehind
+        ):
+            raise ValueError("representation: the longest look-ahead differs from the dataset's")
+        rep = representation
+    if rep.version != FEATURE_VERSION:
+        raise ValueError(
+            f"data: representation version {rep.version} is not the code's "
+            f"{FEATURE_VERSION}; regenerate the dataset"
+        )
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    torch.use_deterministic_algorithms(True)
+    from sbomp.learning.model import HMLNet, ModelConfig
+
+    feats = load_features(data, rep, cfg.r_max)
+    mcfg = ModelConfig(len(feature_names(rep)), cfg.hidden, cfg.r_max)
+    model = HMLNet(mcfg)
+    rng = np.random.default_rng(cfg.seed)
+    n_scen = int(feats["dp"]["n_scenarios"][0])
+    val_scen = rng.permutation(n_scen)[: int(round(cfg.val_fraction * n_scen))]
+    metrics, history = {}, {}
+    for a in ("dp", "st"):
+        d = feats[a]
+        is_val = np.isin(d["scenario"], val_scen)
+        res = _train_head(
+            model, a, d, np.flatnonzero(~is_val), np.flatnonzero(is_val), cfg, progress
+        )
+        metrics[a] = res["metrics"]
+        history[a] = res["history"]
+    support = data_support(data)
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "representation": rep.to_dict(),
+        "representation_hash": rep.hash(),
+        "features": feature_names(rep),
+        "model": {**mcfg.to_dict(), "dead_threshold": cfg.dead_threshold},
+        "train": {**asdict(cfg), "hidden": list(cfg.hidden)},
+        "dataset": {
+            "config_hash": manifest["config_hash"],
+            "counts": manifest["counts"],
+            "mode": manifest["config"]["mode"],
+            "seed": manifest["config"]["seed"],
+        },
+        "support": support,
+        "metrics": metrics,
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    weights = model.export()
+    json_path = out.with_suffix(".json")
+    from sbomp.scenario import write_json_atomic
+
+    write_json_atomic(
+        json_path,
+        {**meta, "weights": {a: {k: v.tolist() for k, v in w.items()} for a, w in weights.items()}},
+    )
+    json_path.chmod(0o644)
+    tmp = out.with_name(f".{out.name}.tmp")
+    torch.save({**meta, "history": history, "state_dict": model.state_dict()}, tmp)
+    tmp.replace(out)
+    return {"metrics": metrics, "json": str(json_path), "checkpoint": str(out)}

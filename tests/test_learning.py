@@ -1,0 +1,448 @@
+"""The learned heuristic h_ML: representation, datasets (paper and exact mode), shards and
+resumption, training, checkpoints, and the epsilon bound of the clamped h_ML in the search."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sbomp.learning.dataset import (
+    DatasetConfig,
+    DatasetError,
+    _decode,
+    _paper_labels,
+    generate,
+    iter_scenarios,
+    label_distance,
+    load_manifest,
+    read_shard,
+    scenario_record,
+    scenario_scalars,
+    write_shard,
+)
+from sbomp.learning.features import anchor_context, batch_features, feature_names
+from sbomp.learning.heuristic import (
+    DEFAULT_CHECKPOINT,
+    CheckpointError,
+    load_checkpoint,
+    mlp_forward,
+    plan_with_learned_heuristic,
+    situation_of,
+)
+from sbomp.learning.representation import (
+    BAN,
+    RED,
+    VEHICLE,
+    RepresentationConfig,
+    build_grid,
+    build_situation,
+    instance_scalars,
+    plot_situation,
+)
+from sbomp.model import min_energy_per_metre
+from sbomp.planner import PlanningInstance, SearchOptions
+from sbomp.suite import builtin_scenario, random_scenario
+
+TINY = dict(per_shard=2, small_fraction=1.0, rows_search=300, rows_uniform=100, rows_paper=400)
+
+
+def _tiny(n: int = 4, seed: int = 9, mode: str = "exact") -> DatasetConfig:
+    return DatasetConfig(scenarios=n, seed=seed, mode=mode, **TINY)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("hml") / "exact"
+    generate(_tiny(seed=9), out, workers=1, progress=False)
+    return out
+
+
+def _shard_content(path: Path) -> dict[str, Any]:
+    sh = read_shard(path)
+    return {
+        "meta": sh["meta"],
+        "nodes": {k: v.tolist() for k, v in sh["nodes"].items()},
+        "scenarios": [
+            (s["attrs"], None if s["grid"] is None else s["grid"].channels.tolist())
+            for s in sh["scenarios"]
+        ],
+    }
+
+
+# ------------------------------------------------------------------------ representation
+
+
+def test_situation_grid_marks_vehicles_lights_and_bans(tmp_path: Path) -> None:
+    cfg = RepresentationConfig()
+    for name in ("queue_at_light", "lane_change_ban", "dense_3_lane"):
+        sc = builtin_scenario(name)
+        L = PlanningInstance(sc).lattice
+        grid = build_grid(L, cfg)
+        ch = grid.channels
+        assert ch.shape[:2] == (4, sc.road.lanes)
+        # a vehicle's safety envelope is marked at t0 around its position
+        o = sc.others[0]
+        lane = o.trajectory[0].lane if o.sampled else o.lane
+        s0 = o.trajectory[0].s if o.sampled else o.s
+        c = int((s0 - 1.0 - grid.origin_s) // cfg.cell_s)
+        assert ch[VEHICLE, lane, 0, c] == 1
+        if sc.traffic_lights:
+            tl = sc.traffic_lights[0]
+            c = int((tl.s - grid.origin_s) // cfg.cell_s)
+            assert ch[RED, :, 0, c].all()  # closed at t0
+            t_open = tl.closed[0][1] + 1.0
+            assert not ch[RED, :, int(round(t_open / cfg.cell_t)), c].any()
+        if sc.road.no_lane_change:
+            z = sc.road.no_lane_change[0]
+            c = int(((z.start + z.end) / 2 - grid.origin_s) // cfg.cell_s)
+            assert ch[BAN, 0, 0, c] == 1
+        plot_situation(grid, tmp_path / f"{name}.png", title=name, node=(0.0, 0.0, 10.0, 0))
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000
+
+
+def test_representation_is_physical() -> None:
+    """The same physical situation on two lattices gives the same situation features."""
+    sc = builtin_scenario("overtake_2_lanes")
+    cfg = RepresentationConfig()
+    feats = []
+    for da in (0.5, 1.0):
+        inst = PlanningInstance(sc.with_planning(da=da))
+        S = situation_of(inst, cfg)
+        L = inst.lattice
+        # the state t = 2 s, s = s_base + 20 m, v = 12 m/s, lane 0
+        j = int(round(20.0 / L.ds))
+        k = int(round(12.0 / L.dv))
+        A = anchor_context(L, inst.free_cost_to_go(), None, min_energy_per_metre(sc.vehicle))
+        X, *_ = batch_features(S, L, A, np.array([[2, 0, 0, j, k]]), len(feature_names(cfg)))
+        feats.append(X[0, 13:40])  # gaps, lights, bans, limits
+    np.testing.assert_allclose(feats[0], feats[1], atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- datasets
+
+
+def test_shard_round_trip(tmp_path: Path) -> None:
+    cfg = _tiny(2, seed=5)
+    entry = write_shard(cfg, tmp_path, 0)
+    assert entry["rows"] > 0 and entry["seeds"] == [cfg.scenario_seed(0), cfg.scenario_seed(1)]
+    sh = read_shard(tmp_path / entry["file"])
+    assert sh["meta"]["config_hash"] == cfg.hash()
+    for q in range(2):
+        rec = scenario_record(cfg, q)
+        got = sh["scenarios"][q]
+        np.testing.assert_array_equal(got["grid"].channels, rec["grid"].channels)
+        assert got["attrs"]["scenario"] == rec["attrs"]["scenario"]
+        sel = sh["nodes"]["scenario"] == q
+        for col, val in rec["rows"].items():
+            np.testing.assert_array_equal(sh["nodes"][col][sel], val)
+    assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*"))
+
+
+def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path: Path) -> None:
+    cfg = _tiny(5, seed=11)
+    a, b = tmp_path / "a", tmp_path / "b"
+    m = generate(cfg, a, workers=1, progress=False, max_new_shards=1)  # "interrupted"
+    assert not m["complete"] and m["counts"]["shards"] == 1
+    (a / ".shard-00001.h5.half.tmp").write_bytes(b"half-written")  # as a kill would leave
+    m_a = generate(cfg, a, workers=2, progress=False)  # resume, in parallel
+    m_b = generate(cfg, b, workers=1, progress=False)  # uninterrupted
+    assert m_a["complete"] and m_a == m_b
+    assert not list(a.glob("*.tmp")) and not list(a.glob(".*tmp"))
+    for entry in m_b["shards"]:
+        assert _shard_content(a / entry["file"]) == _shard_content(b / entry["file"])
+    with pytest.raises(DatasetError, match="'mode'"):
+        generate(replace(cfg, mode="paper"), a, progress=False)
+
+
+def test_exact_labels_are_the_oracle(tiny_data: Path) -> None:
+    m = load_manifest(tiny_data)
+    assert m["complete"] and m["counts"]["scenarios"] == 4
+    assert m["representation_hash"] == RepresentationConfig().hash()
+    rep = label_distance(tiny_data)
+    assert rep["equal"] == 1.0 and rep["false_dead_ends"] == 0.0
+    for scen in iter_scenarios(tiny_data):
+        rows = scen["rows"]
+        if not rows["i"].size:
+            continue
+        sc = random_scenario(int(scen["attrs"]["seed"]), small=True)
+        h, _ = PlanningInstance(sc).oracle()
+        np.testing.assert_array_equal(
+            rows["label"], h[rows["i"], rows["lane"], rows["c"], rows["j"], rows["k"]]
+        )
+
+
+def test_paper_labels_follow_algorithm_1() -> None:
+    """Branch labels are costs of real paths (never below h_*), exact on the optimal branch;
+    every closed node off the traced branches is a dead end."""
+    n_false_dead = 0
+    for seed in (2, 4, 9):
+        inst = PlanningInstance(random_scenario(seed, small=True))
+        h, c_star = inst.oracle()
+        if not math.isfinite(c_star):
+            continue
+        opt = inst.plan("oracle")
+        inst.plan("dp", exhaust=True, options=SearchOptions(max_seconds=1e9))
+        res = inst.last_search
+        ids, lab = _paper_labels(res)
+        idx = _decode(res[2][ids], inst.shape, inst.lattice.n_j)
+        hs = h[tuple(idx.T)]
+        fin = np.isfinite(lab)
+        assert np.all(lab[fin] >= hs[fin] * (1 - 1e-9) - 1e-6)
+        assert not np.any(fin & np.isinf(hs))
+        n_false_dead += int(np.sum(~fin & np.isfinite(hs)))
+        on_path = {
+            (round(x.t, 6), round(x.s, 6), round(x.v, 6), x.lane, x.to_lane) for x in opt.states[1:]
+        }
+        L = inst.lattice
+        for (i, lane, c, j, k), lb, hv in zip(idx, lab, hs, strict=True):
+            d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
+            key = (
+                round(L.t0 + i * L.dt, 6),
+                round(L.s_base + j * L.ds, 6),
+                round(k * L.dv, 6),
+                int(lane),
+                int(lane + d),
+            )
+            if key in on_path:
+                assert lb == pytest.approx(hv, rel=1e-9, abs=1e-6)
+    assert n_false_dead > 0  # the paper's labels call reachable states dead ends
+
+
+def test_paper_mode_dataset(tmp_path: Path) -> None:
+    out = tmp_path / "paper"
+    generate(_tiny(3, seed=4, mode="paper"), out, progress=False)
+    rep = label_distance(out)
+    assert rep["rows"] > 0 and rep["below_exact"] == 0 and rep["missed_dead_ends"] == 0.0
+
+
+def test_stored_grid_gives_the_live_features(tiny_data: Path) -> None:
+    rep = RepresentationConfig()
+    n_f = len(feature_names(rep))
+    for scen in list(iter_scenarios(tiny_data))[:2]:
+        rows = scen["rows"]
+        sc = random_scenario(int(scen["attrs"]["seed"]), small=True)
+        inst = PlanningInstance(sc)
+        L = inst.lattice
+        idx = np.stack([rows[c].astype(np.int64) for c in ("i", "lane", "c", "j", "k")], axis=1)
+        S_stored = build_situation(scen["grid"], scenario_scalars(scen["attrs"]), rep)
+        S_live = situation_of(inst, rep)
+        e = min_energy_per_metre(sc.vehicle)
+        X1, *_ = batch_features(
+            S_stored, L, anchor_context(L, inst.free_cost_to_go(), None, e), idx, n_f
+        )
+        X2, *_ = batch_features(
+            S_live, L, anchor_context(L, inst.free_cost_to_go(), None, e), idx, n_f
+        )
+        np.testing.assert_array_equal(X1, X2)
+        assert instance_scalars(L, e) == pytest.approx(json.loads(scen["attrs"]["scalars"]))
+
+
+# ------------------------------------------------------------------- training, checkpoints
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("torch")
+    from sbomp.learning.train import TrainConfig, train
+
+    out = tmp_path_factory.mktemp("ck") / "tiny.pt"
+    train(tiny_data, out, TrainConfig(epochs=2, batch_size=256), progress=False)
+    return out
+
+
+def test_training_writes_a_usable_deterministic_checkpoint(
+    tiny_data: Path, tiny_checkpoint: Path, tmp_path: Path
+) -> None:
+    from sbomp.learning.train import TrainConfig, train
+
+    meta = json.loads(tiny_checkpoint.with_suffix(".json").read_text())
+    assert sum(meta["metrics"][a]["rows_train"] for a in ("dp", "st")) > 0
+    for anchor in ("dp", "st"):
+        m = meta["metrics"][anchor]
+        assert m["epochs"] <= 2
+        if m["rows_train"] and m["rows_val"]:
+            assert {"val_mae_ratio", "val_below_anchor", "val_dead_accuracy"} <= set(m)
+    again = tmp_path / "again.pt"
+    train(tiny_data, again, TrainConfig(epochs=2, batch_size=256), progress=False)
+    assert json.loads(again.with_suffix(".json").read_text())["weights"] == meta["weights"]
+    ck_json = load_checkpoint(tiny_checkpoint.with_suffix(".json"))
+    tiny_checkpoint.with_suffix(".json").rename(tmp_path / "moved.json")  # force torch loading
+    ck_pt = load_checkpoint(tiny_checkpoint)
+    for a in ("dp", "st"):
+        for x, y in zip(ck_json.weights[a], ck_pt.weights[a], strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-12)
+    (tmp_path / "moved.json").rename(tiny_checkpoint.with_suffix(".json"))
+
+
+def test_numba_inference_matches_torch(tiny_checkpoint: Path) -> None:
+    import torch
+
+    from sbomp.learning.model import HMLNet, ModelConfig
+
+    meta = torch.load(tiny_checkpoint, weights_only=True)
+    net = HMLNet(ModelConfig.from_dict(meta["model"]))
+    net.load_state_dict(meta["state_dict"])
+    ck = load_checkpoint(tiny_checkpoint.with_suffix(".json"))
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(50, len(meta["features"]))).astype(np.float32)
+    for a in ("dp", "st"):
+        with torch.no_grad():
+            z, logit = net(torch.from_numpy(X), a)
+        W = ck.weights[a]
+        h1, h2 = np.zeros(W[0].shape[0]), np.zeros(W[2].shape[0])
+        for r in range(len(X)):
+            zz, ll = mlp_forward(*W, X[r].astype(np.float64), h1, h2)
+            assert zz == pytest.approx(float(z[r]), abs=1e-4)
+            assert ll == pytest.approx(float(logit[r]), abs=1e-4)
+
+
+def test_mismatched_checkpoint_is_refused(tmp_path: Path) -> None:
+    meta = json.loads(DEFAULT_CHECKPOINT.read_text())
+    # a checkpoint trained on another representation, asked for the default one
+    other = dict(meta, representation=dict(meta["representation"], cell_s=1.0))
+    other["representation_hash"] = RepresentationConfig.from_dict(other["representation"]).hash()
+    p = tmp_path / "other.json"
+    p.write_text(json.dumps(other))
+    with pytest.raises(CheckpointError, match="'cell_s' is 1.0 in the checkpoint, 2.0 requested"):
+        load_checkpoint(p, expect=RepresentationConfig())
+    inst = PlanningInstance(builtin_scenario("overtake_2_lanes"))
+    with pytest.raises(CheckpointError, match="cell_s"):
+        plan_with_learned_heuristic(inst, checkpoint=str(p), expect=RepresentationConfig())
+    # a config that does not match its own hash
+    bad = dict(meta, representation=dict(meta["representation"], cell_s=1.0))
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(CheckpointError, match="representation_hash"):
+        load_checkpoint(tmp_path / "bad.json")
+    # features of another version of the code
+    old = dict(meta, representation=dict(meta["representation"], version=0))
+    old["representation_hash"] = RepresentationConfig.from_dict(old["representation"]).hash()
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(CheckpointError, match="representation.version"):
+        load_checkpoint(tmp_path / "old.json")
+    with pytest.raises(CheckpointError, match="no such file"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+# -------------------------------------------------------------------------- the search
+
+
+def _problems(inst: PlanningInstance, plan: Any, c_star: float) -> list[str]:
+    try:
+        from verification.properties import plan_problems
+    except ImportError:  # pragma: no cover - the verification package is optional here
+        return []
+    return list(plan_problems(inst, plan, c_star))
+
+
+def test_clamped_h_ml_is_within_epsilon_of_the_optimum() -> None:
+    """Shipped checkpoint, reopening on: cost <= eps C* on generated scenarios, plans re-checked
+    by the independent checker, certified lower bounds <= C*."""
+    n_feasible = 0
+    for seed in range(7000, 7020):
+        inst = PlanningInstance(random_scenario(seed, small=True))
+        c_star = inst.oracle()[1]
+        n_feasible += math.isfinite(c_star)
+        for anchor in ("dp", "st"):
+            for eps in (1.1, 1.5):
+                plan = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
+                assert plan.heuristic == f"ml-{anchor}"
+                assert not _problems(inst, plan, c_star), (seed, anchor, eps)
+                if math.isinf(c_star):
+                    assert plan.status == "infeasible"
+                    continue
+                assert plan.status == "bounded"
+                assert plan.cost <= eps * c_star * (1 + 1e-9) + 1e-6, (seed, anchor, eps)
+                assert plan.lower_bound <= c_star * (1 + 1e-9) + 1e-6
+                assert {"inference_seconds", "table_seconds"} <= set(plan.stats)
+    assert n_feasible >= 10
+
+
+def test_lazy_field_equals_dense_field() -> None:
+    for name in ("dense_3_lane", "lane_change_ban"):
+        inst = PlanningInstance(builtin_scenario(name))
+        for anchor in ("dp", "st"):
+            lazy = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor)
+            dense = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor, dense=True)
+            assert lazy.cost == dense.cost
+            assert lazy.stats["expanded"] == dense.stats["expanded"]
+
+
+def test_outside_the_support_falls_back_to_the_anchor() -> None:
+    inst = PlanningInstance(
+        builtin_scenario("overtake_2_lanes").with_planning(dt=5.0, horizon_t=20.0)
+    )
+    with pytest.warns(UserWarning, match="outside the model's support"):
+        plan = plan_with_learned_heuristic(inst, epsilon=1.1, anchor="st")
+    assert plan.heuristic == "ml-st(fallback)"
+    assert plan.cost == inst.plan("st").cost
+
+
+def test_cli_plan_and_dataset(tmp_path: Path) -> None:
+    from sbomp.cli import main
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert (
+            main(
+                [
+                    "plan",
+                    "builtin:overtake_2_lanes",
+                    "--heuristic",
+                    "ml",
+                    "--epsilon",
+                    "1.1",
+                    "--json",
+                    str(tmp_path / "p.json"),
+                ]
+            )
+            == 0
+        )
+    plan = json.loads((tmp_path / "p.json").read_text())
+    assert plan["heuristic"] == "ml-st" and plan["status"] == "bounded"
+    out = tmp_path / "d"
+    assert (
+        main(
+            [
+                "dataset",
+                "generate",
+                "--scenarios",
+                "2",
+                "--seed",
+                "9",
+                "--small-fraction",
+                "1",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert load_manifest(out)["complete"]
+    assert (
+        main(
+            [
+                "dataset",
+                "generate",
+                "--scenarios",
+                "2",
+                "--seed",
+                "9",
+                "--mode",
+                "paper",
+                "--small-fraction",
+                "1",
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
