@@ -1,0 +1,166 @@
+"""``sbomp simulate``: the receding-horizon closed loop (registered by :mod:`sbomp.cli`).
+
+SCENARIO is a scenario file, ``builtin:NAME``, a CommonRoad XML, or ``builtin`` (the whole
+built-in suite). Per scenario, OUT/NAME/ receives ``simulation.json`` (per-cycle log and
+result), ``executed_plan.json`` (the closed-loop trajectory, sbomp.plan/1, checkable against
+``truth.json``), ``hindsight_plan.json``, ``closed_loop.png`` (s-t diagrams with the hindsight
+optimum overlaid), ``cycles.png`` and ``closed_loop.gif``. Exit codes: 0 safe, 1 a violation
+(checker failure or negative safety margin), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``simulate`` subcommand to ``sbomp``'s subparsers."""
+    p = subparsers.add_parser(
+        "simulate",
+        help="receding-horizon closed loop; energy against the hindsight optimum",
+        description=(
+            "Plan, execute the first --replan-every seconds, move the other vehicles along "
+            "their true motion, rebuild the situation, replan; until the original goal "
+            "station or --duration. Lane changes are executed to completion before a replan. "
+            "--prediction-noise SIGMA: the planner sees constant-velocity predictions from "
+            "noisy current states (station sd SIGMA*1 s, speed sd SIGMA m/s) while the truth "
+            "follows the scenario."
+        ),
+    )
+    p.add_argument("scenario", help="scenario file, builtin:NAME, CommonRoad XML, or builtin")
+    p.add_argument("--replan-every", type=float, default=1.0, help="seconds between replans")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds at most")
+    p.add_argument(
+        "--heuristic",
+        default="st",
+        choices=["zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml"],
+    )
+    p.add_argument("--epsilon", type=float, default=1.1, help="bound for weighted/ml (>= 1)")
+    p.add_argument("--anchor", default="st", choices=["dp", "st"])
+    p.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
+    p.add_argument(
+        "--prediction-noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="noise of the planner's predictions [m/s] (default 0: exact predictions)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the prediction noise")
+    p.add_argument("--max-seconds", type=float, default=30.0, help="search budget per cycle")
+    p.add_argument("--out", default="out/simulate", help="output folder (default out/simulate)")
+    p.add_argument("--no-animation", action="store_true", help="skip the GIF")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNGs and the GIF")
+    p.add_argument("--quiet", action="store_true", help="no per-cycle log")
+    p.set_defaults(func=cmd_simulate)
+
+
+def _scenarios(spec: str) -> list[Any]:
+    if spec == "builtin":
+        from sbomp.suite import builtin_scenarios
+
+        return builtin_scenarios()
+    from sbomp.cli import _load_any_scenario
+
+    return [_load_any_scenario(spec)]
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Simulate one scenario or the built-in suite; print the log and the comparison."""
+    from sbomp.plan import save_plan
+    from sbomp.scenario import save_scenario, write_json_atomic
+    from sbomp.simulate import (
+        SimulationOptions,
+        animate_closed_loop,
+        plot_closed_loop,
+        plot_cycles,
+        simulate,
+        summary_line,
+    )
+    from verification.checker import check_plan
+
+    opt = SimulationOptions(
+        replan_every=args.replan_every,
+        duration=args.duration,
+        heuristic=args.heuristic,
+        epsilon=args.epsilon,
+        anchor=args.anchor,
+        checkpoint=args.checkpoint,
+        prediction_noise=args.prediction_noise,
+        seed=args.seed,
+        max_seconds=args.max_seconds,
+    )
+    opt.validate()
+    if args.heuristic == "ml":
+        try:
+            import sbomp.learning.heuristic  # noqa: F401
+        except ImportError as e:
+            print(f"error: --heuristic ml: sbomp.learning is unavailable ({e})", file=sys.stderr)
+            return 2
+    scenarios = _scenarios(args.scenario)
+    single = len(scenarios) == 1
+    results = []
+    for sc in scenarios:
+
+        def log(c: Any) -> None:
+            cost = f"{c.plan_cost / 1e3:8.2f} kJ" if c.plan_cost is not None else "    –      "
+            print(
+                f"  cycle {c.index:3d} t={c.t:6.1f} s  s={c.s:7.1f} m  v={c.v:5.2f} m/s  "
+                f"lane {c.lane}  {c.status:10s} plan {cost}  exp {c.expanded:7d}  "
+                f"{1e3 * (c.search_seconds + c.build_seconds):7.1f} ms  "
+                f"executed {c.steps_executed} steps {c.executed_energy / 1e3:6.2f} kJ"
+                + (f"  fallback: {c.fallback}" if c.fallback else "")
+            )
+
+        if single and not args.quiet:
+            print(f"{sc.name}: receding horizon, replan every {opt.replan_every:g} s")
+        r = simulate(sc, opt, on_cycle=log if single and not args.quiet else None, check=check_plan)
+        results.append(r)
+        out = Path(args.out) / sc.name
+        write_json_atomic(out / "simulation.json", r.to_dict())
+        save_scenario(r.truth, out / "truth.json")
+        if r.executed.states:
+            save_plan(r.executed, out / "executed_plan.json")
+        if r.hindsight is not None:
+            save_plan(r.hindsight, out / "hindsight_plan.json")
+        if not args.no_plots and r.executed.states:
+            plot_closed_loop(r, out / "closed_loop.png")
+            plot_cycles(r, out / "cycles.png")
+            if not args.no_animation and not animate_closed_loop(r, out / "closed_loop.gif"):
+                print("  note: Pillow is not installed: no animation", file=sys.stderr)
+        print(summary_line(r))
+        for v in r.violations[:5]:
+            print(f"  violation [{v['kind']}]: {v['message']}")
+        for n in r.notes:
+            print(f"  note: {n}")
+    if not single:
+        _write_suite_summary(results, Path(args.out) / "summary.md")
+        print(f"summary: {Path(args.out) / 'summary.md'}")
+    print(f"output: {args.out}/")
+    return 1 if any(r.violations for r in results) else 0
+
+
+def _write_suite_summary(results: list[Any], path: Path) -> None:
+    """A markdown table of closed-loop energy against the hindsight optimum."""
+    lines = [
+        "| scenario | status | cycles | closed loop kJ | hindsight kJ | ratio | travel s | "
+        "distance m | min gap m | min margin m | violations |",
+        "|" + "---|" * 11,
+    ]
+
+    def f(x: Any, fmt: str) -> str:
+        return "–" if x is None else format(x, fmt)
+
+    for r in results:
+        hc = r.hindsight_cost
+        lines.append(
+            f"| {r.scenario} | {r.status} | {len(r.cycles)} | "
+            f"{f(r.energy / 1e3 if r.executed.actions else None, '.2f')} | "
+            f"{f(hc / 1e3 if hc is not None else None, '.2f')} | {f(r.ratio, '.4f')} | "
+            f"{r.travel_time:.0f} | {r.distance:.1f} | {f(r.min_gap, '.2f')} | "
+            f"{f(r.min_margin, '.2f')} | {len(r.violations)} |"
+        )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
