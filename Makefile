@@ -32,6 +32,9 @@ test: lint
 verify: $(STAMP)
 	HYPOTHESIS_PROFILE=thorough $(BIN)/python -m pytest -q tests -k property
 
+mutation: $(STAMP)
+	$(BIN)/python -m verification.mutation --json out/mutation.json
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/planner.py
 

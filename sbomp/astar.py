@@ -302,18 +302,19 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                 goal = best_term
                 status = STATUS_FOUND
             break
+        if expanded >= max_expansions or (
+            (expanded & 4095) == 0 and _now() - t_start > max_seconds
+        ):
+            # budget spent: the popped node was not expanded, so it stays in OPEN (and in the
+            # certified lower bound)
+            status = STATUS_BUDGET
+            goal = best_term
+            size = _heap_push(hf, hg, hn, size, f0, g0, node)
+            break
         closed[node] = True
         order[node] = expanded
         expanded += 1
         i, lane, c, j, k = decode_key(L, keys[node])
-        if expanded >= max_expansions:
-            status = STATUS_BUDGET
-            goal = best_term
-            break
-        if (expanded & 4095) == 0 and _now() - t_start > max_seconds:
-            status = STATUS_BUDGET
-            goal = best_term
-            break
     # ---- certified lower bound: min over OPEN and INCONS of g + h_bound (+ the solution)
     lb = INF
     if status == STATUS_FOUND and not exhaust:

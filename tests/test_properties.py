@@ -197,6 +197,14 @@ def test_property_budgeted(sc: Scenario, heuristic: str, budget: int, reopen: bo
     _check("test_property_budgeted", sc, res)
 
 
+@scaled(1.5)
+@given(sc=scenarios(), kind=st.sampled_from(P.WANDER_KINDS), seed=seeds, reopen=st.booleans())
+def test_property_wander(sc: Scenario, kind: str, seed: int, reopen: bool) -> None:
+    """Plans of uninformed, greedy searches (lane changes at speed, stops, detours) pass the
+    independent checker: the planner's transition rules are the checker's."""
+    _check("test_property_wander", sc, P.wander(sc, kind, seed=seed, reopen=reopen))
+
+
 def test_default_search_options_reopen() -> None:
     """The guaranteed variant is the default."""
     assert SearchOptions().reopen is True

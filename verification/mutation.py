@@ -195,6 +195,13 @@ MUTANTS: tuple[Mutant, ...] = (
         "extra = (1.0 / vehicle.drive_efficiency) * np.maximum(",
     ),
     Mutant(
+        "budget-pop-dropped",
+        "the node popped when the expansion budget runs out is dropped from OPEN (lower bound)",
+        "sbomp/astar.py",
+        "size = _heap_push(hf, hg, hn, size, f0, g0, node)",
+        "size = size",
+    ),
+    Mutant(
         "incons-dropped",
         "certified lower bound ignores nodes closed before their g improved (INCONS)",
         "sbomp/astar.py",

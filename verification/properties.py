@@ -505,6 +505,60 @@ def budgeted(
     return _search_result("budgeted", params, inst, plan, c_star, 1.0)
 
 
+#: orderings of :func:`wander` (see :func:`wander_table`)
+WANDER_KINDS = ("random", "lane-change", "fast", "lane-change-fast", "slow")
+
+
+def wander_table(inst: PlanningInstance, kind: str, seed: int = 0) -> np.ndarray:
+    """A deliberately *uninformed* ordering table (shape ``inst.shape``), scaled so that it
+    dominates g: the search becomes a greedy walk towards what ``kind`` prefers.
+
+    ``random`` -- i.i.d. uniform; ``lane-change`` -- states in the middle of a lane change;
+    ``fast`` / ``slow`` -- high / low speed indices; ``lane-change-fast`` -- both. Each adds
+    uniform noise, so that different seeds walk different paths.
+    """
+    rng = np.random.default_rng(seed)
+    n_i, n_lanes, n_lc, n_j, n_k = inst.shape
+    vfree = np.asarray(inst.free_cost_to_go())
+    finite = vfree[np.isfinite(vfree)]
+    scale = 1e3 * max(float(finite.max()) if finite.size else 0.0, 1e4)
+    noise = rng.random(inst.shape)
+    c = np.arange(n_lc).reshape(1, 1, n_lc, 1, 1)
+    k = np.arange(n_k).reshape(1, 1, 1, 1, n_k) / max(n_k - 1, 1)
+    pref = {
+        "random": noise,
+        "lane-change": 0.9 * (c == 0) + 0.1 * noise,
+        "fast": 0.9 * (1.0 - k) + 0.1 * noise,
+        "slow": 0.9 * k + 0.1 * noise,
+        "lane-change-fast": 0.45 * (c == 0) + 0.45 * (1.0 - k) + 0.1 * noise,
+    }[kind]
+    return np.ascontiguousarray(np.broadcast_to(scale * pref, inst.shape), dtype=np.float64)
+
+
+def wander(source: Source, kind: str, *, seed: int = 0, reopen: bool = False) -> PropertyResult:
+    """Whatever path a search takes, the plan it returns is valid: A* ordered by an
+    uninformed table (:func:`wander_table`; a band so wide that it never binds) walks into
+    corners an informed search avoids (lane changes at speed, braking to a stand, late
+    crossings), and the independent checker must accept the plan it returns, its cost must be
+    >= C* and its certified lower bound <= C*. Suboptimality is not bounded here.
+
+    This is what ties the planner's transition rules to the checker's: a kernel that accepts
+    a step the rules forbid is invisible to the optimality properties when the oracle shares
+    the kernel, but not to this one."""
+    inst = instance(source)
+    c_star = inst.oracle()[1]
+    table = wander_table(inst, kind, seed)
+    plan = inst.plan(
+        "table",
+        order_table=table,
+        epsilon=1e15,
+        anchor="dp",
+        options=SearchOptions(reopen=reopen),
+    )
+    params = {"kind": kind, "seed": seed, "reopen": reopen}
+    return _search_result("wander", params, inst, plan, c_star, math.inf)
+
+
 def _fail(res: PropertyResult, why: str) -> PropertyResult:
     msg = f"{why}; {res.message}" if res.message else why
     return PropertyResult(
@@ -623,6 +677,7 @@ DEFAULT_BATTERY: tuple[tuple[Callable[..., PropertyResult], dict[str, Any]], ...
     ),
     *((admissible_mix, {"kind": k, "reopen": True, "seed": 1}) for k in MIX_KINDS),
     *((weighted, {"weight": w, "reopen": r}) for w in (1.2, 2.0) for r in (True, False)),
+    *((wander, {"kind": k, "seed": 1}) for k in WANDER_KINDS),
 )
 
 
@@ -636,6 +691,7 @@ PROPERTIES: dict[str, Callable[..., PropertyResult]] = {
     "admissible_mix": admissible_mix,
     "weighted": weighted,
     "budgeted": budgeted,
+    "wander": wander,
 }
 
 
@@ -683,4 +739,7 @@ __all__ = [
     "plan_problems",
     "ratio",
     "weighted",
+    "WANDER_KINDS",
+    "wander",
+    "wander_table",
 ]

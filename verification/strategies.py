@@ -299,8 +299,12 @@ def speed_limits(
 ) -> dict[str, Any]:
     """A speed-limit zone [from, to) in some lanes, mostly starting beyond the ego's braking
     distance to it; the limit is mostly at least one speed quantum ``dv`` (a lower one makes
-    the zone impassable on the lattice)."""
-    v_lim = draw(decimals(0.5 if draw(st.integers(0, 5)) == 0 else dv, v_max, 1))
+    the zone impassable on the lattice), and half the time below the ego's speed (so that it
+    binds)."""
+    lo = 0.5 if draw(st.integers(0, 5)) == 0 else dv
+    lo = math.ceil(lo * 10) / 10
+    below = max(lo, math.floor(min(v_max, ego["v"] - 0.5 * dv) * 10) / 10)
+    v_lim = draw(st.one_of(decimals(lo, v_max, 1), decimals(lo, below, 1)))
     v_excess = max(0.0, ego["v"] - v_lim)
     near = v_excess * (v_excess / (2.0 * -a_min) + dt) if draw(st.integers(0, 3)) else -20.0
     start = ego["s"] + draw(decimals(min(near, horizon_s), horizon_s, 1))
