@@ -74,6 +74,8 @@ def run(peer_seconds: float) -> list[dict[str, object]]:
                 row["zero_generated"] = plan.stats["generated"]  # type: ignore[attr-defined]
                 row["zero_seconds"] = plan.stats["seconds"]  # type: ignore[attr-defined]
                 row["gen_per_s"] = plan.stats["generated"] / max(plan.stats["seconds"], 1e-9)  # type: ignore[attr-defined]
+            if h == "dp":
+                row["dp_generated"] = plan.stats["generated"]  # type: ignore[attr-defined]
             if h == "oracle":
                 row["path_len"] = max(len(plan.states) - 1, 0)  # type: ignore[attr-defined]
                 row["cost_kJ"] = plan.cost / 1e3 if plan.states else float("inf")  # type: ignore[attr-defined]
@@ -150,9 +152,19 @@ def main() -> int:
     gen_s = np.array([r["zero_seconds"] for r in rows], dtype=float)
     print()
     print(f"numba search, h_0, all scenarios: {gen.sum() / gen_s.sum() / 1e6:.2f} M generated/s")
+    # the same h_DP searches on both sides; a search of a few dozen expansions measures the
+    # call overhead (~0.5 ms: argument unboxing, the state index), not the search
+    nb_gen = sum(float(r["dp_generated"]) for r in rows)  # type: ignore[arg-type]
+    nb_s = sum(float(r["dp_search_ms"]) for r in rows) / 1e3  # type: ignore[arg-type]
+    py_gen = sum(float(r["py_gen_per_s"]) * float(r["py_seconds"]) for r in rows)  # type: ignore[arg-type]
+    py_s = sum(float(r["py_seconds"]) for r in rows)  # type: ignore[arg-type]
+    big = [float(r["speedup"]) for r in rows if int(r["py_expanded"]) >= 1000]  # type: ignore[call-overload]
     print(
-        f"median speed-up over the plain-Python peer (expansions/s, h_DP): "
-        f"{np.median([r['speedup'] for r in rows]):.0f}x"
+        f"speed-up over the plain-Python peer (same h_DP searches): all searches together "
+        f"{nb_gen / max(nb_s, 1e-9) / max(py_gen / max(py_s, 1e-9), 1e-9):.0f}x in generated/s; "
+        f"searches with >= 1000 expansions: median {np.median(big) if big else float('nan'):.0f}x, "
+        f"min {min(big) if big else float('nan'):.0f}x in expansions/s; "
+        f"all searches: median {np.median([r['speedup'] for r in rows]):.0f}x"
     )
     print(
         f"h_ST build: max {st_ms.max():.1f} ms; whole plan with h_ST (build + search): "

@@ -102,7 +102,7 @@ def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust, index):  # type: ignore[no-untyped-def]
+def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust, index, defer):  # type: ignore[no-untyped-def]
     """Search the lattice from the exact start state.
 
     Returns ``(status, goal, keys, g, parent, acc, lcs, term, order, stats, lower_bound)``:
@@ -116,6 +116,14 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
     ``index`` is a zeroed int32 array with one cell per lattice state (node id + 1, 0 = not
     generated): see :func:`state_index_size`. It is passed in so that NumPy's lazily zeroed
     (calloc) pages are only touched where the search goes.
+
+    ``defer`` (deferred heuristic evaluation, for expensive ordering heuristics such as
+    h_ML): a new node is queued with f = g + h_bound (h_order >= h_bound must hold, as it
+    does for every table clamped to the band) and ``h_order`` is read only when the node
+    reaches the top of OPEN; if it is larger, the node is queued again with its true f. A
+    node is thus expanded exactly when its true f is the smallest in OPEN (the entries of
+    the others are lower bounds of theirs): the same search as reading ``h_order`` at
+    generation, with the heuristic evaluated on the popped nodes only. ``weight`` must be 1.
     """
     t_start = _now()
     cap = 1 << 14
@@ -130,6 +138,7 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
     closed = np.zeros(cap, dtype=np.bool_)
     incons = np.zeros(cap, dtype=np.bool_)
     order = np.empty(cap, dtype=np.int64)
+    ho = np.empty(cap, dtype=np.float64)  # the ordering h of a node (NaN: not read yet)
     hcap = 1 << 14
     hf = np.empty(hcap, dtype=np.float64)
     hg = np.empty(hcap, dtype=np.float64)
@@ -146,6 +155,7 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
     term[0] = -1.0
     closed[0] = True
     order[0] = 0
+    ho[0] = 0.0
     stats = np.zeros(4, dtype=np.int64)
     out_lane = np.zeros(3, dtype=np.int64)
     out_c = np.zeros(3, dtype=np.int64)
@@ -214,13 +224,11 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                 nl, nc, sd = out_lane[q], out_c[q], out_start[q]
                 g1 = g[node] + step_cost + (L.lc_cost if sd != 0 else 0.0)
                 if tc >= 0.0:
-                    hval = tc
                     hbv = tc
                 else:
                     hbv = h_bound[i1, nl, nc, j1, k1]
                     if hbv == INF:
                         continue
-                    hval = weight * h_order[i1, nl, nc, j1, k1]
                 if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
                     continue
                 stats[1] += 1
@@ -243,6 +251,7 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                         closed = _grow_f(closed)
                         incons = _grow_f(incons)
                         order = _grow_f(order)
+                        ho = _grow_f(ho)
                     nid = n_nodes
                     n_nodes += 1
                     keys[nid] = key
@@ -251,6 +260,15 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                     order[nid] = -1
                     term[nid] = tc
                     hb[nid] = hbv
+                    # the ordering value is read only for feasible new states (a lazily
+                    # evaluated field, h_ML, computes nothing for rejected steps), and with
+                    # ``defer`` only when the node reaches the top of OPEN
+                    if tc >= 0.0:
+                        ho[nid] = tc
+                    elif defer:
+                        ho[nid] = np.nan
+                    else:
+                        ho[nid] = weight * h_order[i1, nl, nc, j1, k1]
                     index[key] = nid + 1
                 elif closed[nid]:
                     if not reopen:
@@ -272,6 +290,7 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
                     hf = _grow_f(hf)
                     hg = _grow_f(hg)
                     hn = _grow_f(hn)
+                hval = ho[nid] if ho[nid] == ho[nid] else hbv  # NaN: deferred, h_bound for now
                 size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
         # ---- pop the next node
         found = False
@@ -279,6 +298,12 @@ def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_second
             f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
             if closed[n0] or g0 != g[n0]:
                 continue  # stale entry
+            if ho[n0] != ho[n0]:  # deferred: read the ordering value now
+                di, dl, dc, dj, dk = decode_key(L, keys[n0])
+                ho[n0] = h_order[di, dl, dc, dj, dk]
+                if g0 + ho[n0] > f0:
+                    size = _heap_push(hf, hg, hn, size, g0 + ho[n0], g0, n0)
+                    continue
             if term[n0] >= 0.0:
                 if exhaust:
                     closed[n0] = True

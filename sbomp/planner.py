@@ -56,6 +56,24 @@ class PlanningInstance:
         self.lattice: Lattice = build_lattice(scenario, memory_limit)
         self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
         self._tables: dict[str, Any] = {}
+        self._index: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ search index
+    def take_state_index(self) -> np.ndarray:
+        """An all-zero dense state index for one A* run (int32, one cell per lattice state).
+
+        Allocated once per instance and handed back by :meth:`return_state_index`, which
+        clears only the cells the search used: a fresh 10-20 MB allocation costs more than a
+        short search (about 1 ms against 0.4 ms for a typical h_ST plan)."""
+        idx, self._index = self._index, None
+        if idx is None:
+            idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
+        return idx
+
+    def return_state_index(self, index: np.ndarray, keys: np.ndarray) -> None:
+        """Give back the index of a finished search; ``keys`` are the state keys it stored."""
+        index[keys[keys >= 0]] = 0
+        self._index = index
 
     # ------------------------------------------------------------------ tables
     def _timed(self, name: str, fn: Any) -> Any:
@@ -145,6 +163,7 @@ class PlanningInstance:
                 h_order = clamp_to_band(order_table, h_bound, eps)
         if h_order.dtype != np.float64 or h_bound.dtype != np.float64:
             raise ValueError("heuristic tables must be float64")
+        index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
             self.lattice,
@@ -156,9 +175,11 @@ class PlanningInstance:
             options.max_expansions,
             options.max_seconds,
             exhaust,
-            np.zeros(state_index_size(self.lattice), dtype=np.int32),
+            index,
+            False,
         )
         search_seconds = time.perf_counter() - t
+        self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
         self.last_search = res
         plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
         plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)

@@ -333,15 +333,33 @@ def unmanaged(typingctx, val):  # type: ignore[no-untyped-def]
 
 
 _BUILDERS: dict[Any, Any] = {}
+_TYPES: dict[Any, Any] = {}
+
+
+def _signature(v: Any) -> Any:
+    """What numba's typeof of ``v`` depends on, cheaply (arrays: dtype, ndim, layout flags;
+    tuples: their class and items; scalars: their class)."""
+    if isinstance(v, np.ndarray):
+        f = v.flags
+        return ("a", v.dtype.str, v.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if isinstance(v, tuple):
+        return ("t", type(v), tuple(_signature(x) for x in v))
+    return ("s", type(v))
+
+
+def _typeof(v: Any) -> Any:
+    """numba's (unliteral) type of ``v``, memoised by :func:`_signature` (numba's own typeof
+    of the field's nested tuples costs more than a short search)."""
+    key = _signature(v)
+    ty = _TYPES.get(key)
+    if ty is None:
+        ty = _TYPES[key] = types.unliteral(numba.typeof(v))
+    return ty
 
 
 def _new_field(values: tuple[Any, ...]) -> LazyField:
     """A LazyField holding unmanaged views of ``values`` (in FIELD_NAMES order)."""
-    from numba import typeof
-
-    ty = LazyFieldType(
-        [(n, types.unliteral(typeof(v))) for n, v in zip(FIELD_NAMES, values, strict=True)]
-    )
+    ty = LazyFieldType([(n, _typeof(v)) for n, v in zip(FIELD_NAMES, values, strict=True)])
     build = _BUILDERS.get(ty)
     if build is None:
         src = [
@@ -684,18 +702,27 @@ def run_astar(inst: Any, vfree: np.ndarray, h_order: Any, h_bound: np.ndarray, o
         "max_expansions": options.max_expansions,
         "max_seconds": options.max_seconds,
         "exhaust": False,
+        "defer": True,  # h_ML is read when a node reaches the top of OPEN, not at generation
     }
     params = list(inspect.signature(kernel.py_func).parameters)
+    index = None
     if "index" in params:
-        n = int(astar_mod.state_index_size(inst.lattice))
-        args["index"] = lazy_zeros((n // 2 + 1,)).view(np.int32)[:n]
+        take = getattr(inst, "take_state_index", None)
+        if take is not None:
+            index = args["index"] = take()
+        else:
+            n = int(astar_mod.state_index_size(inst.lattice))
+            args["index"] = lazy_zeros((n // 2 + 1,)).view(np.int32)[:n]
     missing = [p for p in params if p not in args]
     if missing:
         raise RuntimeError(
             f"h_ML: the A* kernel wants arguments {missing} this module "
             "does not know; update sbomp.learning.heuristic.run_astar"
         )
-    return kernel(*(args[p] for p in params))
+    res = kernel(*(args[p] for p in params))
+    if index is not None:
+        inst.return_state_index(index, res[2])
+    return res
 
 
 def _new_build(inst: Any, before: dict[str, float]) -> float:
