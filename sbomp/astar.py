@@ -102,7 +102,9 @@ def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def astar(L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust, index, defer):  # type: ignore[no-untyped-def]
+def astar(  # type: ignore[no-untyped-def]
+    L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust, index, defer
+):
     """Search the lattice from the exact start state.
 
     Returns ``(status, goal, keys, g, parent, acc, lcs, term, order, stats, lower_bound)``:
