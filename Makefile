@@ -30,7 +30,8 @@ test: lint
 	$(BIN)/python -m pytest -n 2 -q
 
 verify: $(STAMP)
-	HYPOTHESIS_PROFILE=thorough $(BIN)/python -m pytest -q tests -k property
+	HYPOTHESIS_PROFILE=thorough $(BIN)/python -m pytest -q -p no:cacheprovider \
+		tests/test_properties.py tests/test_regressions.py --hypothesis-show-statistics
 
 mutation: $(STAMP)
 	$(BIN)/python -m verification.mutation --json out/mutation.json

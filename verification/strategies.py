@@ -37,7 +37,13 @@ DAS = (1.0, 0.5, 1.5, 2.0)
 def decimals(lo: float, hi: float, places: int = 2) -> st.SearchStrategy[float]:
     """Floats in [lo, hi] with ``places`` decimals (shrink towards ``lo``'s end nearest 0)."""
     scale = 10**places
-    return st.integers(math.ceil(lo * scale), math.floor(hi * scale)).map(lambda n: n / scale)
+    n_lo, n_hi = math.ceil(lo * scale), math.floor(hi * scale)
+    # lo * scale and hi * scale may round onto an integer that is outside [lo, hi] as n / scale
+    while n_lo / scale < lo:
+        n_lo += 1
+    while n_hi / scale > hi:
+        n_hi -= 1
+    return st.integers(n_lo, n_hi).map(lambda n: n / scale)
 
 
 @dataclass(frozen=True)
@@ -236,7 +242,7 @@ def closed_lights(
     """A light given by 1-3 closed intervals [start, end] of absolute time (end >= start)."""
     closed = []
     for _ in range(draw(st.integers(1, 3))):
-        a = t0 + draw(decimals(-2.0, horizon_t, 1))
+        a = round(t0 + draw(decimals(-2.0, horizon_t, 1)), 6)
         closed.append([a, round(a + draw(decimals(0.0, 6.0, 1)), 6)])
     return {"id": ident, "s": station, "closed": closed}
 
