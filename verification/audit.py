@@ -653,25 +653,12 @@ def _row_violations(ctx: _Context, spec: RowSpec, row: dict[str, Any]) -> list[d
     return out
 
 
-def _audit_row(
-    ctx: _Context, spec: RowSpec, ocp_cache: dict[str, Any]
-) -> tuple[dict[str, Any], Any, Any]:
-    """One row (a JSON object), its plan and its OCP overlay plan."""
-    from sbomp.plan import save_plan
-    from verification.checker import check_plan
-
-    plan_file = str(ctx.out / "plans" / ctx.sid / f"{spec.row_id}.json")
-    row: dict[str, Any] = {
-        "id": f"{ctx.sid}/{spec.row_id}",
-        "scenario": ctx.sid,
-        "heuristic": spec.heuristic,
-        "label": spec.label,
-        "anchor": spec.anchor,
-        "epsilon": spec.epsilon,
-        "weight": spec.weight,
+def _blank_row_fields(c_star: float | None, scenario_file: str | None) -> dict[str, Any]:
+    """The result fields of a row before (or without) its plan: status ``error``, all null."""
+    return {
         "status": "error",
         "cost": None,
-        "c_star": ctx.c_star,
+        "c_star": c_star,
         "ratio": None,
         "lower_bound": None,
         "lower_bound_ok": None,
@@ -696,7 +683,27 @@ def _audit_row(
         },
         "ocp": None,
         "plan_file": None,
-        "scenario_file": ctx.scenario_file,
+        "scenario_file": scenario_file,
+    }
+
+
+def _audit_row(
+    ctx: _Context, spec: RowSpec, ocp_cache: dict[str, Any]
+) -> tuple[dict[str, Any], Any, Any]:
+    """One row (a JSON object), its plan and its OCP overlay plan."""
+    from sbomp.plan import save_plan
+    from verification.checker import check_plan
+
+    plan_file = str(ctx.out / "plans" / ctx.sid / f"{spec.row_id}.json")
+    row: dict[str, Any] = {
+        "id": f"{ctx.sid}/{spec.row_id}",
+        "scenario": ctx.sid,
+        "heuristic": spec.heuristic,
+        "label": spec.label,
+        "anchor": spec.anchor,
+        "epsilon": spec.epsilon,
+        "weight": spec.weight,
+        **_blank_row_fields(ctx.c_star, ctx.scenario_file),
         "reproduce": _reproduce(ctx, spec, plan_file),
         "note": "",
         "violations": [],
@@ -1077,34 +1084,7 @@ def _crashed(task: dict[str, Any], e: BaseException) -> dict[str, Any]:
         "anchor": None,
         "epsilon": 1.0,
         "weight": None,
-        "status": "error",
-        "cost": None,
-        "c_star": None,
-        "ratio": None,
-        "lower_bound": None,
-        "lower_bound_ok": None,
-        "certified_ratio": None,
-        "expanded": None,
-        "generated": None,
-        "reopened": None,
-        "path_length": None,
-        "expansions_per_step": None,
-        "build_seconds": None,
-        "search_seconds": None,
-        "wall_seconds": None,
-        "checker": None,
-        "guarantee": {
-            "checked": False,
-            "admissibility": None,
-            "admissibility_at": None,
-            "band": None,
-            "band_at": None,
-            "states": None,
-            "note": "",
-        },
-        "ocp": None,
-        "plan_file": None,
-        "scenario_file": info["file"],
+        **_blank_row_fields(None, info["file"]),
         "reproduce": [f"sbomp audit --suite {info['file']} --out {task['out']}/repro-{sid}"],
         "note": msg,
         "violations": [{"kind": "error", "message": msg}],
