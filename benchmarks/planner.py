@@ -91,6 +91,7 @@ def run(peer_seconds: float) -> list[dict[str, object]]:
         row["py_expanded"] = peer["expanded"]
         row["py_seconds"] = peer["seconds"]
         row["py_gen_per_s"] = peer["generated"] / max(peer["seconds"], 1e-9)
+        row["py_generated"] = peer["generated"]
         row["py_cost_ok"] = bool(
             (np.isinf(peer["cost"]) and not plan.states)  # type: ignore[attr-defined]
             or abs(peer["cost"] - plan.cost) <= 1e-6 * max(1.0, plan.cost)  # type: ignore[attr-defined]
@@ -156,7 +157,7 @@ def main() -> int:
     # call overhead (~0.5 ms: argument unboxing, the state index), not the search
     nb_gen = sum(float(r["dp_generated"]) for r in rows)  # type: ignore[arg-type]
     nb_s = sum(float(r["dp_search_ms"]) for r in rows) / 1e3  # type: ignore[arg-type]
-    py_gen = sum(float(r["py_gen_per_s"]) * float(r["py_seconds"]) for r in rows)  # type: ignore[arg-type]
+    py_gen = sum(float(r["py_generated"]) for r in rows)  # type: ignore[arg-type]
     py_s = sum(float(r["py_seconds"]) for r in rows)  # type: ignore[arg-type]
     big = [float(r["speedup"]) for r in rows if int(r["py_expanded"]) >= 1000]  # type: ignore[call-overload]
     print(

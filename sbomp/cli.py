@@ -56,18 +56,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
         max_expansions=args.max_expansions,
         max_seconds=args.max_seconds,
     )
-    if args.heuristic == "ml":
-        from sbomp.learning.heuristic import plan_with_learned_heuristic
-
-        plan = plan_with_learned_heuristic(
-            inst,
-            checkpoint=args.checkpoint,
-            epsilon=args.epsilon,
-            anchor=args.anchor,
-            options=options,
-        )
-    else:
-        plan = inst.plan(args.heuristic, epsilon=args.epsilon, anchor=args.anchor, options=options)
+    plan = inst.plan(
+        args.heuristic,
+        epsilon=args.epsilon,
+        anchor=args.anchor,
+        options=options,
+        checkpoint=args.checkpoint,
+    )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
     cost = f"{plan.cost / 1e3:.3f} kJ" if plan.states else "-"

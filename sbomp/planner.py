@@ -13,7 +13,7 @@ epsilon-bounded ones give ``bounded`` with a certified lower bound.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -134,16 +134,26 @@ class PlanningInstance:
         options: SearchOptions | None = None,
         exhaust: bool = False,
         label: str | None = None,
+        checkpoint: str | None = None,
     ) -> Plan:
-        """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones."""
+        """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
+
+        ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
+        the shipped one), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        """
         options = options or SearchOptions()
+        if heuristic == "ml" and order_table is None:
+            from sbomp.learning.heuristic import plan_with_learned_heuristic
+
+            return plan_with_learned_heuristic(  # type: ignore[no-any-return]
+                self, checkpoint=checkpoint, epsilon=epsilon, anchor=anchor, options=options
+            )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
         if heuristic in BOUNDED and anchor not in ANCHORS:
             raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
         if not epsilon >= 1.0:
             raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
-        vfree = self.free_cost_to_go()
         weight = 1.0
         if heuristic in ADMISSIBLE:
             h_bound = self.table(heuristic)
@@ -163,11 +173,30 @@ class PlanningInstance:
                 h_order = clamp_to_band(order_table, h_bound, eps)
         if h_order.dtype != np.float64 or h_bound.dtype != np.float64:
             raise ValueError("heuristic tables must be float64")
+        res, search_seconds = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
+        plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
+        plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
+        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
+        return plan
+
+    def search(
+        self,
+        h_order: Any,
+        h_bound: np.ndarray,
+        weight: float,
+        options: SearchOptions,
+        *,
+        exhaust: bool = False,
+        defer: bool = False,
+    ) -> tuple[Any, float]:
+        """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
+        ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
+        like a table (an array, or h_ML's lazy field with ``defer=True``)."""
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
             self.lattice,
-            vfree,
+            self.free_cost_to_go(),
             h_order,
             h_bound,
             weight,
@@ -176,15 +205,12 @@ class PlanningInstance:
             options.max_seconds,
             exhaust,
             index,
-            False,
+            defer,
         )
-        search_seconds = time.perf_counter() - t
+        seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
         self.last_search = res
-        plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
-        plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
-        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
-        return plan
+        return res, seconds
 
     def tables_used(self, heuristic: str, anchor: str = "st") -> list[str]:
         """Names of the tables a heuristic needs (V_free always: it is the terminal cost)."""
@@ -272,15 +298,5 @@ def plan_scenario(
     t = time.perf_counter()
     inst = PlanningInstance(scenario)
     plan = inst.plan(heuristic, epsilon=epsilon, anchor=anchor, options=options)
-    stats = dict(plan.stats)
-    stats["build_seconds"] = time.perf_counter() - t - plan.stats["seconds"]
-    return Plan(
-        plan.status,
-        plan.cost,
-        plan.lower_bound,
-        plan.heuristic,
-        plan.epsilon,
-        plan.states,
-        plan.actions,
-        stats,
-    )
+    build = time.perf_counter() - t - plan.stats["seconds"]
+    return replace(plan, stats={**plan.stats, "build_seconds": build})

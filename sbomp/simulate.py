@@ -250,18 +250,13 @@ def _plan(sc: Scenario, opt: SimulationOptions) -> tuple[Plan, float]:
     t = time.perf_counter()
     inst = PlanningInstance(sc)
     options = SearchOptions(reopen=opt.reopen, max_seconds=opt.max_seconds)
-    if opt.heuristic == "ml":
-        from sbomp.learning.heuristic import plan_with_learned_heuristic
-
-        plan = plan_with_learned_heuristic(
-            inst,
-            checkpoint=opt.checkpoint,
-            epsilon=opt.epsilon,
-            anchor=opt.anchor,
-            options=options,
-        )
-    else:
-        plan = inst.plan(opt.heuristic, epsilon=opt.epsilon, anchor=opt.anchor, options=options)
+    plan = inst.plan(
+        opt.heuristic,
+        epsilon=opt.epsilon,
+        anchor=opt.anchor,
+        options=options,
+        checkpoint=opt.checkpoint,
+    )
     build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
     return plan, build
 

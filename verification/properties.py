@@ -518,7 +518,7 @@ def wander_table(inst: PlanningInstance, kind: str, seed: int = 0) -> np.ndarray
     uniform noise, so that different seeds walk different paths.
     """
     rng = np.random.default_rng(seed)
-    n_i, n_lanes, n_lc, n_j, n_k = inst.shape
+    _, _, n_lc, _, n_k = inst.shape
     vfree = np.asarray(inst.free_cost_to_go())
     finite = vfree[np.isfinite(vfree)]
     scale = 1e3 * max(float(finite.max()) if finite.size else 0.0, 1e4)

@@ -602,7 +602,6 @@ def plan_with_learned_heuristic(
                 "fallback": 1,
             },
         )
-    vfree = inst.free_cost_to_go()
     h_bound = inst.table(anchor)
     probe_expanded = 0
     probe_seconds = 0.0
@@ -650,10 +649,8 @@ def plan_with_learned_heuristic(
             "evaluations": n_eval,
         }
         return _with_stats(plan, stats)
-    t2 = time.perf_counter()
-    res = run_astar(inst, vfree, field.field, h_bound, options)
-    secs = time.perf_counter() - t2
-    inst.last_search = res
+    # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
+    res, secs = inst.search(field.field, h_bound, 1.0, options, defer=True)
     plan = inst._to_plan(res, label, float(epsilon), False, secs)  # noqa: SLF001
     if probe_expanded:
         plan.stats["expanded"] += probe_expanded
@@ -684,66 +681,12 @@ def probe_budget(inst: Any) -> int:
     return int(2 * inst.lattice.i_horizon + 10)
 
 
-def run_astar(inst: Any, vfree: np.ndarray, h_order: Any, h_bound: np.ndarray, options: Any) -> Any:
-    """The planner's A* kernel on an instance with an ordering heuristic that is already in
-    the band (weight 1), called as :meth:`sbomp.planner.PlanningInstance.plan` calls it."""
-    import inspect
-
-    from sbomp import astar as astar_mod
-
-    kernel = astar_mod.astar
-    args: dict[str, Any] = {
-        "L": inst.lattice,
-        "vfree": vfree,
-        "h_order": h_order,
-        "h_bound": h_bound,
-        "weight": 1.0,
-        "reopen": options.reopen,
-        "max_expansions": options.max_expansions,
-        "max_seconds": options.max_seconds,
-        "exhaust": False,
-        "defer": True,  # h_ML is read when a node reaches the top of OPEN, not at generation
-    }
-    params = list(inspect.signature(kernel.py_func).parameters)
-    index = None
-    if "index" in params:
-        take = getattr(inst, "take_state_index", None)
-        if take is not None:
-            index = args["index"] = take()
-        else:
-            n = int(astar_mod.state_index_size(inst.lattice))
-            args["index"] = lazy_zeros((n // 2 + 1,)).view(np.int32)[:n]
-    missing = [p for p in params if p not in args]
-    if missing:
-        raise RuntimeError(
-            f"h_ML: the A* kernel wants arguments {missing} this module "
-            "does not know; update sbomp.learning.heuristic.run_astar"
-        )
-    res = kernel(*(args[p] for p in params))
-    if index is not None:
-        inst.return_state_index(index, res[2])
-    return res
-
-
 def _new_build(inst: Any, before: dict[str, float]) -> float:
     return float(sum(v for k, v in inst.build_seconds.items() if k not in before))
 
 
 def _with_stats(plan: Any, extra: dict[str, float]) -> Any:
-    from sbomp.plan import Plan
-
-    stats = dict(plan.stats)
-    stats.update(extra)
-    return Plan(
-        plan.status,
-        plan.cost,
-        plan.lower_bound,
-        plan.heuristic,
-        plan.epsilon,
-        plan.states,
-        plan.actions,
-        stats,
-    )
+    return replace(plan, stats={**plan.stats, **extra})
 
 
 def warm_up() -> None:
