@@ -28,7 +28,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sbomp.learning.heuristic import load_checkpoint, plan_with_learned_heuristic  # noqa: E402
+from sbomp.learning.heuristic import (  # noqa: E402
+    load_checkpoint,
+    plan_with_learned_heuristic,
+    situation_of,
+)
+from sbomp.learning.representation import RepresentationConfig  # noqa: E402
 from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
@@ -52,22 +57,19 @@ def methods(epsilons: tuple[float, ...]) -> list[tuple[str, str, str, float]]:
 def run_one(
     inst: PlanningInstance, kind: str, anchor: str, eps: float, ckpt: str | None, c_star: float
 ) -> dict[str, float]:
-    """One search; the build times of the tables it needs are taken from the instance."""
+    """One plan. Every table it needs was built before (``prepare``) and its build time is
+    charged in ``build``; ``search`` is the rest of the call's wall time (kernel and Python
+    bookkeeping alike), less h_ML's model evaluations, which are ``inference``."""
     b = inst.build_seconds
     if kind == "ml":
-        t = time.perf_counter()
         plan = plan_with_learned_heuristic(inst, checkpoint=ckpt, epsilon=eps, anchor=anchor)
-        wall = time.perf_counter() - t
-        build = sum(b[n] for n in ANCHOR_TABLES[anchor]) + plan.stats["table_seconds"]
+        build = plan.stats["table_seconds"]
         infer = plan.stats["inference_seconds"]
-        search = plan.stats["search_seconds"]
-        # what the wall clock saw beyond the parts (bookkeeping) is counted as search
-        search += max(wall - plan.stats["table_seconds"] - infer - search, 0.0)
+        search = max(plan.stats["wall_seconds"] - infer, 0.0)
     else:
         t = time.perf_counter()
         plan = inst.plan(kind, epsilon=eps, anchor=anchor)
-        wall = time.perf_counter() - t
-        search = plan.stats["seconds"]
+        search = time.perf_counter() - t
         infer = 0.0
         names = {
             "dp": ("dp",),
@@ -76,8 +78,11 @@ def run_one(
             "weighted": ANCHOR_TABLES[anchor],
             "clamped-oracle": ANCHOR_TABLES[anchor] + ("oracle",),
         }[kind]
-        # clamping (clamped oracle) happens inside plan() but outside the search timer
-        build = sum(b[n] for n in names) + max(wall - search, 0.0) * (kind == "clamped-oracle")
+        build = sum(b[n] for n in names)
+        if kind == "clamped-oracle":  # clamping happens inside plan(), outside the kernel
+            clamp = max(search - plan.stats["seconds"], 0.0)
+            build += clamp
+            search -= clamp
     ratio = plan.cost / c_star if math.isfinite(c_star) and c_star > 0 else math.nan
     if math.isinf(c_star):
         ratio = 1.0 if plan.status == "infeasible" else math.inf
@@ -107,15 +112,28 @@ def held_out(n: int) -> list[Any]:
     return out
 
 
+def prepare(inst: PlanningInstance, rep: RepresentationConfig) -> None:
+    """Build every table of the instance once (each plan is charged the ones it uses) and run
+    one search (the instance's reusable state index is allocated then)."""
+    inst.free_cost_to_go()
+    inst.model_based()
+    inst.spatiotemporal()
+    situation_of(inst, rep)
+    inst.plan("st")
+
+
 def bench(
-    scenarios: list[Any], ms: list[tuple[str, str, str, float]], ckpt: str | None, label: str
+    scenarios: list[Any],
+    ms: list[tuple[str, str, str, float]],
+    ckpt: str | None,
+    rep: RepresentationConfig,
+    label: str,
 ) -> dict[str, dict[str, list[float]]]:
     res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
     t0 = time.perf_counter()
     for q, sc in enumerate(scenarios):
         inst = PlanningInstance(sc)
-        for name in ("dp", "mb", "st"):
-            {"dp": inst.free_cost_to_go, "mb": inst.model_based, "st": inst.spatiotemporal}[name]()
+        prepare(inst, rep)
         c_star = inst.oracle()[1]
         for m_label, kind, anchor, eps in ms:
             r = run_one(inst, kind, anchor, eps, ckpt, c_star)
@@ -190,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     # compile / load every kernel before timing
     warm = PlanningInstance(builtin_scenarios()[4])
+    prepare(warm, ck.representation)
     warm.oracle()
     for _m, kind, anchor, eps in ms:
         run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
@@ -202,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         groups[f"built-in suite (n={len(builtin_scenarios())})"] = builtin_scenarios()
     out: dict[str, Any] = {}
     for title, scs in groups.items():
-        res = bench(scs, ms, args.checkpoint, title.split(" (")[0])
+        res = bench(scs, ms, args.checkpoint, ck.representation, title.split(" (")[0])
         out[title] = res
         print()
         print(table(res, title))

@@ -76,6 +76,11 @@ class PlanningInstance:
         self._index = index
 
     # ------------------------------------------------------------------ tables
+    def cached(self, name: str, fn: Any) -> Any:
+        """``fn()`` computed once per instance under ``name``; its build time [s] is kept in
+        ``build_seconds[name]`` (heuristic tables, h_ML's situation tables)."""
+        return self._timed(name, fn)
+
     def _timed(self, name: str, fn: Any) -> Any:
         if name not in self._tables:
             t = time.perf_counter()
@@ -135,18 +140,25 @@ class PlanningInstance:
         exhaust: bool = False,
         label: str | None = None,
         checkpoint: str | None = None,
+        probe: bool = True,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
 
         ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
-        the shipped one), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        the shipped one; ``probe``: try the anchor alone first, CONVENTIONS 19), see
+        :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
         if heuristic == "ml" and order_table is None:
             from sbomp.learning.heuristic import plan_with_learned_heuristic
 
             return plan_with_learned_heuristic(  # type: ignore[no-any-return]
-                self, checkpoint=checkpoint, epsilon=epsilon, anchor=anchor, options=options
+                self,
+                checkpoint=checkpoint,
+                epsilon=epsilon,
+                anchor=anchor,
+                options=options,
+                probe=probe,
             )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")

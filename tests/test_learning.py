@@ -345,30 +345,41 @@ def test_clamped_h_ml_is_within_epsilon_of_the_optimum() -> None:
     """Shipped checkpoint, reopening on: cost <= eps C* on generated scenarios, plans re-checked
     by the independent checker, certified lower bounds <= C*."""
     n_feasible = 0
+    evaluated = {True: 0, False: 0}
     for seed in range(7000, 7020):
         inst = PlanningInstance(random_scenario(seed, small=True))
         c_star = inst.oracle()[1]
         n_feasible += math.isfinite(c_star)
         for anchor in ("dp", "st"):
             for eps in (1.1, 1.5):
-                plan = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
-                assert plan.heuristic == f"ml-{anchor}"
-                assert not _problems(inst, plan, c_star), (seed, anchor, eps)
-                if math.isinf(c_star):
-                    assert plan.status == "infeasible"
-                    continue
-                assert plan.status == "bounded"
-                assert plan.cost <= eps * c_star * (1 + 1e-9) + 1e-6, (seed, anchor, eps)
-                assert plan.lower_bound <= c_star * (1 + 1e-9) + 1e-6
-                assert {"inference_seconds", "table_seconds"} <= set(plan.stats)
+                for probe in (False, True):
+                    plan = plan_with_learned_heuristic(
+                        inst, epsilon=eps, anchor=anchor, probe=probe
+                    )
+                    where = (seed, anchor, eps, probe)
+                    assert plan.heuristic == f"ml-{anchor}"
+                    assert not _problems(inst, plan, c_star), where
+                    evaluated[probe] += plan.stats["evaluations"] > 0
+                    if math.isinf(c_star):
+                        assert plan.status == "infeasible"
+                        continue
+                    if plan.status == "optimal":  # the probe finished (CONVENTIONS 19)
+                        assert probe and plan.stats["evaluations"] == 0, where
+                        assert plan.cost == pytest.approx(c_star, rel=1e-9)
+                    else:
+                        assert plan.status == "bounded", where
+                    assert plan.cost <= eps * c_star * (1 + 1e-9) + 1e-6, where
+                    assert plan.lower_bound <= c_star * (1 + 1e-9) + 1e-6
+                    assert {"inference_seconds", "table_seconds"} <= set(plan.stats)
     assert n_feasible >= 10
+    assert evaluated[False] >= 10  # the model itself was searched with (20 of 80 runs)
 
 
 def test_lazy_field_equals_dense_field() -> None:
     for name in ("dense_3_lane", "lane_change_ban"):
         inst = PlanningInstance(builtin_scenario(name))
         for anchor in ("dp", "st"):
-            lazy = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor)
+            lazy = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor, probe=False)
             dense = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor, dense=True)
             assert lazy.cost == dense.cost
             assert lazy.stats["expanded"] == dense.stats["expanded"]

@@ -470,11 +470,11 @@ def _plan_learned(ctx: _Context, spec: RowSpec, options: Any) -> tuple[Any, Any,
         if make_field is not None:
             setattr(mod, "make_field", make_field)  # noqa: B010
     wall = time.perf_counter() - t
-    if "table_seconds" in plan.stats:
+    if "table_seconds" in plan.stats:  # the anchor's and the situation's tables
         build = float(plan.stats["table_seconds"])
     else:
         build = max(wall - float(plan.stats.get("seconds", 0.0)), 0.0)
-    build += inst.heuristic_build_seconds("weighted", spec.anchor)
+        build += inst.heuristic_build_seconds("weighted", spec.anchor)
     if plan.stats.get("fallback") or "fallback" in plan.heuristic:
         ctx.notes.append(f"{spec.group}: outside the model's support, the anchor's A* was run")
         return plan, inst.table(spec.anchor), build, None

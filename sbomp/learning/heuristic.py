@@ -54,6 +54,7 @@ from sbomp.learning.features import (
     lazy_zeros,
     node_features,
     state_ok,
+    walk_value,
 )
 from sbomp.learning.representation import (
     FEATURE_VERSION,
@@ -138,11 +139,14 @@ def load_checkpoint(
     """Load (and validate) a checkpoint; ``None`` = the shipped default.
 
     ``expect``: the representation the caller asks for; a checkpoint trained on another is
-    refused with :class:`CheckpointError` naming the differing fields.
+    refused with :class:`CheckpointError` naming the differing fields. A file is read and
+    validated once (cached by path and modification time).
     """
     p = Path(path) if path is not None else DEFAULT_CHECKPOINT
-    ck = _load_cached(str(p.resolve()) if p.exists() else str(p), _mtime(p))
-    _validate(ck.meta, ck.path, expect)
+    key = str(p) if path is None else (str(p.resolve()) if p.exists() else str(p))
+    ck = _load_cached(key, _mtime(p))
+    if expect is not None:
+        _validate(ck.meta, ck.path, expect)
     return ck
 
 
@@ -406,6 +410,10 @@ def _estimate(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         return np.inf, False
     if not state_ok(F.lat, i, lane, c, j, k):  # never entered: any value in the band will do
         return h_a, False
+    # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
+    # so node_features reads it back for free when it does not)
+    if F.sit.walks and certified(h_a, walk_value(F.lat, F.ctx, i, lane, c, j, k)):
+        return h_a, False
     h_a, _h_dp, u_min = node_features(F.sit, F.lat, F.ctx, i, lane, c, j, k, F.buf)
     if certified(h_a, u_min):
         return h_a, False
@@ -481,14 +489,22 @@ def dense_field(F, reach):  # type: ignore[no-untyped-def]
 
 
 def situation_of(inst: Any, rep: RepresentationConfig) -> Situation:
-    """The situation look-up tables of a planning instance."""
+    """The situation look-up tables of a planning instance, built once per instance and
+    representation (build time in ``inst.build_seconds[situation_key(rep)]``)."""
     from sbomp.model import min_energy_per_metre
 
-    L = inst.lattice
-    grid = build_grid(L, rep)
-    return build_situation(
-        grid, instance_scalars(L, min_energy_per_metre(inst.scenario.vehicle)), rep
-    )
+    def build() -> Situation:
+        L = inst.lattice
+        grid = build_grid(L, rep)
+        e_ref = min_energy_per_metre(inst.scenario.vehicle)
+        return build_situation(grid, instance_scalars(L, e_ref), rep)
+
+    return inst.cached(situation_key(rep), build)  # type: ignore[no-any-return]
+
+
+def situation_key(rep: RepresentationConfig) -> str:
+    """The name of a representation's situation tables in an instance's cache."""
+    return f"situation-{rep.hash()}"
 
 
 def make_field(
@@ -560,21 +576,26 @@ def plan_with_learned_heuristic(
     anchor: str = "st",
     options: Any = None,
     dense: bool = False,
-    probe: bool = False,
+    probe: bool = True,
     expect: RepresentationConfig | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
     ``checkpoint`` None = the shipped default. ``anchor`` dp (the paper) or st. The plan's
-    heuristic is ``ml-<anchor>``; its stats add ``table_seconds`` (situation grid and look-up
-    tables, plus the anchor tables built for this call), ``inference_seconds`` (the part of
+    heuristic is ``ml-<anchor>``; its stats add ``table_seconds`` (the anchor tables and the
+    situation tables this plan uses, charged in full even when the instance had them cached,
+    as :meth:`PlanningInstance.plan` charges its tables), ``inference_seconds`` (the part of
     the search spent evaluating the model, measured by re-timing the evaluated states),
-    ``search_seconds`` (the rest) and ``evaluations``. ``dense=True`` computes the field on
-    every reachable state first and plans through ``inst.plan("table")`` (same result,
-    slower: for tests and the benchmark). ``probe=True`` first runs A* with the anchor alone
-    under a budget of :func:`probe_budget` expansions and returns its (optimal) plan when it
-    finishes, so that instances the anchor already solves pay no model overhead (its
-    expansions count). Outside the model's support the anchor's own A* is run, with a
+    ``search_seconds`` (the rest), ``evaluations``, ``probe_expanded`` and ``wall_seconds``
+    (the whole call's wall time without table building and without the re-timing).
+
+    ``probe=True`` (default) first runs A* with the anchor alone under a budget of
+    :func:`probe_budget` expansions and returns its plan when that search finishes (it is then
+    optimal, status ``optimal``): instances the anchor already solves pay no model overhead,
+    and the model is asked only where the anchor is weak. The probe's expansions and time
+    count in the plan's. ``dense=True`` computes the field on every reachable state first and
+    plans through ``inst.plan("table")`` (same result as ``probe=False``, slower: for tests
+    and the benchmark). Outside the model's support the anchor's own A* is run, with a
     warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
     """
     from sbomp.planner import ANCHORS, SearchOptions
@@ -585,9 +606,9 @@ def plan_with_learned_heuristic(
         raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
-    ck = load_checkpoint(checkpoint, expect=expect)
     t0 = time.perf_counter()
-    built_before = dict(inst.build_seconds)
+    built_before = sum(inst.build_seconds.values())
+    ck = load_checkpoint(checkpoint, expect=expect)
     why = support_problem(ck, inst)
     if why is not None:
         warnings.warn(f"h_ML: {why}; falling back to the anchor h_{anchor.upper()}", stacklevel=2)
@@ -595,7 +616,7 @@ def plan_with_learned_heuristic(
         return _with_stats(
             plan,
             {
-                "table_seconds": _new_build(inst, built_before),
+                "table_seconds": inst.heuristic_build_seconds("weighted", anchor),
                 "inference_seconds": 0.0,
                 "evaluations": 0,
                 "search_seconds": plan.stats["seconds"],
@@ -603,6 +624,7 @@ def plan_with_learned_heuristic(
             },
         )
     h_bound = inst.table(anchor)
+    anchor_seconds = inst.heuristic_build_seconds("weighted", anchor)
     probe_expanded = 0
     probe_seconds = 0.0
     if probe and not dense:
@@ -612,26 +634,27 @@ def plan_with_learned_heuristic(
             return _with_stats(
                 p0,
                 {
-                    "table_seconds": _new_build(inst, built_before),
+                    "table_seconds": anchor_seconds,
                     "inference_seconds": 0.0,
                     "evaluations": 0,
                     "search_seconds": p0.stats["seconds"],
                     "probe_expanded": p0.stats["expanded"],
-                    "wall_seconds": time.perf_counter() - t0,
+                    "wall_seconds": _wall(inst, t0, built_before),
                 },
             )
         probe_expanded = int(p0.stats["expanded"])
         probe_seconds = float(p0.stats["seconds"])
-    t1 = time.perf_counter()
     sit = situation_of(inst, ck.representation)
+    table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
+    t1 = time.perf_counter()
     field = make_field(inst, ck, anchor, epsilon, sit)
-    rep_seconds = time.perf_counter() - t1
+    setup_seconds = time.perf_counter() - t1  # counted as inference
     if dense:
         from sbomp.graph import reachable_states
 
         t2 = time.perf_counter()
         table = dense_field(field.field, reachable_states(inst.lattice))
-        inf_s = time.perf_counter() - t2
+        inf_s = time.perf_counter() - t2 + setup_seconds
         plan = inst.plan(
             "table",
             order_table=table,
@@ -640,13 +663,11 @@ def plan_with_learned_heuristic(
             options=options,
             label=f"{label}(dense)",
         )
-        search_s = plan.stats["seconds"]
-        n_eval = field.evaluations
         stats = {
-            "table_seconds": _new_build(inst, built_before) + rep_seconds,
+            "table_seconds": table_seconds,
             "inference_seconds": inf_s,
-            "search_seconds": search_s,
-            "evaluations": n_eval,
+            "search_seconds": plan.stats["seconds"],
+            "evaluations": field.evaluations,
         }
         return _with_stats(plan, stats)
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
@@ -656,6 +677,7 @@ def plan_with_learned_heuristic(
         plan.stats["expanded"] += probe_expanded
         plan.stats["seconds"] += probe_seconds
         secs += probe_seconds
+    wall = _wall(inst, t0, built_before)
     n_eval = field.evaluations
     n_log = min(n_eval, field.log.shape[0])
     if n_log:
@@ -666,23 +688,28 @@ def plan_with_learned_heuristic(
         inf_s = 0.0
     inf_s = min(inf_s, secs)
     stats = {
-        "table_seconds": _new_build(inst, built_before) + rep_seconds,
-        "inference_seconds": inf_s,
+        "table_seconds": table_seconds,
+        "inference_seconds": inf_s + setup_seconds,
         "search_seconds": secs - inf_s,
         "evaluations": n_eval,
         "probe_expanded": probe_expanded,
-        "wall_seconds": time.perf_counter() - t0,
+        "wall_seconds": wall,
     }
     return _with_stats(plan, stats)
 
 
 def probe_budget(inst: Any) -> int:
-    """Expansions of the anchor-only probe: twice the path length, plus a little."""
-    return int(2 * inst.lattice.i_horizon + 10)
+    """Expansions of the anchor-only probe: one more than the longest path (the anchor then
+    finishes only where it leads straight to the goal, which is where the model has nothing to
+    add; on the 200 held-out random scenarios of ``benchmarks/heuristics.py`` that is 152 with
+    h_ST, and the probe costs the other 48 at most 21 expansions each)."""
+    return int(inst.lattice.i_horizon + 1)
 
 
-def _new_build(inst: Any, before: dict[str, float]) -> float:
-    return float(sum(v for k, v in inst.build_seconds.items() if k not in before))
+def _wall(inst: Any, t0: float, built_before: float) -> float:
+    """Seconds since t0 spent planning: tables built meanwhile are not counted (they are
+    charged in ``table_seconds``)."""
+    return time.perf_counter() - t0 - (sum(inst.build_seconds.values()) - built_before)
 
 
 def _with_stats(plan: Any, extra: dict[str, float]) -> Any:

@@ -30,6 +30,7 @@ import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -89,7 +90,12 @@ class RepresentationConfig:
 
     def hash(self) -> str:
         """A short stable hash of the configuration (16 hex digits)."""
-        return config_hash(self.to_dict())
+        return _config_hash_of(self)
+
+
+@lru_cache(maxsize=64)
+def _config_hash_of(cfg: RepresentationConfig) -> str:
+    return config_hash(cfg.to_dict())
 
 
 def config_hash(obj: Any) -> str:
