@@ -79,9 +79,6 @@ class PlanningInstance:
     def cached(self, name: str, fn: Any) -> Any:
         """``fn()`` computed once per instance under ``name``; its build time [s] is kept in
         ``build_seconds[name]`` (heuristic tables, h_ML's situation tables)."""
-        return self._timed(name, fn)
-
-    def _timed(self, name: str, fn: Any) -> Any:
         if name not in self._tables:
             t = time.perf_counter()
             self._tables[name] = fn()
@@ -95,22 +92,22 @@ class PlanningInstance:
 
     def free_cost_to_go(self) -> np.ndarray:
         """V_free[j, k] [J] (h_DP and the time-horizon terminal cost)."""
-        return self._timed("dp", lambda: free_cost_to_go(self.lattice))  # type: ignore[no-any-return]
+        return self.cached("dp", lambda: free_cost_to_go(self.lattice))  # type: ignore[no-any-return]
 
     def model_based(self) -> np.ndarray:
         """h_MB[j, k] [J]."""
-        return self._timed("mb", lambda: model_based_bound(self.lattice, self.scenario.vehicle))  # type: ignore[no-any-return]
+        return self.cached("mb", lambda: model_based_bound(self.lattice, self.scenario.vehicle))  # type: ignore[no-any-return]
 
     def spatiotemporal(self) -> tuple[np.ndarray, float]:
         """(h_ST[i, j, k], h_ST(start)) [J]."""
         vfree = self.free_cost_to_go()
-        return self._timed("st", lambda: spatiotemporal_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
+        return self.cached("st", lambda: spatiotemporal_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
 
     def oracle(self) -> tuple[np.ndarray, float]:
         """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules."""
         check_size(self.scenario, self.memory_limit, oracle=True)
         vfree = self.free_cost_to_go()
-        return self._timed("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
+        return self.cached("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
 
     def table(self, name: str) -> np.ndarray:
         """The 5-D view [i, lane, c, j, k] of an admissible heuristic's table."""

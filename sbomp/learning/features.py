@@ -213,7 +213,7 @@ def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def change_walk(L, A, i, lane, c, j, k, d):  # type: ignore[no-untyped-def]
+def _change_walk(L, A, i, lane, c, j, k, d):  # type: ignore[no-untyped-def]
     """U_left (d = 1) / U_right (d = -1) of a non-terminal state [J] (inf: none)."""
     if c != 0:
         return INF
@@ -250,8 +250,8 @@ def node_features(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-de
         return h_a, h_dp, INF
     q = out.shape[0] - 6
     u_own = walk_value(L, A, i, lane, c, j, k)
-    u_left = change_walk(L, A, i, lane, c, j, k, 1)
-    u_right = change_walk(L, A, i, lane, c, j, k, -1)
+    u_left = _change_walk(L, A, i, lane, c, j, k, 1)
+    u_right = _change_walk(L, A, i, lane, c, j, k, -1)
     u_min = min(u_own, min(u_left, u_right))
     for u in (u_own, u_left, u_right):
         if u < INF:

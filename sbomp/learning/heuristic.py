@@ -621,6 +621,7 @@ def plan_with_learned_heuristic(
                 "evaluations": 0,
                 "search_seconds": plan.stats["seconds"],
                 "fallback": 1,
+                "wall_seconds": _wall(inst, t0, built_before),
             },
         )
     h_bound = inst.table(anchor)
@@ -668,6 +669,7 @@ def plan_with_learned_heuristic(
             "inference_seconds": inf_s,
             "search_seconds": plan.stats["seconds"],
             "evaluations": field.evaluations,
+            "wall_seconds": _wall(inst, t0, built_before),
         }
         return _with_stats(plan, stats)
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
