@@ -385,6 +385,61 @@ def test_lazy_field_equals_dense_field() -> None:
             assert lazy.stats["expanded"] == dense.stats["expanded"]
 
 
+def test_memo_pool_hands_back_zeroed_memory() -> None:
+    """A recycled memo is all zero again: the logged cells, or all of it when the log
+    overflowed; a memo of another shape reuses the memory only when it fits."""
+    import numba
+
+    from sbomp.learning.features import MemoPool, log_write
+
+    @numba.njit
+    def scribble(memo, log, count, cells):  # type: ignore[no-untyped-def]
+        for q in range(cells.shape[0]):
+            i, lane, c, j, k = cells[q]
+            memo[i, lane, c, j, k] = 1.0 + q
+            log_write(memo, log, count, i, lane, c, j, k)
+
+    pool = MemoPool(max_bytes=1 << 24)
+    shape = (3, 2, 3, 17, 11)
+    rng = np.random.default_rng(0)
+    for log_cap, n_cells in ((64, 40), (8, 40)):  # logged; log overflowed
+        m = pool.take(shape, log_cap=log_cap)
+        assert not m.array.any()
+        cells = np.stack([rng.integers(0, n, n_cells) for n in shape], axis=1)
+        scribble(m.array, m.log, m.count, cells)
+        assert m.array.any() and int(m.count[0]) == n_cells
+        base = m.base
+        pool.give_back(m)
+        again = pool.take(shape, log_cap=log_cap)
+        assert again.base is base and not base.any() and int(again.count[0]) == 0
+        pool.give_back(again)
+    smaller = pool.take((3, 2, 3, 16, 11))
+    assert smaller.base is base and not smaller.array.any()
+    pool.give_back(smaller)
+    assert pool.take((1, 1, 1, 1, 2)).base is not base  # far too large a buffer is not used
+
+
+def test_recycled_memos_do_not_leak_between_plans() -> None:
+    """Plans reuse the memos of earlier plans (other instances, other epsilons): every plan
+    equals the same plan run first in a fresh process state (memo pool emptied)."""
+    from sbomp.learning import features
+
+    names = ("dense_3_lane", "lane_change_ban", "queue_at_light")
+    runs = [(n, a, e) for n in names for a in ("dp", "st") for e in (1.1, 1.5)]
+
+    def plan_of(name: str, anchor: str, eps: float) -> tuple[float, int, int]:
+        inst = PlanningInstance(builtin_scenario(name))
+        p = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, probe=False)
+        return p.cost, p.stats["expanded"], p.stats["evaluations"]
+
+    recycled = [plan_of(*r) for r in runs]
+    fresh = []
+    for r in runs:
+        features.MEMO_POOL._free.clear()  # noqa: SLF001 - force fresh memos
+        fresh.append(plan_of(*r))
+    assert recycled == fresh
+
+
 def test_outside_the_support_falls_back_to_the_anchor() -> None:
     inst = PlanningInstance(
         builtin_scenario("overtake_2_lanes").with_planning(dt=5.0, horizon_t=20.0)

@@ -484,6 +484,7 @@ def _plan_learned(ctx: _Context, spec: RowSpec, options: Any) -> tuple[Any, Any,
         memo = getattr(handles[-1], "memo", None) if handles else None
         if memo is None:
             return plan, None, build, None
+        memo = memo.copy()  # the field's memo is recycled once the field is gone
         return plan, _Masked(memo, memo != 0.0), build, None
     if cfg.ml_check != "dense" or "dense" not in inspect.signature(fn).parameters:
         return plan, None, build, None

@@ -18,9 +18,9 @@ Modules, bottom up:
 * :mod:`~sbomp.learning.cli` -- the ``dataset`` and ``train`` subcommands.
 
 The shipped checkpoint ``sbomp/data/h_ml.pt`` (and its JSON twin ``h_ml.json``, which the
-planner reads) is reproduced by (about 5 minutes on 2 cores)::
+planner reads) is reproduced by (about 6 minutes on 2 cores: 4 to generate, 2 to train)::
 
-    sbomp dataset generate --scenarios 600 --seed 1 --mode exact --workers 2 --out data/h_ml
+    sbomp dataset generate --scenarios 1500 --seed 1 --mode exact --workers 2 --out data/h_ml
     sbomp train data/h_ml --out sbomp/data/h_ml.pt
 """
 

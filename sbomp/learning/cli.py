@@ -71,6 +71,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         val_fraction=args.val_fraction,
         patience=args.patience,
         threads=args.threads,
+        quantile_dp=args.quantile_dp,
+        quantile_st=args.quantile_st,
+        dead_threshold=args.dead_threshold,
     )
     rep = None
     if args.no_walks:
@@ -128,6 +131,19 @@ def register(sub: Any) -> None:
     pt.add_argument("--val-fraction", type=float, default=0.15)
     pt.add_argument("--patience", type=int, default=8)
     pt.add_argument("--threads", type=int, default=2)
+    pt.add_argument(
+        "--quantile-dp",
+        type=float,
+        default=0.5,
+        help="quantile of h_* the h_DP head predicts (pinball loss; 0.5: the median)",
+    )
+    pt.add_argument("--quantile-st", type=float, default=0.9, help="the same for h_ST")
+    pt.add_argument(
+        "--dead-threshold",
+        type=float,
+        default=-1.0,
+        help="dead-end logit above which the planner uses eps h_A",
+    )
     pt.add_argument(
         "--no-walks",
         action="store_true",

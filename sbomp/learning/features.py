@@ -23,6 +23,8 @@ energy per metre, capped at 20).
 from __future__ import annotations
 
 import mmap
+import threading
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numba
@@ -76,6 +78,8 @@ class AnchorContext(NamedTuple):
     h_st: np.ndarray  # [i, j, k] [J] (1x1x1 when the anchor is h_DP)
     use_st: bool
     walk_memo: np.ndarray  # [i, lane, c, j, k]: U_own + 1 (0: not walked yet)
+    walk_log: np.ndarray  # int64 [cap]: flat indices of the walk_memo cells written
+    walk_count: np.ndarray  # int64 [1]: cells written (may exceed cap: then not all logged)
     path: np.ndarray  # int64 [i_horizon + 1, 5] buffer
     costs: np.ndarray  # float64 [i_horizon + 1] buffer
     vals: np.ndarray  # float64 [n_actions] buffer
@@ -91,18 +95,113 @@ def lazy_zeros(shape: tuple[int, ...]) -> np.ndarray:
     return np.frombuffer(mm, dtype=np.float64, count=n).reshape(shape)
 
 
+@dataclass
+class Memo:
+    """A zeroed float64 memo array and the log of the cells written into it.
+
+    Kernels append the flat index of every cell they write to (:func:`log_write`), so that
+    :class:`MemoPool` can zero just those cells and hand the same memory to the next plan:
+    its pages are then already mapped, where a fresh memo pays a page fault (about 2 us) for
+    every 4 KiB page the search touches first.
+    """
+
+    array: np.ndarray  # the memo, shape as asked (a view of ``base``)
+    log: np.ndarray  # int64 [cap]
+    count: np.ndarray  # int64 [1]
+    base: np.ndarray  # float64 [capacity]
+
+
+#: cells logged per memo before a reset zeroes the whole array instead
+MEMO_LOG_CAP = 1 << 16
+
+
+class MemoPool:
+    """Recycled :class:`Memo` arrays (process-wide, thread-safe): ``take`` a zeroed memo of a
+    shape, ``give_back`` when no kernel reads it any more (it is then zeroed: the logged cells,
+    or all of it when the log overflowed). At most ``max_bytes`` are kept; a memo larger than
+    half of that is never kept."""
+
+    def __init__(self, max_bytes: int = 1 << 28) -> None:
+        self.max_bytes = max_bytes
+        self._free: list[np.ndarray] = []
+        self._lock = threading.Lock()
+
+    def take(self, shape: tuple[int, ...], log_cap: int = MEMO_LOG_CAP) -> Memo:
+        n = int(np.prod(shape))
+        base = None
+        with self._lock:
+            fits = [q for q, b in enumerate(self._free) if n <= b.shape[0] <= 2 * n]
+            if fits:
+                q = min(fits, key=lambda q: self._free[q].shape[0])
+                base = self._free.pop(q)
+        if base is None:
+            base = lazy_zeros((max(n + n // 4, 1),))
+        return Memo(
+            base[:n].reshape(shape),
+            np.empty(log_cap, dtype=np.int64),
+            np.zeros(1, dtype=np.int64),
+            base,
+        )
+
+    def give_back(self, memo: Memo) -> None:
+        n_written = int(memo.count[0])
+        if n_written <= memo.log.shape[0]:
+            memo.base[memo.log[:n_written]] = 0.0
+        else:
+            memo.base[: memo.array.size] = 0.0
+        memo.count[0] = 0
+        nbytes = memo.base.nbytes
+        with self._lock:
+            if 2 * nbytes > self.max_bytes:
+                return
+            self._free.append(memo.base)
+            while sum(b.nbytes for b in self._free) > self.max_bytes:
+                self._free.pop(0)
+
+
+#: the memos of h_ML's fields and walks (:func:`sbomp.learning.heuristic.make_field`)
+MEMO_POOL = MemoPool()
+
+
+def fresh_memo(shape: tuple[int, ...]) -> Memo:
+    """A memo that is not recycled (its writes are counted, not logged)."""
+    n = int(np.prod(shape))
+    base = lazy_zeros((max(n, 1),))
+    return Memo(base[:n].reshape(shape), np.empty(0, dtype=np.int64), np.zeros(1, np.int64), base)
+
+
+@numba.njit(cache=True, inline="always")
+def log_write(memo, log, count, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """Record that cell (i, lane, c, j, k) of the 5-D C-ordered ``memo`` was written."""
+    sh = memo.shape
+    n = count[0]
+    if n < log.shape[0]:
+        log[n] = (((i * sh[1] + lane) * sh[2] + c) * sh[3] + j) * sh[4] + k
+    count[0] = n + 1
+
+
 def anchor_context(
-    L: Lattice, vfree: np.ndarray, h_st: np.ndarray | None, e_ref: float
+    L: Lattice,
+    vfree: np.ndarray,
+    h_st: np.ndarray | None,
+    e_ref: float,
+    memo: Memo | None = None,
 ) -> AnchorContext:
-    """A fresh context (``h_st`` None: the anchor is h_DP)."""
+    """A fresh context (``h_st`` None: the anchor is h_DP). ``memo``: the walk memo to use
+    (zeroed, shape [i_horizon, lanes, n_lc, j_goal, n_k]; default a fresh one)."""
     shape = (L.i_horizon, L.n_lanes, L.n_lc, L.j_goal, L.n_k)
     use_st = h_st is not None
     hs = np.ascontiguousarray(h_st) if h_st is not None else np.zeros((1, 1, 1))
+    memo = memo if memo is not None else fresh_memo(shape)
+    if memo.array.shape != shape:
+        raise ValueError(f"memo: shape {memo.array.shape} is not the lattice's {shape}")
     return AnchorContext(
         np.ascontiguousarray(vfree),
         hs,
         use_st,
-        lazy_zeros(shape),
+        memo.array,
+        memo.log,
+        memo.count,
         np.zeros((L.i_horizon + 1, 5), dtype=np.int64),
         np.zeros(L.i_horizon + 1),
         np.zeros(L.m_hi - L.m_lo + 1),
@@ -189,6 +288,7 @@ def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         col, nl, nc, j1, k1, cost = _greedy_step(L, A, ci, cl, cc, cj, ck, 0)
         if col < 0:
             A.walk_memo[ci, cl, cc, cj, ck] = INF
+            log_write(A.walk_memo, A.walk_log, A.walk_count, ci, cl, cc, cj, ck)
             tail = INF
             break
         A.path[n, 0] = ci
@@ -206,9 +306,9 @@ def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     acc = tail
     for q in range(n - 1, -1, -1):
         acc = A.costs[q] + acc
-        A.walk_memo[A.path[q, 0], A.path[q, 1], A.path[q, 2], A.path[q, 3], A.path[q, 4]] = (
-            acc + 1.0
-        )
+        pi, pl, pc, pj, pk = A.path[q, 0], A.path[q, 1], A.path[q, 2], A.path[q, 3], A.path[q, 4]
+        A.walk_memo[pi, pl, pc, pj, pk] = acc + 1.0
+        log_write(A.walk_memo, A.walk_log, A.walk_count, pi, pl, pc, pj, pk)
     return acc
 
 

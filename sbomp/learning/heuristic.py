@@ -34,6 +34,7 @@ import math
 import operator
 import time
 import warnings
+import weakref
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -46,12 +47,14 @@ from numba.experimental import structref
 from numba.extending import intrinsic, overload
 
 from sbomp.learning.features import (
+    MEMO_POOL,
     AnchorContext,
+    Memo,
     anchor_context,
     anchor_value,
     certified,
     feature_names,
-    lazy_zeros,
+    log_write,
     node_features,
     state_ok,
     walk_value,
@@ -300,6 +303,8 @@ FIELD_NAMES = (
     "W3",
     "b3",
     "memo",
+    "memo_log",
+    "memo_count",
     "eps",
     "dead_threshold",
     "buf",
@@ -361,22 +366,52 @@ def _typeof(v: Any) -> Any:
     return ty
 
 
+_SIGNATURES: dict[int, tuple[Any, Any]] = {}
+_ENTRIES: dict[Any, Any] = {}
+
+
+def _value_signature(v: Any) -> Any:
+    """:func:`_signature`, memoised by identity for the large named tuples (the lattice and
+    the situation tables of an instance are the same objects for all its plans)."""
+    if not (isinstance(v, tuple) and len(v) > 16):
+        return _signature(v)
+    hit = _SIGNATURES.get(id(v))
+    if hit is not None and hit[0] is v:
+        return hit[1]
+    sig = _signature(v)
+    if len(_SIGNATURES) >= 16:
+        _SIGNATURES.pop(next(iter(_SIGNATURES)))
+    _SIGNATURES[id(v)] = (v, sig)  # holds v: its id cannot be reused while cached
+    return sig
+
+
 def _new_field(values: tuple[Any, ...]) -> LazyField:
-    """A LazyField holding unmanaged views of ``values`` (in FIELD_NAMES order)."""
-    ty = LazyFieldType([(n, _typeof(v)) for n, v in zip(FIELD_NAMES, values, strict=True)])
-    build = _BUILDERS.get(ty)
-    if build is None:
-        src = [
-            "def build(" + ", ".join(f"a{q}" for q in range(len(values))) + "):",
-            "    st = structref.new(TYPE)",
-        ]
-        src += [f"    st.{n} = unmanaged(a{q})" for q, n in enumerate(FIELD_NAMES)]
-        src += ["    return st"]
-        ns: dict[str, Any] = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
-        exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
-        build = numba.njit(ns["build"])
-        _BUILDERS[ty] = build
-    field = build(*values)
+    """A LazyField holding unmanaged views of ``values`` (in FIELD_NAMES order).
+
+    The builder is compiled once per field type; later fields of the same type call its
+    compiled entry point directly (numba's dispatcher would type every argument again, which
+    costs more than a short search)."""
+    key = tuple(_value_signature(v) for v in values)
+    entry = _ENTRIES.get(key)
+    if entry is not None:
+        field = entry(*values)
+    else:
+        ty = LazyFieldType([(n, _typeof(v)) for n, v in zip(FIELD_NAMES, values, strict=True)])
+        build = _BUILDERS.get(ty)
+        if build is None:
+            src = [
+                "def build(" + ", ".join(f"a{q}" for q in range(len(values))) + "):",
+                "    st = structref.new(TYPE)",
+            ]
+            src += [f"    st.{n} = unmanaged(a{q})" for q, n in enumerate(FIELD_NAMES)]
+            src += ["    return st"]
+            ns: dict[str, Any] = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
+            exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
+            build = numba.njit(ns["build"])
+            _BUILDERS[ty] = build
+        field = build(*values)
+        if len(build.overloads) == 1:
+            _ENTRIES[key] = next(iter(build.overloads.values())).entry_point
     field._keep = values  # the unmanaged views point into these: they live as long as field
     return field  # type: ignore[no-any-return]
 
@@ -434,6 +469,7 @@ def field_value(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     h, used_model = _estimate(F, i, lane, c, j, k)
     if h < np.inf:
         F.memo[i, lane, c, j, k] = h
+        log_write(F.memo, F.memo_log, F.memo_count, i, lane, c, j, k)
     if used_model:
         n = F.counter[0]
         if n < F.log.shape[0]:
@@ -520,10 +556,13 @@ def make_field(
 
     vfree = inst.free_cost_to_go()
     h_st = inst.spatiotemporal()[0] if anchor == "st" else None
-    ctx = anchor_context(inst.lattice, vfree, h_st, min_energy_per_metre(inst.scenario.vehicle))
+    walk_memo = MEMO_POOL.take(inst.shape)
+    field_memo = MEMO_POOL.take(inst.shape)
+    e_ref = min_energy_per_metre(inst.scenario.vehicle)
+    ctx = anchor_context(inst.lattice, vfree, h_st, e_ref, walk_memo)
     sit = sit if sit is not None else situation_of(inst, ck.representation)
     W1, b1, W2, b2, W3, b3 = ck.weights[anchor]
-    memo = lazy_zeros(inst.shape)  # only the pages the search touches are ever mapped
+    memo = field_memo.array
     counter = np.zeros(1, dtype=np.int64)
     log = np.zeros((log_size, 5), dtype=np.int64)
     values = (
@@ -537,6 +576,8 @@ def make_field(
         W3,
         b3,
         memo,
+        field_memo.log,
+        field_memo.count,
         float(epsilon),
         float(ck.dead_threshold),
         np.zeros(W1.shape[1]),
@@ -546,12 +587,23 @@ def make_field(
         log,
         0,
     )
-    return FieldHandle(_new_field(values), ctx, counter, log, memo, values)
+    field = _new_field(values)
+    # both memos go back to the pool (zeroed) once the field is gone
+    weakref.finalize(field, _give_back, walk_memo, field_memo)
+    return FieldHandle(field, ctx, counter, log, memo, values)
+
+
+def _give_back(*memos: Memo) -> None:
+    for m in memos:
+        MEMO_POOL.give_back(m)
 
 
 @dataclass
 class FieldHandle:
-    """A :class:`LazyField` with Python-side views of its counter, log and memo arrays."""
+    """A :class:`LazyField` with Python-side views of its counter, log and memo arrays.
+
+    The memos (``memo``, ``ctx.walk_memo``) come from :data:`MEMO_POOL` and are zeroed and
+    recycled when the field is collected: copy what must outlive the handle."""
 
     field: LazyField
     ctx: AnchorContext

@@ -6,7 +6,9 @@ at the lowest energy per metre; targets capped at ratio h_*/h_A = r_max): the es
 ``h_A + e_scale * max(z, 0)``, i.e. the ratio r = h_*/h_A >= 1. A negative z is a prediction
 below the anchor, clamped to it (the training metric counts them). The second output is a logit
 for h_* = inf (inevitable collision). The planner caps the estimate at the walks' upper bound
-and clamps it to [h_A, eps * h_A].
+and clamps it to [h_A, eps * h_A]. It is trained as a quantile of the excess (the median for
+h_DP, the 0.9 quantile for h_ST; :class:`sbomp.learning.train.TrainConfig`), on the estimate
+capped at the walks' bound, as the planner uses it.
 
 Features are standardised inside the model (mean/std buffers), so the exported weights
 (:meth:`HMLNet.export`) take raw features: the first layer has the standardisation folded in.

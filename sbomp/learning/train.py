@@ -7,6 +7,12 @@ rows the model is asked about (finite anchor, not certified by a walk) plus bina
 cross-entropy on the dead-end logit, early stopping on the validation loss, seeded and
 deterministic on the CPU.
 
+The L1 loss is taken on the estimate the planner uses, ``min(h_A + e_scale max(z, 0), U_min)``
+(the walks' upper bound caps it), plus ``raw_weight`` times the L1 loss of the uncapped
+estimate (which keeps a gradient where an over-prediction is cut by the cap). Trained on the
+uncapped estimate alone, the model under-predicted where the walk is optimal (h_* = U_min in a
+third of the rows), and the clamped field was worse than U_min by itself.
+
 The checkpoint is written twice: ``CKPT`` (torch, ``torch.save`` of tensors and plain data,
 loadable with ``weights_only=True``) and its JSON twin ``CKPT`` with suffix ``.json`` (the
 exported float64 weights, the representation config and hash, metrics and the support of the
@@ -42,7 +48,16 @@ class TrainConfig:
     (share of scenarios held out), patience (epochs without improvement before stopping),
     dead_weight (weight of the dead-end loss), dead_threshold (logit above which the planner
     treats a state as a dead end), threads (torch CPU threads), hidden sizes and
-    r_max of the model."""
+    r_max of the model, raw_weight (weight of the L1 loss of the estimate not capped at the
+    walks' bound U_min), quantile_dp / quantile_st (the quantile of h_* each head predicts:
+    pinball loss; 0.5 is the median, L1).
+
+    Why 0.9 for h_ST and a negative dead threshold: in A* an under-estimate makes the search
+    expand the node, an over-estimate off the optimal path costs nothing (the clamp to the band
+    keeps the eps bound either way). Tuned on 200 validation scenarios (seeds from 700 000 000,
+    neither training nor benchmark seeds), h_ML[ST] expanded 5-20 % fewer nodes at 0.9 than at
+    the median; the h_DP head did better at the median (its band is wide, and over-estimates
+    on the optimal path there make the search wander)."""
 
     epochs: int = 60
     batch_size: int = 2048
@@ -52,10 +67,13 @@ class TrainConfig:
     val_fraction: float = 0.15
     patience: int = 8
     dead_weight: float = 0.1
-    dead_threshold: float = 2.0
+    dead_threshold: float = -1.0
     threads: int = 2
     hidden: tuple[int, int] = (32, 16)
     r_max: float = 3.0
+    raw_weight: float = 0.05
+    quantile_dp: float = 0.5
+    quantile_st: float = 0.9
 
 
 def scenario_context(
@@ -203,6 +221,7 @@ def _train_head(
     import torch
 
     head = model.heads[anchor]
+    tau = cfg.quantile_st if anchor == "st" else cfg.quantile_dp
     if len(tr) == 0:  # every row certified (or none): the head keeps predicting the anchor
         return {
             "metrics": {
@@ -218,6 +237,11 @@ def _train_head(
     X = torch.from_numpy(d["X"])
     y = torch.from_numpy(d["excess"].astype(np.float32))
     dead = torch.from_numpy(d["dead"].astype(np.float32))
+    # the walks' cap on the excess (the planner returns min(h_A + e_scale z, U_min))
+    cap_np = np.where(
+        np.isfinite(d["u_min"]), (d["u_min"] - d["h_a"]) / d["e_scale"], np.float32(3.0e38)
+    )
+    cap = torch.from_numpy(np.minimum(cap_np, 3.0e38).astype(np.float32))
     Xtr = X[tr]
     head.mean.copy_(Xtr.mean(0))
     head.std.copy_(Xtr.std(0).clamp_min(1e-3))
@@ -229,7 +253,10 @@ def _train_head(
     def loss_of(idx: torch.Tensor) -> torch.Tensor:
         z, logit = head(X[idx])
         live = 1.0 - dead[idx]
-        l1 = (torch.abs(torch.relu(z) - y[idx]) * live).sum() / live.sum().clamp_min(1.0)
+        raw = torch.relu(z)
+        err = pinball(y[idx] - torch.minimum(raw, cap[idx]), tau)
+        err = err + cfg.raw_weight * pinball(y[idx] - raw, tau)
+        l1 = (err * live).sum() / live.sum().clamp_min(1.0)
         bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, dead[idx])
         return l1 + cfg.dead_weight * bce
 
@@ -297,6 +324,14 @@ def _train_head(
         }
     )
     return {"metrics": out, "history": history}
+
+
+def pinball(e: Any, tau: float) -> Any:
+    """Twice the pinball (quantile) loss of residuals e = y - y_hat: |e| at tau = 0.5; above
+    0.5 an under-prediction costs more than an over-prediction (tau / (1 - tau) times)."""
+    import torch
+
+    return 2.0 * torch.maximum(tau * e, (tau - 1.0) * e)
 
 
 #: representation fields that shape the stored grid (the others only shape the features)
