@@ -128,7 +128,7 @@ def astar(  # type: ignore[no-untyped-def]
     generation, with the heuristic evaluated on the popped nodes only. ``weight`` must be 1.
     """
     t_start = _now()
-    cap = 1 << 14
+    cap = 1 << 10
     keys = np.empty(cap, dtype=np.int64)
     g = np.empty(cap, dtype=np.float64)
     best_g = np.empty(cap, dtype=np.float64)
@@ -141,7 +141,7 @@ def astar(  # type: ignore[no-untyped-def]
     incons = np.zeros(cap, dtype=np.bool_)
     order = np.empty(cap, dtype=np.int64)
     ho = np.empty(cap, dtype=np.float64)  # the ordering h of a node (NaN: not read yet)
-    hcap = 1 << 14
+    hcap = 1 << 10
     hf = np.empty(hcap, dtype=np.float64)
     hg = np.empty(hcap, dtype=np.float64)
     hn = np.empty(hcap, dtype=np.int64)

@@ -46,6 +46,7 @@ from numba.core import cgutils, types
 from numba.experimental import structref
 from numba.extending import intrinsic, overload
 
+from sbomp.astar import STATUS_BUDGET
 from sbomp.learning.features import (
     MEMO_POOL,
     AnchorContext,
@@ -341,77 +342,35 @@ def unmanaged(typingctx, val):  # type: ignore[no-untyped-def]
     return val(val), codegen
 
 
-_BUILDERS: dict[Any, Any] = {}
-_TYPES: dict[Any, Any] = {}
+def _struct_of(*values):  # type: ignore[no-untyped-def]
+    """A LazyField of ``values`` (FIELD_NAMES order); numba only (see :func:`_new_struct`)."""
+    raise NotImplementedError
 
 
-def _signature(v: Any) -> Any:
-    """What numba's typeof of ``v`` depends on, cheaply (arrays: dtype, ndim, layout flags;
-    tuples: their class and items; scalars: their class)."""
-    if isinstance(v, np.ndarray):
-        f = v.flags
-        return ("a", v.dtype.str, v.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
-    if isinstance(v, tuple):
-        return ("t", type(v), tuple(_signature(x) for x in v))
-    return ("s", type(v))
+@overload(_struct_of)
+def _struct_of_impl(*values):  # type: ignore[no-untyped-def]
+    if len(values) == 1 and isinstance(values[0], types.BaseTuple):  # star-args tuple
+        values = values[0].types
+    ty = LazyFieldType([(n, types.unliteral(t)) for n, t in zip(FIELD_NAMES, values, strict=True)])
+    src = ["def impl(*values):", "    st = structref.new(TYPE)"]
+    src += [f"    st.{n} = unmanaged(values[{q}])" for q, n in enumerate(FIELD_NAMES)]
+    src += ["    return st"]
+    ns: dict[str, Any] = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
+    exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
+    return ns["impl"]
 
 
-def _typeof(v: Any) -> Any:
-    """numba's (unliteral) type of ``v``, memoised by :func:`_signature` (numba's own typeof
-    of the field's nested tuples costs more than a short search)."""
-    key = _signature(v)
-    ty = _TYPES.get(key)
-    if ty is None:
-        ty = _TYPES[key] = types.unliteral(numba.typeof(v))
-    return ty
-
-
-_SIGNATURES: dict[int, tuple[Any, Any]] = {}
-_ENTRIES: dict[Any, Any] = {}
-
-
-def _value_signature(v: Any) -> Any:
-    """:func:`_signature`, memoised by identity for the large named tuples (the lattice and
-    the situation tables of an instance are the same objects for all its plans)."""
-    if not (isinstance(v, tuple) and len(v) > 16):
-        return _signature(v)
-    hit = _SIGNATURES.get(id(v))
-    if hit is not None and hit[0] is v:
-        return hit[1]
-    sig = _signature(v)
-    if len(_SIGNATURES) >= 16:
-        _SIGNATURES.pop(next(iter(_SIGNATURES)))
-    _SIGNATURES[id(v)] = (v, sig)  # holds v: its id cannot be reused while cached
-    return sig
+@numba.njit(cache=True)
+def _new_struct(*values):  # type: ignore[no-untyped-def]
+    """One compiled specialisation per field type, chosen by numba's dispatcher (which types
+    the arguments in C: a few microseconds, where Python-level typing of the lattice and the
+    situation tables costs more than a short search)."""
+    return _struct_of(*values)
 
 
 def _new_field(values: tuple[Any, ...]) -> LazyField:
-    """A LazyField holding unmanaged views of ``values`` (in FIELD_NAMES order).
-
-    The builder is compiled once per field type; later fields of the same type call its
-    compiled entry point directly (numba's dispatcher would type every argument again, which
-    costs more than a short search)."""
-    key = tuple(_value_signature(v) for v in values)
-    entry = _ENTRIES.get(key)
-    if entry is not None:
-        field = entry(*values)
-    else:
-        ty = LazyFieldType([(n, _typeof(v)) for n, v in zip(FIELD_NAMES, values, strict=True)])
-        build = _BUILDERS.get(ty)
-        if build is None:
-            src = [
-                "def build(" + ", ".join(f"a{q}" for q in range(len(values))) + "):",
-                "    st = structref.new(TYPE)",
-            ]
-            src += [f"    st.{n} = unmanaged(a{q})" for q, n in enumerate(FIELD_NAMES)]
-            src += ["    return st"]
-            ns: dict[str, Any] = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
-            exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
-            build = numba.njit(ns["build"])
-            _BUILDERS[ty] = build
-        field = build(*values)
-        if len(build.overloads) == 1:
-            _ENTRIES[key] = next(iter(build.overloads.values())).entry_point
+    """A LazyField holding unmanaged views of ``values`` (in FIELD_NAMES order)."""
+    field = _new_struct(*values)
     field._keep = values  # the unmanaged views point into these: they live as long as field
     return field  # type: ignore[no-any-return]
 
@@ -682,8 +641,9 @@ def plan_with_learned_heuristic(
     probe_seconds = 0.0
     if probe and not dense:
         budget = probe_budget(inst)
-        p0 = inst.plan(anchor, options=replace(options, max_expansions=budget), label=label)
-        if p0.status in ("optimal", "infeasible"):
+        res0, secs0 = inst.search(h_bound, h_bound, 1.0, replace(options, max_expansions=budget))
+        if res0[0] != STATUS_BUDGET:  # finished: the anchor's own (optimal) A* result
+            p0 = inst._to_plan(res0, label, 1.0, True, secs0)  # noqa: SLF001
             return _with_stats(
                 p0,
                 {
@@ -695,8 +655,8 @@ def plan_with_learned_heuristic(
                     "wall_seconds": _wall(inst, t0, built_before),
                 },
             )
-        probe_expanded = int(p0.stats["expanded"])
-        probe_seconds = float(p0.stats["seconds"])
+        probe_expanded = int(res0[9][0])
+        probe_seconds = secs0
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
     t1 = time.perf_counter()
