@@ -19,6 +19,7 @@ from sbomp.kernels import (
     start_safe,
     state_key,
     step_feasible,
+    step_target,
     terminal_cost,
 )
 
@@ -208,14 +209,10 @@ def astar(  # type: ignore[no-untyped-def]
                 a = L.first_a[col]
                 step_cost = L.first_cost[col]
             else:
-                m = L.m_lo + col
-                k1 = k + m
-                if k1 < 0 or k1 >= L.n_k:
+                j1, k1, ok = step_target(L, j, k, col)
+                if not ok:
                     continue
-                j1 = j + 2 * k + m
-                if k1 > L.kcap_relaxed[j1]:
-                    continue
-                a = m * L.da
+                a = (L.m_lo + col) * L.da
                 step_cost = L.cost_table[k, col]
             s1 = L.s_base + j1 * L.ds
             i1 = i + 1

@@ -11,6 +11,7 @@ from sbomp.kernels import (
     lane_transitions,
     start_safe,
     step_feasible,
+    step_target,
     terminal_cost,
 )
 from sbomp.lattice import Lattice
@@ -62,13 +63,10 @@ def reachable_states(L: Lattice) -> np.ndarray:
                         if not reach[i, lane, c, j, k]:
                             continue
                         for col in range(n_m):
+                            j1, k1, ok = step_target(L, j, k, col)
+                            if not ok or j1 >= L.j_goal:
+                                continue
                             m = L.m_lo + col
-                            k1 = k + m
-                            if k1 < 0 or k1 >= L.n_k:
-                                continue
-                            j1 = j + 2 * k + m
-                            if j1 >= L.j_goal or k1 > L.kcap_relaxed[j1]:
-                                continue
                             for q in range(n_tr):
                                 nl, nc = out_lane[q], out_c[q]
                                 if reach[i + 1, nl, nc, j1, k1]:
@@ -128,13 +126,10 @@ def consistency_violation(L: Lattice, vfree: np.ndarray, h: np.ndarray, h_star: 
                             continue
                         hn = h[i, lane, c, j, k]
                         for col in range(n_m):
+                            j1, k1, ok = step_target(L, j, k, col)
+                            if not ok:
+                                continue
                             m = L.m_lo + col
-                            k1 = k + m
-                            if k1 < 0 or k1 >= L.n_k:
-                                continue
-                            j1 = j + 2 * k + m
-                            if k1 > L.kcap_relaxed[j1]:
-                                continue
                             tc = terminal_cost(L, i + 1, j1, k1, vfree)
                             for q in range(n_tr):
                                 nl, nc, sd = out_lane[q], out_c[q], out_start[q]

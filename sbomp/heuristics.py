@@ -29,6 +29,7 @@ from sbomp.kernels import (
     safe_instant,
     start_safe,
     step_feasible,
+    step_target,
     terminal_cost,
 )
 from sbomp.lattice import Lattice
@@ -49,12 +50,8 @@ def free_cost_to_go(L: Lattice) -> np.ndarray:
                 continue
             best = INF
             for col in range(n_m):
-                m = L.m_lo + col
-                k1 = k + m
-                if k1 < 0 or k1 >= L.n_k:
-                    continue
-                j1 = j + 2 * k + m
-                if j1 == j or k1 > L.kcap_relaxed[j1]:
+                j1, k1, ok = step_target(L, j, k, col)
+                if not ok or j1 == j:
                     continue
                 c = L.cost_table[k, col] + v[j1, k1]
                 if c < best:
@@ -145,14 +142,10 @@ def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray
                 v = k * L.dv
                 bits = np.uint64(0)
                 for col in range(n_m):
-                    m = L.m_lo + col
-                    k1 = k + m
-                    if k1 < 0 or k1 >= L.n_k:
+                    j1, k1, ok = step_target(L, j, k, col)
+                    if not ok:
                         continue
-                    j1 = j + 2 * k + m
-                    if k1 > L.kcap_relaxed[j1]:
-                        continue
-                    a = m * L.da
+                    a = (L.m_lo + col) * L.da
                     s1 = L.s_base + j1 * L.ds
                     if not _relaxed_step_ok(L, i, s, v, a, s1, k1 * L.dv, j1, k1):
                         continue
@@ -174,9 +167,7 @@ def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray
                 for col in range(n_m):
                     if not (bits >> np.uint64(col)) & np.uint64(1):
                         continue
-                    m = L.m_lo + col
-                    k1 = k + m
-                    j1 = j + 2 * k + m
+                    j1, k1, _ = step_target(L, j, k, col)  # feasible in the forward pass
                     tc = terminal_cost(L, i + 1, j1, k1, vfree)
                     val = L.cost_table[k, col] + (tc if tc >= 0.0 else h[i + 1, j1, k1])
                     if val < best:
@@ -209,12 +200,8 @@ def kinematic_reach(L: Lattice) -> np.ndarray:
                 if not reach[i, j, k]:
                     continue
                 for col in range(n_m):
-                    m = L.m_lo + col
-                    k1 = k + m
-                    if k1 < 0 or k1 >= L.n_k:
-                        continue
-                    j1 = j + 2 * k + m
-                    if j1 < L.j_goal and k1 <= L.kcap_relaxed[j1]:
+                    j1, k1, ok = step_target(L, j, k, col)
+                    if ok and j1 < L.j_goal:
                         reach[i + 1, j1, k1] = True
     return reach
 
@@ -254,14 +241,10 @@ def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]
                         v = k * L.dv
                         best = INF
                         for col in range(n_m):
-                            m = L.m_lo + col
-                            k1 = k + m
-                            if k1 < 0 or k1 >= L.n_k:
+                            j1, k1, ok = step_target(L, j, k, col)
+                            if not ok:
                                 continue
-                            j1 = j + 2 * k + m
-                            if k1 > L.kcap_relaxed[j1]:
-                                continue
-                            a = m * L.da
+                            a = (L.m_lo + col) * L.da
                             s1 = L.s_base + j1 * L.ds
                             tc = terminal_cost(L, i + 1, j1, k1, vfree)
                             for n in range(n_tr):

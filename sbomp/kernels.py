@@ -37,6 +37,19 @@ def lc_code(L, d, p):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
+def step_target(L, j, k, col):  # type: ignore[no-untyped-def]
+    """(j1, k1, ok) of action column ``col`` (acceleration index m = m_lo + col) from station
+    j and speed k of the lattice: j1 = j + 2k + m, k1 = k + m; ok is False when k1 leaves the
+    speed grid or exceeds the relaxed speed cap at j1 (j1, k1 are then not to be indexed)."""
+    m = L.m_lo + col
+    k1 = k + m
+    if k1 < 0 or k1 >= L.n_k:
+        return 0, 0, False
+    j1 = j + 2 * k + m
+    return j1, k1, k1 <= L.kcap_relaxed[j1]
+
+
+@numba.njit(cache=True, inline="always")
 def lane_mask(L, lane, c):  # type: ignore[no-untyped-def]
     """Bitmask of the lanes a state occupies."""
     d = lc_dir(L, c)

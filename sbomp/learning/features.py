@@ -38,6 +38,7 @@ from sbomp.kernels import (
     safe_instant,
     speed_ok,
     step_feasible,
+    step_target,
     terminal_cost,
 )
 from sbomp.lattice import Lattice
@@ -241,12 +242,8 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
     vals = A.vals
     for col in range(n_m):
         vals[col] = INF
-        m = L.m_lo + col
-        k1 = k + m
-        if k1 < 0 or k1 >= L.n_k:
-            continue
-        j1 = j + 2 * k + m
-        if k1 > L.kcap_relaxed[j1]:
+        j1, k1, ok = step_target(L, j, k, col)
+        if not ok:
             continue
         tc = terminal_cost(L, i + 1, j1, k1, A.vfree)
         rest = tc if tc >= 0.0 else anchor_value(A, i + 1, j1, k1)
@@ -263,12 +260,9 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
         if best < 0:
             break
         vals[best] = INF
-        m = L.m_lo + best
-        k1 = k + m
-        j1 = j + 2 * k + m
-        if step_feasible(
-            L, i, lane, c, s, v, m * L.da, L.s_base + j1 * L.ds, nl, nc, start_dir, j1, k1
-        ):
+        j1, k1, _ = step_target(L, j, k, best)  # in range: its value is finite
+        a = (L.m_lo + best) * L.da
+        if step_feasible(L, i, lane, c, s, v, a, L.s_base + j1 * L.ds, nl, nc, start_dir, j1, k1):
             cost = L.cost_table[k, best] + (L.lc_cost if start_dir != 0 else 0.0)
             return best, nl, nc, j1, k1, cost
     return -1, 0, 0, 0, 0, INF
