@@ -508,7 +508,7 @@ def make_field(
     anchor: str,
     epsilon: float,
     sit: Situation | None = None,
-    log_size: int = 256,
+    log_size: int = 2048,
 ) -> FieldHandle:
     """The lazy clamped field of an instance (anchor tables are built if needed)."""
     from sbomp.model import min_energy_per_metre
