@@ -355,7 +355,7 @@ def _struct_of_impl(*values):  # type: ignore[no-untyped-def]
     src = ["def impl(*values):", "    st = structref.new(TYPE)"]
     src += [f"    st.{n} = unmanaged(values[{q}])" for q, n in enumerate(FIELD_NAMES)]
     src += ["    return st"]
-    ns: dict[str, Any] = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
+    ns = {"structref": structref, "TYPE": ty, "unmanaged": unmanaged}
     exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
     return ns["impl"]
 
