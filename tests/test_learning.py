@@ -281,6 +281,17 @@ def test_training_writes_a_usable_deterministic_checkpoint(
     (tmp_path / "moved.json").rename(tiny_checkpoint.with_suffix(".json"))
 
 
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("quantile_st", 1.0), ("quantile_dp", 0.0), ("lr", float("nan")), ("epochs", 0)],
+)
+def test_train_config_refuses_bad_values(field: str, value: float) -> None:
+    from sbomp.learning.train import TrainConfig
+
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**{field: value})
+
+
 def test_numba_inference_matches_torch(tiny_checkpoint: Path) -> None:
     import torch
 

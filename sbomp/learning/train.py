@@ -75,6 +75,21 @@ class TrainConfig:
     quantile_dp: float = 0.5
     quantile_st: float = 0.9
 
+    def __post_init__(self) -> None:
+        for name in ("quantile_dp", "quantile_st"):
+            q = getattr(self, name)
+            if not 0.0 < q < 1.0:
+                raise ValueError(f"{name}: must be in (0, 1), got {q}")
+        for name in ("epochs", "batch_size", "patience", "threads"):
+            if not getattr(self, name) >= 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("lr", "weight_decay", "dead_weight", "raw_weight"):
+            v = getattr(self, name)
+            if not (v >= 0.0 and math.isfinite(v)):
+                raise ValueError(f"{name}: must be finite and >= 0, got {v}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction: must be in [0, 1), got {self.val_fraction}")
+
 
 def scenario_context(
     attrs: dict[str, Any], grid: Any, rep: RepresentationConfig, anchor: str
