@@ -2,16 +2,18 @@
 
 One short loop per anchor (nanoGPT style; every knob in :class:`TrainConfig`): features from
 the stored grids (and the anchors' walks on the stored scenario), a validation split by
-scenario, AdamW, L1 loss on the excess (h_* - h_A) / e_scale (ratio capped at r_max) of the
+scenario, AdamW, a loss on the excess (h_* - h_A) / e_scale (ratio capped at r_max) of the
 rows the model is asked about (finite anchor, not certified by a walk) plus binary
 cross-entropy on the dead-end logit, early stopping on the validation loss, seeded and
 deterministic on the CPU.
 
-The L1 loss is taken on the estimate the planner uses, ``min(h_A + e_scale max(z, 0), U_min)``
-(the walks' upper bound caps it), plus ``raw_weight`` times the L1 loss of the uncapped
-estimate (which keeps a gradient where an over-prediction is cut by the cap). Trained on the
-uncapped estimate alone, the model under-predicted where the walk is optimal (h_* = U_min in a
-third of the rows), and the clamped field was worse than U_min by itself.
+The excess loss (L1, or the pinball loss of a quantile other than the median: see
+:class:`TrainConfig`) is taken on the estimate the planner uses,
+``min(h_A + e_scale max(z, 0), U_min)`` (the walks' upper bound caps it; U_min = inf leaves it
+uncapped), plus ``raw_weight`` times the loss of the uncapped estimate (which keeps a gradient
+where an over-prediction is cut by the cap). Trained on the uncapped estimate alone, the model
+under-predicted where the walk is optimal (h_* = U_min in a third of the rows), and the clamped
+field was worse than U_min by itself.
 
 The checkpoint is written twice: ``CKPT`` (torch, ``torch.save`` of tensors and plain data,
 loadable with ``weights_only=True``) and its JSON twin ``CKPT`` with suffix ``.json`` (the
@@ -253,10 +255,7 @@ def _train_head(
     y = torch.from_numpy(d["excess"].astype(np.float32))
     dead = torch.from_numpy(d["dead"].astype(np.float32))
     # the walks' cap on the excess (the planner returns min(h_A + e_scale z, U_min))
-    cap_np = np.where(
-        np.isfinite(d["u_min"]), (d["u_min"] - d["h_a"]) / d["e_scale"], np.float32(3.0e38)
-    )
-    cap = torch.from_numpy(np.minimum(cap_np, 3.0e38).astype(np.float32))
+    cap = torch.from_numpy(((d["u_min"] - d["h_a"]) / d["e_scale"]).astype(np.float32))
     Xtr = X[tr]
     head.mean.copy_(Xtr.mean(0))
     head.std.copy_(Xtr.std(0).clamp_min(1e-3))
