@@ -10,6 +10,12 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
 
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --checkpoint a.json --checkpoint b.json
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --repeat 3   # steadier wall times
+
+Besides the totals it prints, per epsilon, the share of the expansions spent in the three
+largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
+a few scenarios carry most of the totals, so a change that moves the totals may have changed
+only them.
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ import time
 import warnings
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -34,7 +42,7 @@ VALIDATION_SEED_BASE = 700_000_000
 
 def validation_scenarios(n: int, seed_base: int) -> list[Any]:
     """The first n seeds from seed_base whose scenario has traffic and a plan (finite C*)."""
-    out = []
+    out: list[Any] = []
     seed = seed_base
     while len(out) < n:
         sc = random_scenario(seed, small=False)
@@ -50,6 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenarios", type=int, default=200)
     p.add_argument("--seed-base", type=int, default=VALIDATION_SEED_BASE)
     p.add_argument("--checkpoint", action="append", default=None, help="repeatable")
+    p.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="runs per plan; the least wall time counts (timings on a shared machine vary by "
+        "up to a fifth between whole runs)",
+    )
     args = p.parse_args(argv)
     ckpts = args.checkpoint or [None]
     warnings.simplefilter("ignore")
@@ -59,7 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     for ck in ckpts:
         plan_with_learned_heuristic(warm, checkpoint=ck, epsilon=1.1, anchor=args.anchor)
     names = ["weighted"] + [f"h_ML {Path(c).name if c else 'shipped'}" for c in ckpts]
-    tot = {(n, e): [0, 0.0] for n in names for e in EPSILONS}
+    n_rep = max(args.repeat, 1)
+    # per (method, eps): expansions and wall time [s] of every scenario
+    exp: dict[tuple[str, float], list[int]] = {(n, e): [] for n in names for e in EPSILONS}
+    wall: dict[tuple[str, float], list[float]] = {(n, e): [] for n in names for e in EPSILONS}
     scen = validation_scenarios(args.scenarios, args.seed_base)
     t0 = time.perf_counter()
     for q, sc in enumerate(scen):
@@ -67,21 +85,47 @@ def main(argv: list[str] | None = None) -> int:
         prepare(inst, rep)
         anchor_s = inst.heuristic_build_seconds("weighted", args.anchor)
         for e in EPSILONS:
-            t = time.perf_counter()
-            w = inst.plan("weighted", epsilon=e, anchor=args.anchor)
-            tw = time.perf_counter() - t
-            tot[("weighted", e)][0] += w.stats["expanded"]
-            tot[("weighted", e)][1] += tw
+            best = math.inf
+            for _ in range(n_rep):
+                t = time.perf_counter()
+                w = inst.plan("weighted", epsilon=e, anchor=args.anchor)
+                best = min(best, time.perf_counter() - t)
+            exp[("weighted", e)].append(int(w.stats["expanded"]))
+            wall[("weighted", e)].append(best)
             for name, ck in zip(names[1:], ckpts, strict=True):
-                m = plan_with_learned_heuristic(inst, checkpoint=ck, epsilon=e, anchor=args.anchor)
-                tot[(name, e)][0] += m.stats["expanded"]
-                tot[(name, e)][1] += m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
+                best = math.inf
+                for _ in range(n_rep):
+                    m = plan_with_learned_heuristic(
+                        inst, checkpoint=ck, epsilon=e, anchor=args.anchor
+                    )
+                    secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
+                    best = min(best, secs)
+                exp[(name, e)].append(int(m.stats["expanded"]))
+                wall[(name, e)].append(best)
         sys.stderr.write(f"\r{q + 1}/{len(scen)} scenarios  {time.perf_counter() - t0:6.1f}s")
     sys.stderr.write("\n")
-    print(f"anchor {args.anchor}, {len(scen)} scenarios from seed {args.seed_base}")
+    print(
+        f"anchor {args.anchor}, {len(scen)} scenarios from seed {args.seed_base}"
+        + (f", wall time the least of {n_rep} runs per plan" if n_rep > 1 else "")
+    )
     print(f"{'':24s}" + "".join(f"{f'eps {e:g}':>22s}" for e in EPSILONS))
     for n in names:
-        cells = "".join(f"{tot[(n, e)][0]:>12d} {tot[(n, e)][1]:8.3f}s" for e in EPSILONS)
+        cells = "".join(f"{sum(exp[(n, e)]):>12d} {sum(wall[(n, e)]):8.3f}s" for e in EPSILONS)
+        print(f"{n:24s}{cells}")
+    # totals over a few hundred scenarios are dominated by a handful of them: say how much,
+    # and on how many scenarios each checkpoint beats weighted A*
+    print("\nshare of the expansions in the 3 largest scenarios; scenarios with fewer / more")
+    print("expansions than weighted A*")
+    for n in names:
+        cells = ""
+        for e in EPSILONS:
+            x = np.asarray(exp[(n, e)])
+            share = np.sort(x)[-3:].sum() / max(x.sum(), 1)
+            if n == "weighted":
+                cells += f"{share:>21.0%} "
+                continue
+            w_x = np.asarray(exp[("weighted", e)])
+            cells += f"{share:>9.0%} {int((x < w_x).sum()):>5d}/{int((x > w_x).sum()):<5d} "
         print(f"{n:24s}{cells}")
     return 0
 

@@ -98,7 +98,7 @@ def run_one(
 
 def held_out(n: int) -> list[Any]:
     """The first n seeds from SEED_BASE whose scenario has traffic and a plan."""
-    out = []
+    out: list[Any] = []
     seed = SEED_BASE
     while len(out) < n:
         sc = random_scenario(seed, small=False)
