@@ -73,7 +73,10 @@ def main(argv: list[str] | None = None) -> int:
     prepare(warm, rep)
     for ck in ckpts:
         plan_with_learned_heuristic(warm, checkpoint=ck, epsilon=1.1, anchor=args.anchor)
-    names = ["weighted"] + [f"h_ML {Path(c).name if c else 'shipped'}" for c in ckpts]
+    short = [Path(c).name if c else "shipped" for c in ckpts]
+    if len(set(short)) < len(short):  # the same file name twice: say which is which
+        short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
+    names = ["weighted"] + [f"h_ML {s}" for s in short]
     n_rep = max(args.repeat, 1)
     # per (method, eps): expansions and wall time [s] of every scenario
     exp: dict[tuple[str, float], list[int]] = {(n, e): [] for n in names for e in EPSILONS}
