@@ -31,9 +31,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sbomp.learning.heuristic import (  # noqa: E402
     load_checkpoint,
     plan_with_learned_heuristic,
+    situation_key,
     situation_of,
 )
-from sbomp.learning.representation import RepresentationConfig  # noqa: E402
+from sbomp.learning.representation import (  # noqa: E402
+    RepresentationConfig,
+    build_grid,
+    build_situation,
+    instance_scalars,
+)
+from sbomp.model import min_energy_per_metre  # noqa: E402
 from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
@@ -122,18 +129,32 @@ def prepare(inst: PlanningInstance, rep: RepresentationConfig) -> None:
     inst.plan("st")
 
 
+def warm_situation_seconds(inst: PlanningInstance, rep: RepresentationConfig) -> float:
+    """Seconds to build the situation tables again, with the caches warm (not kept)."""
+    L = inst.lattice
+    t = time.perf_counter()
+    grid = build_grid(L, rep)
+    build_situation(grid, instance_scalars(L, min_energy_per_metre(inst.scenario.vehicle)), rep)
+    return time.perf_counter() - t
+
+
 def bench(
     scenarios: list[Any],
     ms: list[tuple[str, str, str, float]],
     ckpt: str | None,
     rep: RepresentationConfig,
     label: str,
-) -> dict[str, dict[str, list[float]]]:
+) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[float]]]:
+    """Per method, per scenario numbers; and the situation tables' build time as charged
+    (``cold``: built in ``prepare`` right after the h_ST tables) and rebuilt warm."""
     res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
+    sit: dict[str, list[float]] = {"cold": [], "warm": []}
     t0 = time.perf_counter()
     for q, sc in enumerate(scenarios):
         inst = PlanningInstance(sc)
         prepare(inst, rep)
+        sit["cold"].append(inst.build_seconds[situation_key(rep)])
+        sit["warm"].append(warm_situation_seconds(inst, rep))
         c_star = inst.oracle()[1]
         for m_label, kind, anchor, eps in ms:
             r = run_one(inst, kind, anchor, eps, ckpt, c_star)
@@ -143,7 +164,17 @@ def bench(
         sys.stderr.write(f"\r{label}: {q + 1}/{len(scenarios)} scenarios  {el:6.1f}s")
         sys.stderr.flush()
     sys.stderr.write("\n")
-    return res
+    return res, sit
+
+
+def situation_line(sit: dict[str, list[float]]) -> str:
+    """Say what h_ML is charged for its situation tables, and what they cost warm."""
+    return (
+        f"h_ML's situation tables: {np.mean(sit['cold']) * 1e3:.3f} ms per instance as charged "
+        "(built right after the h_ST tables; in the build s\n"
+        f"of every h_ML plan that gets past the probe), {np.mean(sit['warm']) * 1e3:.3f} ms "
+        "rebuilt warm; every search above is timed warm."
+    )
 
 
 def table(res: dict[str, dict[str, list[float]]], title: str) -> str:
@@ -221,10 +252,11 @@ def main(argv: list[str] | None = None) -> int:
         groups[f"built-in suite (n={len(builtin_scenarios())})"] = builtin_scenarios()
     out: dict[str, Any] = {}
     for title, scs in groups.items():
-        res = bench(scs, ms, args.checkpoint, ck.representation, title.split(" (")[0])
-        out[title] = res
+        res, sit = bench(scs, ms, args.checkpoint, ck.representation, title.split(" (")[0])
+        out[title] = {**res, "situation tables": sit}
         print()
         print(table(res, title))
+        print(situation_line(sit))
         print()
         print(targets(res, epsilons))
     print(f"\nbenchmark wall time {time.perf_counter() - t0:.0f} s")
