@@ -66,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         "up to a fifth between whole runs)",
     )
     args = p.parse_args(argv)
+    if args.repeat < 1:
+        p.error(f"--repeat: must be >= 1, got {args.repeat}")
     ckpts = args.checkpoint or [None]
     warnings.simplefilter("ignore")
     rep = load_checkpoint(ckpts[0]).representation
@@ -77,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
     names = ["weighted"] + [f"h_ML {s}" for s in short]
-    n_rep = max(args.repeat, 1)
+    n_rep = args.repeat
     # per (method, eps): expansions and wall time [s] of every scenario
     exp: dict[tuple[str, float], list[int]] = {(n, e): [] for n in names for e in EPSILONS}
     wall: dict[tuple[str, float], list[float]] = {(n, e): [] for n in names for e in EPSILONS}
