@@ -29,18 +29,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sbomp.learning.heuristic import (  # noqa: E402
+    build_situation_tables,
     load_checkpoint,
     plan_with_learned_heuristic,
     situation_key,
     situation_of,
 )
-from sbomp.learning.representation import (  # noqa: E402
-    RepresentationConfig,
-    build_grid,
-    build_situation,
-    instance_scalars,
-)
-from sbomp.model import min_energy_per_metre  # noqa: E402
+from sbomp.learning.representation import RepresentationConfig  # noqa: E402
 from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
@@ -131,10 +126,8 @@ def prepare(inst: PlanningInstance, rep: RepresentationConfig) -> None:
 
 def warm_situation_seconds(inst: PlanningInstance, rep: RepresentationConfig) -> float:
     """Seconds to build the situation tables again, with the caches warm (not kept)."""
-    L = inst.lattice
     t = time.perf_counter()
-    grid = build_grid(L, rep)
-    build_situation(grid, instance_scalars(L, min_energy_per_metre(inst.scenario.vehicle)), rep)
+    build_situation_tables(inst, rep)
     return time.perf_counter() - t
 
 

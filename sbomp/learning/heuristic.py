@@ -483,18 +483,20 @@ def dense_field(F, reach):  # type: ignore[no-untyped-def]
     return out
 
 
+def build_situation_tables(inst: Any, rep: RepresentationConfig) -> Situation:
+    """The situation grid and look-up tables of a planning instance, built now (uncached)."""
+    from sbomp.model import min_energy_per_metre
+
+    L = inst.lattice
+    grid = build_grid(L, rep)
+    e_ref = min_energy_per_metre(inst.scenario.vehicle)
+    return build_situation(grid, instance_scalars(L, e_ref), rep)
+
+
 def situation_of(inst: Any, rep: RepresentationConfig) -> Situation:
     """The situation look-up tables of a planning instance, built once per instance and
     representation (build time in ``inst.build_seconds[situation_key(rep)]``)."""
-    from sbomp.model import min_energy_per_metre
-
-    def build() -> Situation:
-        L = inst.lattice
-        grid = build_grid(L, rep)
-        e_ref = min_energy_per_metre(inst.scenario.vehicle)
-        return build_situation(grid, instance_scalars(L, e_ref), rep)
-
-    return inst.cached(situation_key(rep), build)  # type: ignore[no-any-return]
+    return inst.cached(situation_key(rep), lambda: build_situation_tables(inst, rep))  # type: ignore[no-any-return]
 
 
 def situation_key(rep: RepresentationConfig) -> str:
@@ -742,6 +744,7 @@ def warm_up() -> None:
 
 __all__ = [
     "Checkpoint",
+    "build_situation_tables",
     "CheckpointError",
     "DEFAULT_CHECKPOINT",
     "LazyField",
