@@ -165,8 +165,8 @@ def situation_line(sit: dict[str, list[float]]) -> str:
     return (
         f"h_ML's situation tables: {np.mean(sit['cold']) * 1e3:.3f} ms per instance as charged "
         "(built right after the h_ST tables; in the build s\n"
-        f"of every h_ML plan that gets past the probe), {np.mean(sit['warm']) * 1e3:.3f} ms "
-        "rebuilt warm; every search above is timed warm."
+        "of every h_ML plan the start certificate does not settle), "
+        f"{np.mean(sit['warm']) * 1e3:.3f} ms rebuilt warm; every search above is timed warm."
     )
 
 

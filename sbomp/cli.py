@@ -62,7 +62,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         anchor=args.anchor,
         options=options,
         checkpoint=args.checkpoint,
-        probe=not args.no_probe,
+        certify_start=not args.no_certificate,
     )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
@@ -178,9 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--plot", default=None, help="write an s-t / v-t plot (PNG) here")
     pp.add_argument("--no-reopen", action="store_true", help="never reopen closed nodes")
     pp.add_argument(
-        "--no-probe",
+        "--no-certificate",
         action="store_true",
-        help="ml: search with the model at once (no anchor-only probe, CONVENTIONS 19)",
+        help="ml: search with the model at once (no start certificate, CONVENTIONS 19)",
     )
     pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)

@@ -137,12 +137,12 @@ class PlanningInstance:
         exhaust: bool = False,
         label: str | None = None,
         checkpoint: str | None = None,
-        probe: bool = True,
+        certify_start: bool = True,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
 
         ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
-        the shipped one; ``probe``: try the anchor alone first, CONVENTIONS 19), see
+        the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19), see
         :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
@@ -155,7 +155,7 @@ class PlanningInstance:
                 epsilon=epsilon,
                 anchor=anchor,
                 options=options,
-                probe=probe,
+                certify_start=certify_start,
             )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from sbomp.learning.certificate import start_certificate
 from sbomp.learning.dataset import (
     DatasetConfig,
     DatasetError,
@@ -27,10 +28,11 @@ from sbomp.learning.dataset import (
     scenario_scalars,
     write_shard,
 )
-from sbomp.learning.features import anchor_context, batch_features, feature_names
+from sbomp.learning.features import anchor_context, batch_features, feature_names, walk_value
 from sbomp.learning.heuristic import (
     DEFAULT_CHECKPOINT,
     CheckpointError,
+    anchor_walks,
     load_checkpoint,
     mlp_forward,
     plan_with_learned_heuristic,
@@ -363,19 +365,20 @@ def test_clamped_h_ml_is_within_epsilon_of_the_optimum() -> None:
         n_feasible += math.isfinite(c_star)
         for anchor in ("dp", "st"):
             for eps in (1.1, 1.5):
-                for probe in (False, True):
+                for certify in (False, True):
                     plan = plan_with_learned_heuristic(
-                        inst, epsilon=eps, anchor=anchor, probe=probe
+                        inst, epsilon=eps, anchor=anchor, certify_start=certify
                     )
-                    where = (seed, anchor, eps, probe)
+                    where = (seed, anchor, eps, certify)
                     assert plan.heuristic == f"ml-{anchor}"
                     assert not _problems(inst, plan, c_star), where
-                    evaluated[probe] += plan.stats["evaluations"] > 0
+                    evaluated[certify] += plan.stats["evaluations"] > 0
                     if math.isinf(c_star):
                         assert plan.status == "infeasible"
                         continue
-                    if plan.status == "optimal":  # the probe finished (CONVENTIONS 19)
-                        assert probe and plan.stats["evaluations"] == 0, where
+                    if plan.status == "optimal":  # the start certificate (CONVENTIONS 19)
+                        assert certify and plan.stats["evaluations"] == 0, where
+                        assert plan.stats["certified_start"] == 1, where
                         assert plan.cost == pytest.approx(c_star, rel=1e-9)
                     else:
                         assert plan.status == "bounded", where
@@ -386,11 +389,50 @@ def test_clamped_h_ml_is_within_epsilon_of_the_optimum() -> None:
     assert evaluated[False] >= 10  # the model itself was searched with (20 of 80 runs)
 
 
+def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None:
+    """A certified start is the anchor's optimal plan (cost C*, accepted by the checker, one
+    expansion per step); the walks it memoises are bit for bit those own_walk computes (the
+    features of the search that follows read them)."""
+    n_certified = {"dp": 0, "st": 0}
+    n_not = {"dp": 0, "st": 0}
+    for seed in range(7000, 7030):
+        inst = PlanningInstance(random_scenario(seed, small=True))
+        c_star = inst.oracle()[1]
+        for anchor in ("dp", "st"):
+            walks = anchor_walks(inst, anchor)
+            ok, lower, upper = start_certificate(inst.lattice, walks.ctx)[:3]
+            memo = np.array(walks.ctx.walk_memo)
+            assert lower <= c_star * (1 + 1e-9) + 1e-6
+            assert not upper < c_star * (1 - 1e-9) - 1e-6  # U is a real plan's cost
+            fresh = anchor_walks(inst, anchor)
+            cells = np.argwhere(memo != 0.0)
+            assert len(cells) > 0 or not math.isfinite(lower)
+            for i, lane, c, j, k in cells[:200]:
+                again = walk_value(inst.lattice, fresh.ctx, i, lane, c, j, k)
+                assert again + 1.0 == memo[i, lane, c, j, k] or (
+                    math.isinf(again) and math.isinf(memo[i, lane, c, j, k])
+                ), (seed, anchor)
+            plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor=anchor)
+            assert plan.stats["certified_start"] == int(bool(ok))
+            if ok:
+                n_certified[anchor] += 1
+                assert plan.status == "optimal"
+                assert plan.cost == pytest.approx(c_star, rel=1e-9)
+                assert plan.stats["expanded"] == len(plan.actions)
+                assert plan.stats["evaluations"] == 0
+                assert not _problems(inst, plan, c_star), (seed, anchor)
+            else:
+                n_not[anchor] += math.isfinite(c_star)
+    assert min(n_certified.values()) >= 5 and min(n_not.values()) >= 2, (n_certified, n_not)
+
+
 def test_lazy_field_equals_dense_field() -> None:
     for name in ("dense_3_lane", "lane_change_ban"):
         inst = PlanningInstance(builtin_scenario(name))
         for anchor in ("dp", "st"):
-            lazy = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor, probe=False)
+            lazy = plan_with_learned_heuristic(
+                inst, epsilon=1.25, anchor=anchor, certify_start=False
+            )
             dense = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor, dense=True)
             assert lazy.cost == dense.cost
             assert lazy.stats["expanded"] == dense.stats["expanded"]
@@ -440,7 +482,7 @@ def test_recycled_memos_do_not_leak_between_plans() -> None:
 
     def plan_of(name: str, anchor: str, eps: float) -> tuple[float, int, int]:
         inst = PlanningInstance(builtin_scenario(name))
-        p = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, probe=False)
+        p = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, certify_start=False)
         return p.cost, p.stats["expanded"], p.stats["evaluations"]
 
     recycled = [plan_of(*r) for r in runs]

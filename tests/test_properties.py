@@ -205,6 +205,14 @@ def test_property_wander(sc: Scenario, kind: str, seed: int, reopen: bool) -> No
     _check("test_property_wander", sc, P.wander(sc, kind, seed=seed, reopen=reopen))
 
 
+@scaled(1.0)
+@given(sc=scenarios(), anchor=st.sampled_from(("dp", "st")))
+def test_property_start_certificate(sc: Scenario, anchor: str) -> None:
+    """h_ML's start certificate: LB <= C* <= U, and a certified walk is an optimal plan that
+    passes the independent checker (CONVENTIONS 19)."""
+    _check("test_property_start_certificate", sc, P.start_certificate(sc, anchor))
+
+
 def test_default_search_options_reopen() -> None:
     """The guaranteed variant is the default."""
     assert SearchOptions().reopen is True

@@ -815,8 +815,8 @@ def warm_up(config: AuditConfig) -> float:
             dense = [False]
             if config.ml_check == "dense" and "dense" in params:
                 dense.append(True)
-            # the anchor-only probe would solve the tiny scenario without the model
-            extra = {"probe": False} if "probe" in params else {}
+            # the start certificate would solve the tiny scenario without the model
+            extra = {"certify_start": False} if "certify_start" in params else {}
             try:
                 for a in config.anchors:
                     for d in dense:

@@ -18,6 +18,9 @@ Properties:
 ``admissible_mix``      A* with an admissible but inconsistent table (between h_DP and h_*)
                         returns C* when reopening
 ``weighted``            weighted A* (w h_DP or w h_ST) returns cost <= w C*
+``start_certificate``   h_ML's start certificate (CONVENTIONS 19) is sound: its lower bound
+                        LB <= C* <= U, the cost of its walk; where it certifies (U <= LB),
+                        its plan has cost C* and passes the checker
 
 Every search property also checks every returned plan with the independent checker
 (:func:`verification.checker.check_plan`), that the certified lower bound is <= C*, and that
@@ -559,6 +562,51 @@ def wander(source: Source, kind: str, *, seed: int = 0, reopen: bool = False) ->
     return _search_result("wander", params, inst, plan, c_star, math.inf)
 
 
+def start_certificate(source: Source, anchor: str = "st") -> PropertyResult:
+    """h_ML's start certificate is sound: LB <= C* <= U (U the cost of its walk, a real plan);
+    where it certifies, its plan is optimal: cost C*, status ``optimal``, accepted by the
+    independent checker, lower bound <= C*. ``value`` is U / C* (1 where U and C* are inf)."""
+    from sbomp.learning.heuristic import certified_start
+
+    inst = instance(source)
+    c_star = inst.oracle()[1]
+    cert = certified_start(inst, anchor)
+    params = {"anchor": anchor}
+    details = {
+        "certified": cert.certified,
+        "lower_bound": cert.lower_bound,
+        "upper_bound": cert.upper_bound,
+    }
+    problems = []
+    if not _le(cert.lower_bound, c_star):
+        problems.append(f"lower bound {cert.lower_bound:.9g} J > C* = {c_star:.9g} J")
+    if not _le(c_star, cert.upper_bound):
+        problems.append(f"walk cost {cert.upper_bound:.9g} J < C* = {c_star:.9g} J")
+    if cert.certified:
+        plan = cert.plan
+        if plan is None:
+            problems.append("certified, but no plan")
+        else:
+            if plan.status != "optimal":
+                problems.append(f"certified plan has status {plan.status!r}")
+            if not _close(plan.cost, c_star):
+                problems.append(f"certified plan costs {plan.cost:.9g} J, C* = {c_star:.9g} J")
+            problems += plan_problems(inst, plan, c_star)
+    value = ratio(cert.upper_bound, c_star) if cert.certified else 1.0
+    cost = cert.plan.cost if cert.plan is not None else math.nan
+    return PropertyResult(
+        "start_certificate",
+        params,
+        not problems,
+        value,
+        1.0,
+        "; ".join(problems),
+        c_star,
+        cost,
+        details,
+    )
+
+
 def _fail(res: PropertyResult, why: str) -> PropertyResult:
     msg = f"{why}; {res.message}" if res.message else why
     return PropertyResult(
@@ -678,6 +726,7 @@ DEFAULT_BATTERY: tuple[tuple[Callable[..., PropertyResult], dict[str, Any]], ...
     *((admissible_mix, {"kind": k, "reopen": True, "seed": 1}) for k in MIX_KINDS),
     *((weighted, {"weight": w, "reopen": r}) for w in (1.2, 2.0) for r in (True, False)),
     *((wander, {"kind": k, "seed": 1}) for k in WANDER_KINDS),
+    *((start_certificate, {"anchor": a}) for a in ("dp", "st")),
 )
 
 
@@ -692,6 +741,7 @@ PROPERTIES: dict[str, Callable[..., PropertyResult]] = {
     "weighted": weighted,
     "budgeted": budgeted,
     "wander": wander,
+    "start_certificate": start_certificate,
 }
 
 
@@ -738,6 +788,7 @@ __all__ = [
     "optimality",
     "plan_problems",
     "ratio",
+    "start_certificate",
     "weighted",
     "WANDER_KINDS",
     "wander",

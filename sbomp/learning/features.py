@@ -124,25 +124,25 @@ class MemoPool:
 
     def __init__(self, max_bytes: int = 1 << 28) -> None:
         self.max_bytes = max_bytes
-        self._free: list[np.ndarray] = []
+        self._free: list[tuple[np.ndarray, np.ndarray]] = []  # (base, log)
         self._lock = threading.Lock()
 
     def take(self, shape: tuple[int, ...], log_cap: int = MEMO_LOG_CAP) -> Memo:
         n = int(np.prod(shape))
-        base = None
+        got = None
         with self._lock:
-            fits = [q for q, b in enumerate(self._free) if n <= b.shape[0] <= 2 * n]
+            fits = [q for q, (b, _) in enumerate(self._free) if n <= b.shape[0] <= 2 * n]
             if fits:
-                q = min(fits, key=lambda q: self._free[q].shape[0])
-                base = self._free.pop(q)
-        if base is None:
-            base = lazy_zeros((max(n + n // 4, 1),))
-        return Memo(
-            base[:n].reshape(shape),
-            np.empty(log_cap, dtype=np.int64),
-            np.zeros(1, dtype=np.int64),
-            base,
-        )
+                q = min(fits, key=lambda q: self._free[q][0].shape[0])
+                got = self._free.pop(q)
+        if got is None:
+            got = (lazy_zeros((max(n + n // 4, 1),)), np.empty(0, dtype=np.int64))
+        base, log = got
+        if log.shape[0] != log_cap:
+            # the log is kept with the memo: a fresh 512 KiB array is an mmap (and page
+            # faults) on every plan
+            log = np.empty(log_cap, dtype=np.int64)
+        return Memo(base[:n].reshape(shape), log, np.zeros(1, dtype=np.int64), base)
 
     def give_back(self, memo: Memo) -> None:
         n_written = int(memo.count[0])
@@ -151,12 +151,12 @@ class MemoPool:
         else:
             memo.base[: memo.array.size] = 0.0
         memo.count[0] = 0
-        nbytes = memo.base.nbytes
+        nbytes = memo.base.nbytes + memo.log.nbytes
         with self._lock:
             if 2 * nbytes > self.max_bytes:
                 return
-            self._free.append(memo.base)
-            while sum(b.nbytes for b in self._free) > self.max_bytes:
+            self._free.append((memo.base, memo.log))
+            while sum(b.nbytes + lg.nbytes for b, lg in self._free) > self.max_bytes:
                 self._free.pop(0)
 
 

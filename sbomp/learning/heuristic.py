@@ -46,7 +46,7 @@ from numba.core import cgutils, types
 from numba.experimental import structref
 from numba.extending import intrinsic, overload
 
-from sbomp.astar import STATUS_BUDGET
+from sbomp.learning.certificate import start_certificate
 from sbomp.learning.features import (
     MEMO_POOL,
     AnchorContext,
@@ -70,6 +70,7 @@ from sbomp.learning.representation import (
     grid_shape,
     instance_scalars,
 )
+from sbomp.plan import Plan, PlanAction, PlanState
 
 CHECKPOINT_FORMAT = "sbomp.h_ml/1"
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"
@@ -504,6 +505,27 @@ def situation_key(rep: RepresentationConfig) -> str:
     return f"situation-{rep.hash()}"
 
 
+@dataclass
+class AnchorWalks:
+    """An anchor context with its pooled walk memo (the walks of one plan)."""
+
+    ctx: AnchorContext
+    memo: Memo
+
+
+def anchor_walks(inst: Any, anchor: str) -> AnchorWalks:
+    """A fresh anchor context for h_A = h_``anchor`` (tables built if needed), its walk memo
+    taken from :data:`MEMO_POOL`."""
+    from sbomp.model import min_energy_per_metre
+
+    h_st = inst.spatiotemporal()[0] if anchor == "st" else None
+    memo = MEMO_POOL.take(inst.shape)
+    e_ref = min_energy_per_metre(inst.scenario.vehicle)
+    return AnchorWalks(
+        anchor_context(inst.lattice, inst.free_cost_to_go(), h_st, e_ref, memo), memo
+    )
+
+
 def make_field(
     inst: Any,
     ck: Checkpoint,
@@ -511,32 +533,28 @@ def make_field(
     epsilon: float,
     sit: Situation | None = None,
     log_size: int = 2048,
+    walks: AnchorWalks | None = None,
 ) -> FieldHandle:
-    """The lazy clamped field of an instance (anchor tables are built if needed)."""
-    from sbomp.model import min_energy_per_metre
-
-    vfree = inst.free_cost_to_go()
-    h_st = inst.spatiotemporal()[0] if anchor == "st" else None
-    walk_memo = MEMO_POOL.take(inst.shape)
+    """The lazy clamped field of an instance (anchor tables are built if needed). ``walks``:
+    the anchor context to use, with the walks already memoised in it (it then belongs to the
+    field); default a fresh one."""
+    walks = walks if walks is not None else anchor_walks(inst, anchor)
     field_memo = MEMO_POOL.take(inst.shape)
-    e_ref = min_energy_per_metre(inst.scenario.vehicle)
-    ctx = anchor_context(inst.lattice, vfree, h_st, e_ref, walk_memo)
     sit = sit if sit is not None else situation_of(inst, ck.representation)
     W1, b1, W2, b2, W3, b3 = ck.weights[anchor]
-    memo = field_memo.array
     counter = np.zeros(1, dtype=np.int64)
     log = np.zeros((log_size, 5), dtype=np.int64)
     values = (
         sit,
         inst.lattice,
-        ctx,
+        walks.ctx,
         W1,
         b1,
         W2,
         b2,
         W3,
         b3,
-        memo,
+        field_memo.array,
         field_memo.log,
         field_memo.count,
         float(epsilon),
@@ -550,8 +568,8 @@ def make_field(
     )
     field = _new_field(values)
     # both memos go back to the pool (zeroed) once the field is gone
-    weakref.finalize(field, _give_back, walk_memo, field_memo)
-    return FieldHandle(field, ctx, counter, log, memo, values)
+    weakref.finalize(field, _give_back, walks.memo, field_memo)
+    return FieldHandle(field, walks.ctx, counter, log, field_memo.array, values)
 
 
 def _give_back(*memos: Memo) -> None:
@@ -589,7 +607,7 @@ def plan_with_learned_heuristic(
     anchor: str = "st",
     options: Any = None,
     dense: bool = False,
-    probe: bool = True,
+    certify_start: bool = True,
     expect: RepresentationConfig | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
@@ -599,17 +617,19 @@ def plan_with_learned_heuristic(
     situation tables this plan uses, charged in full even when the instance had them cached,
     as :meth:`PlanningInstance.plan` charges its tables), ``inference_seconds`` (the part of
     the search spent evaluating the model, measured by re-timing the evaluated states),
-    ``search_seconds`` (the rest), ``evaluations``, ``probe_expanded`` and ``wall_seconds``
-    (the whole call's wall time without table building and without the re-timing).
+    ``search_seconds`` (the rest), ``evaluations``, ``certified_start`` (1: the start
+    certificate gave the plan) and ``wall_seconds`` (the whole call's wall time without table
+    building and without the re-timing).
 
-    ``probe=True`` (default) first runs A* with the anchor alone under a budget of
-    :func:`probe_budget` expansions and returns its plan when that search finishes (it is then
-    optimal, status ``optimal``): instances the anchor already solves pay no model overhead,
-    and the model is asked only where the anchor is weak. The probe's expansions and time
-    count in the plan's. ``dense=True`` computes the field on every reachable state first and
-    plans through ``inst.plan("table")`` (same result as ``probe=False``, slower: for tests
-    and the benchmark). Outside the model's support the anchor's own A* is run, with a
-    warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
+    ``certify_start=True`` (default) first tries the start certificate
+    (:mod:`sbomp.learning.certificate`, CONVENTIONS 19): where the anchor's own walk from a
+    best first step costs no more than the anchor's lower bound, that walk is the plan
+    (optimal, status ``optimal``; its ``expanded`` are the walk's steps) and neither the model
+    nor a search is needed. Otherwise the learned search runs, reading back the walks the
+    certificate memoised. ``dense=True`` computes the field on every reachable state first
+    and plans through ``inst.plan("table")`` (same result as ``certify_start=False``, slower:
+    for tests and the benchmark). Outside the model's support the anchor's own A* is run,
+    with a warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
     """
     from sbomp.planner import ANCHORS, SearchOptions
 
@@ -639,30 +659,28 @@ def plan_with_learned_heuristic(
         )
     h_bound = inst.table(anchor)
     anchor_seconds = inst.heuristic_build_seconds("weighted", anchor)
-    probe_expanded = 0
-    probe_seconds = 0.0
-    if probe and not dense:
-        budget = probe_budget(inst)
-        res0, secs0 = inst.search(h_bound, h_bound, 1.0, replace(options, max_expansions=budget))
-        if res0[0] != STATUS_BUDGET:  # finished: the anchor's own (optimal) A* result
-            p0 = inst._to_plan(res0, label, 1.0, True, secs0)  # noqa: SLF001
-            return _with_stats(
-                p0,
-                {
-                    "table_seconds": anchor_seconds,
-                    "inference_seconds": 0.0,
-                    "evaluations": 0,
-                    "search_seconds": p0.stats["seconds"],
-                    "probe_expanded": p0.stats["expanded"],
-                    "wall_seconds": _wall(inst, t0, built_before),
-                },
-            )
-        probe_expanded = int(res0[9][0])
-        probe_seconds = secs0
+    walks = anchor_walks(inst, anchor)
+    if certify_start and not dense:
+        t1 = time.perf_counter()
+        cert = start_certificate(inst.lattice, walks.ctx)
+        if cert[0]:
+            plan = _certified_plan(inst, label, cert)
+            _give_back(walks.memo)
+            secs = time.perf_counter() - t1
+            plan.stats["seconds"] = secs
+            stats = {
+                "table_seconds": anchor_seconds,
+                "inference_seconds": 0.0,
+                "search_seconds": secs,
+                "evaluations": 0,
+                "certified_start": 1,
+                "wall_seconds": _wall(inst, t0, built_before),
+            }
+            return _with_stats(plan, stats)
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
     t1 = time.perf_counter()
-    field = make_field(inst, ck, anchor, epsilon, sit)
+    field = make_field(inst, ck, anchor, epsilon, sit, walks=walks)
     setup_seconds = time.perf_counter() - t1  # counted as inference
     if dense:
         from sbomp.graph import reachable_states
@@ -683,16 +701,13 @@ def plan_with_learned_heuristic(
             "inference_seconds": inf_s,
             "search_seconds": plan.stats["seconds"],
             "evaluations": field.evaluations,
+            "certified_start": 0,
             "wall_seconds": _wall(inst, t0, built_before),
         }
         return _with_stats(plan, stats)
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
     res, secs = inst.search(field.field, h_bound, 1.0, options, defer=True)
     plan = inst._to_plan(res, label, float(epsilon), False, secs)  # noqa: SLF001
-    if probe_expanded:
-        plan.stats["expanded"] += probe_expanded
-        plan.stats["seconds"] += probe_seconds
-        secs += probe_seconds
     wall = _wall(inst, t0, built_before)
     n_eval = field.evaluations
     n_log = min(n_eval, field.log.shape[0])
@@ -708,18 +723,57 @@ def plan_with_learned_heuristic(
         "inference_seconds": inf_s + setup_seconds,
         "search_seconds": secs - inf_s,
         "evaluations": n_eval,
-        "probe_expanded": probe_expanded,
+        "certified_start": 0,
         "wall_seconds": wall,
     }
     return _with_stats(plan, stats)
 
 
-def probe_budget(inst: Any) -> int:
-    """Expansions of the anchor-only probe: one more than the longest path (the anchor then
-    finishes only where it leads straight to the goal, which is where the model has nothing to
-    add; on the 200 held-out random scenarios of ``benchmarks/heuristics.py`` that is 152 with
-    h_ST, and the probe costs the other 48 at most 21 expansions each)."""
-    return int(inst.lattice.i_horizon + 1)
+@dataclass(frozen=True)
+class StartCertificate:
+    """The start certificate of an instance (:func:`certified_start`): ``lower_bound`` LB and
+    ``upper_bound`` U [J] (LB <= C* <= U), ``certified`` when U <= LB (1 + CERT_TOL), and then
+    the walk's ``plan`` (optimal)."""
+
+    certified: bool
+    lower_bound: float
+    upper_bound: float
+    plan: Plan | None
+
+
+def certified_start(inst: Any, anchor: str = "st") -> StartCertificate:
+    """Try the start certificate of an instance with the anchor h_``anchor`` (CONVENTIONS 19);
+    the plan's heuristic is ``ml-<anchor>``."""
+    walks = anchor_walks(inst, anchor)
+    try:
+        cert = start_certificate(inst.lattice, walks.ctx)
+    finally:
+        _give_back(walks.memo)
+    plan = _certified_plan(inst, f"ml-{anchor}", cert) if cert[0] else None
+    return StartCertificate(bool(cert[0]), float(cert[1]), float(cert[2]), plan)
+
+
+def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...]) -> Plan:
+    """The plan of a start certificate (:func:`start_certificate`'s result): optimal."""
+    L = inst.lattice
+    _ok, lower, cost, first, path, acc, _step_cost, _tail = cert
+    states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
+    for i, lane, c, j, k in path.tolist():
+        to_lane = lane + _lc_dir(L, c)
+        states.append(PlanState(L.t0 + i * L.dt, L.s_base + j * L.ds, k * L.dv, lane, to_lane))
+    a = acc.tolist()
+    actions = [PlanAction(a[0], int(first[3]))] + [PlanAction(x, 0) for x in a[1:]]
+    n = len(actions)
+    stats = {"expanded": n, "generated": n, "reopened": 0, "nodes": n + 1, "seconds": 0.0}
+    cost = float(cost)
+    return Plan(
+        "optimal", cost, min(float(lower), cost), label, 1.0, tuple(states), tuple(actions), stats
+    )
+
+
+def _lc_dir(L: Any, c: int) -> int:
+    """Direction (-1, 0, +1) of a lane-change code (as :func:`sbomp.kernels.lc_dir`)."""
+    return 0 if c == 0 else (-1 if c < L.lc_steps else 1)
 
 
 def _wall(inst: Any, t0: float, built_before: float) -> float:
@@ -745,6 +799,8 @@ def warm_up() -> None:
 __all__ = [
     "Checkpoint",
     "build_situation_tables",
+    "certified_start",
+    "StartCertificate",
     "CheckpointError",
     "DEFAULT_CHECKPOINT",
     "LazyField",

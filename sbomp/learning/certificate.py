@@ -1,0 +1,208 @@
+"""The start certificate: a plan proven optimal by the anchor's own walk, without a search.
+
+At the exact start state the anchor gives a lower bound on C*,
+
+    LB = min over feasible first steps n1 of  g(n1) + h_A(n1)      (terminal cost if n1 ends),
+
+and the anchor's own-lane greedy walk (:func:`sbomp.learning.features.own_walk`: at each step
+the first feasible action in the order of step cost + h_A of the successor, no lane change
+started) from a first step n1 is a feasible plan of cost U(n1) = g(n1) + U_own(n1). Where
+U(n1) <= LB (1 + :data:`sbomp.learning.features.CERT_TOL`) that plan is optimal, since
+LB <= C* <= U(n1). The first steps are tried in the order of g + h_A, among those whose
+g + h_A is within the tolerance of LB (at most :data:`MAX_TRIES`).
+
+This is where h_ML starts (CONVENTIONS 19): where the anchor already leads straight to the
+goal, the walk is the plan, at the price of one greedy step per layer (A* with the anchor, and
+weighted A*, pay a whole expansion per layer: every successor's rules checked and queued).
+The walks are memoised in the anchor context as :func:`own_walk` memoises them, so a search
+that follows an uncertified start reads them back for free.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from sbomp.kernels import lane_transitions, start_safe, step_feasible, terminal_cost
+from sbomp.learning.features import CERT_TOL, _greedy_step, anchor_value, log_write
+
+INF = np.inf
+#: first steps whose own walk is tried (in the order of g + h_A)
+MAX_TRIES = 3
+
+
+@numba.njit(cache=True)
+def recorded_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no-untyped-def]
+    """The own walk from a non-terminal state, step by step, memoised as :func:`own_walk`
+    memoises it (same policy, same sums). Writes per step the state reached (i, lane, c, j, k)
+    into ``states`` [>= i_horizon - i, 5], its acceleration [m/s^2] into ``acc`` and its cost
+    [J] into ``cost``; returns (steps, terminal cost of the last state [J], or inf where the
+    walk meets a dead end)."""
+    n = 0
+    tail = INF
+    ci, cl, cc, cj, ck = i, lane, c, j, k
+    while True:
+        col, nl, nc, j1, k1, step_cost = _greedy_step(L, A, ci, cl, cc, cj, ck, 0)
+        if col < 0:
+            break
+        states[n, 0] = ci + 1
+        states[n, 1] = nl
+        states[n, 2] = nc
+        states[n, 3] = j1
+        states[n, 4] = k1
+        acc[n] = (L.m_lo + col) * L.da
+        cost[n] = step_cost
+        n += 1
+        tc = terminal_cost(L, ci + 1, j1, k1, A.vfree)
+        if tc >= 0.0:
+            tail = tc
+            break
+        ci, cl, cc, cj, ck = ci + 1, nl, nc, j1, k1
+    # the memo: U_own of the walk's non-terminal states, summed from the end as own_walk does
+    if tail == INF:  # a dead end at the last state reached (the start when n == 0)
+        if n == 0:
+            _memo_put(A, i, lane, c, j, k, INF)
+        else:
+            p = states[n - 1]
+            _memo_put(A, p[0], p[1], p[2], p[3], p[4], INF)
+    u = tail
+    for q in range(n - 1, -1, -1):
+        u = cost[q] + u
+        if q == 0:
+            _memo_put(A, i, lane, c, j, k, u)
+        else:
+            p = states[q - 1]
+            _memo_put(A, p[0], p[1], p[2], p[3], p[4], u)
+    return n, tail
+
+
+@numba.njit(cache=True, inline="always")
+def _memo_put(A, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
+    """Memoise U_own = u of a state (a state already walked keeps its value: the same)."""
+    if A.walk_memo[i, lane, c, j, k] == 0.0:
+        A.walk_memo[i, lane, c, j, k] = u + 1.0
+        log_write(A.walk_memo, A.walk_log, A.walk_count, i, lane, c, j, k)
+
+
+@numba.njit(cache=True)
+def start_certificate(L, A):  # type: ignore[no-untyped-def]
+    """The start certificate: (certified, LB [J], U [J], first step, walk).
+
+    First step: int64 [4] (first action's column, next lane, next code, lane change started)
+    and its state (1, lane, code, j1, k1) as the walk's row 0. Walk: the states reached,
+    int64 [n, 5], their accelerations [m/s^2] and step costs [J] (row 0: the first step;
+    its cost includes the lane-change cost), and the terminal cost [J] of the last state.
+    U is the walk's cost summed from the start, as the search sums g. ``certified``:
+    U <= LB (1 + CERT_TOL). LB is inf when no first step is feasible; U is inf when no walk
+    tried reaches the horizon.
+    """
+    n_rows = L.i_horizon
+    best_states = np.zeros((n_rows, 5), dtype=np.int64)
+    best_acc = np.zeros(n_rows)
+    best_cost = np.zeros(n_rows)
+    first = np.zeros(4, dtype=np.int64)
+    if not start_safe(L):
+        return False, INF, INF, first, best_states[:0], best_acc[:0], best_cost[:0], INF
+    n_act = L.first_k.shape[0]
+    out_lane = np.zeros(3, dtype=np.int64)
+    out_c = np.zeros(3, dtype=np.int64)
+    out_start = np.zeros(3, dtype=np.int64)
+    n_tr = lane_transitions(L, L.lane0, 0, out_lane, out_c, out_start)
+    n_max = n_act * n_tr
+    lb = np.empty(n_max)
+    cand = np.empty((n_max, 6), dtype=np.int64)  # col, lane, code, start dir, j1, k1
+    cand_g = np.empty(n_max)
+    cand_tc = np.empty(n_max)
+    n = 0
+    for col in range(n_act):  # the search's expansion of the start (sbomp.astar.astar)
+        k1 = L.first_k[col]
+        j1 = k1
+        a = L.first_a[col]
+        s1 = L.s_base + j1 * L.ds
+        tc = terminal_cost(L, 1, j1, k1, A.vfree)
+        if tc == INF:
+            continue
+        for q in range(n_tr):
+            nl, nc, sd = out_lane[q], out_c[q], out_start[q]
+            g1 = L.first_cost[col] + (L.lc_cost if sd != 0 else 0.0)
+            hbv = tc if tc >= 0.0 else anchor_value(A, 1, j1, k1)
+            if hbv == INF:
+                continue
+            if not step_feasible(L, 0, L.lane0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
+                continue
+            lb[n] = g1 + hbv
+            cand[n, 0] = col
+            cand[n, 1] = nl
+            cand[n, 2] = nc
+            cand[n, 3] = sd
+            cand[n, 4] = j1
+            cand[n, 5] = k1
+            cand_g[n] = g1
+            cand_tc[n] = tc
+            n += 1
+    if n == 0:
+        return False, INF, INF, first, best_states[:0], best_acc[:0], best_cost[:0], INF
+    lb_min = INF
+    for q in range(n):
+        lb_min = min(lb_min, lb[q])
+    order = np.argsort(lb[:n], kind="mergesort")  # stable: ties keep the kernel's order
+    states = np.zeros((n_rows, 5), dtype=np.int64)
+    acc = np.zeros(n_rows)
+    cost = np.zeros(n_rows)
+    best_u = INF
+    best_n = 0
+    best_tail = INF
+    for r in range(min(n, MAX_TRIES)):
+        q = order[r]
+        if lb[q] > lb_min * (1.0 + CERT_TOL):
+            break
+        states[0, 0] = 1
+        states[0, 1] = cand[q, 1]
+        states[0, 2] = cand[q, 2]
+        states[0, 3] = cand[q, 4]
+        states[0, 4] = cand[q, 5]
+        acc[0] = L.first_a[cand[q, 0]]
+        cost[0] = cand_g[q]
+        steps = 1
+        tail = cand_tc[q]
+        if tail < 0.0:
+            m, tail = recorded_walk(
+                L,
+                A,
+                1,
+                cand[q, 1],
+                cand[q, 2],
+                cand[q, 4],
+                cand[q, 5],
+                states[1:],
+                acc[1:],
+                cost[1:],
+            )
+            steps += m
+        if not tail < INF:
+            continue
+        u = 0.0
+        for p in range(steps):
+            u += cost[p]
+        u += tail
+        if u < best_u:
+            best_u = u
+            best_n = steps
+            best_tail = tail
+            first[:] = cand[q, :4]
+            best_states[:steps] = states[:steps]
+            best_acc[:steps] = acc[:steps]
+            best_cost[:steps] = cost[:steps]
+        if u <= lb_min * (1.0 + CERT_TOL):
+            break
+    ok = best_u <= lb_min * (1.0 + CERT_TOL)
+    return (
+        ok,
+        lb_min,
+        best_u,
+        first,
+        best_states[:best_n],
+        best_acc[:best_n],
+        best_cost[:best_n],
+        best_tail,
+    )
