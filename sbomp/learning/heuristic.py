@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import operator
+import os
 import time
 import warnings
 import weakref
@@ -147,17 +148,23 @@ def load_checkpoint(
     refused with :class:`CheckpointError` naming the differing fields. A file is read and
     validated once (cached by path and modification time).
     """
-    p = Path(path) if path is not None else DEFAULT_CHECKPOINT
-    key = str(p) if path is None else (str(p.resolve()) if p.exists() else str(p))
-    ck = _load_cached(key, _mtime(p))
+    if path is None:  # (every h_ML plan asks: no Path objects on this path)
+        ck = _load_cached(_DEFAULT_KEY, _mtime(_DEFAULT_KEY))
+    else:
+        p = Path(path)
+        key = str(p.resolve()) if p.exists() else str(p)
+        ck = _load_cached(key, _mtime(key))
     if expect is not None:
         _validate(ck.meta, ck.path, expect)
     return ck
 
 
-def _mtime(p: Path) -> float:
+_DEFAULT_KEY = str(DEFAULT_CHECKPOINT)
+
+
+def _mtime(path: str) -> float:
     try:
-        return p.stat().st_mtime
+        return os.stat(path).st_mtime
     except OSError:
         return -1.0
 
@@ -240,7 +247,7 @@ def support_problem(ck: Checkpoint, inst: Any) -> str | None:
                 f"planning setting {key} = {val:g} is outside the model's support "
                 f"[{lo / SUPPORT_FACTOR:g}, {hi * SUPPORT_FACTOR:g}]"
             )
-    cells = int(np.prod(grid_shape(inst.lattice, ck.representation)))
+    cells = math.prod(grid_shape(inst.lattice, ck.representation))
     if cells > MAX_GRID_CELLS:
         return f"situation grid of {cells} cells exceeds {MAX_GRID_CELLS}"
     return None
@@ -657,7 +664,6 @@ def plan_with_learned_heuristic(
                 "wall_seconds": _wall(inst, t0, built_before),
             },
         )
-    h_bound = inst.table(anchor)
     anchor_seconds = inst.heuristic_build_seconds("weighted", anchor)
     walks = anchor_walks(inst, anchor)
     if certify_start and not dense:
@@ -667,16 +673,17 @@ def plan_with_learned_heuristic(
             plan = _certified_plan(inst, label, cert)
             _give_back(walks.memo)
             secs = time.perf_counter() - t1
-            plan.stats["seconds"] = secs
-            stats = {
-                "table_seconds": anchor_seconds,
-                "inference_seconds": 0.0,
-                "search_seconds": secs,
-                "evaluations": 0,
-                "certified_start": 1,
-                "wall_seconds": _wall(inst, t0, built_before),
-            }
-            return _with_stats(plan, stats)
+            plan.stats.update(  # (the plan's own fresh dict)
+                seconds=secs,
+                table_seconds=anchor_seconds,
+                inference_seconds=0.0,
+                search_seconds=secs,
+                evaluations=0,
+                certified_start=1,
+                wall_seconds=_wall(inst, t0, built_before),
+            )
+            return plan
+    h_bound = inst.table(anchor)
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
     t1 = time.perf_counter()

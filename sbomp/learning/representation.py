@@ -207,7 +207,8 @@ def _fill_grid(L, out, origin_s, cell_s, cell_t):  # type: ignore[no-untyped-def
             if red and 0 <= c < n_s:
                 for lane in range(n_lanes):
                     out[1, lane, n, c] = 1
-    # lane-change bans (row l: between l and l + 1) and speed limits; time-invariant
+    # lane-change bans (row l: between l and l + 1) and speed limits; time-invariant: the
+    # first time row is computed, then copied to the others (row by row, in memory order)
     for c in range(n_s):
         s_lo = origin_s + c * cell_s
         s_hi = s_lo + cell_s
@@ -219,14 +220,16 @@ def _fill_grid(L, out, origin_s, cell_s, cell_t):  # type: ignore[no-untyped-def
                 if (L.ban_mask[z] & pair) == pair and s_lo < L.ban_hi[z] and s_hi > L.ban_lo[z]:
                     banned = True
             if banned:
-                for n in range(n_t):
-                    out[2, lane, n, c] = 1
+                out[2, lane, 0, c] = 1
         j = int(round((s_mid - L.s_base) / L.ds))
         j = min(max(j, 0), L.n_j - 1)
         for lane in range(n_lanes):
-            units = min(int(math.floor(L.kcap[lane, j] * L.dv / 0.5 + 1e-9)), 255)
-            for n in range(n_t):
-                out[3, lane, n, c] = units
+            out[3, lane, 0, c] = min(int(math.floor(L.kcap[lane, j] * L.dv / 0.5 + 1e-9)), 255)
+    for ch in range(2, 4):
+        for lane in range(n_lanes):
+            for n in range(1, n_t):
+                for c in range(n_s):
+                    out[ch, lane, n, c] = out[ch, lane, 0, c]
 
 
 def build_grid(L: Lattice, cfg: RepresentationConfig) -> SituationGrid:
@@ -330,8 +333,8 @@ def _tables(ch, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def
                 free = 0 if row[c] else free + 1
                 behind[lane, n, c] = min(free * cell_s, gap_cap)
     line = np.zeros(n_s, dtype=np.bool_)
-    for c in range(n_s):
-        for n in range(n_t):
+    for n in range(n_t):
+        for c in range(n_s):
             if ch[1, 0, n, c]:
                 line[c] = True
     light_next = np.empty(n_s, dtype=np.float32)
