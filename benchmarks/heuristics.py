@@ -9,8 +9,17 @@ h_ML needs fewer expansions and less total wall time than weighted A* at the sam
 reaches >= 70 % of the clamped oracle's reduction in total expansions relative to its anchor,
 and never costs more than epsilon C*.
 
+Order of the runs (``--order``): most plans take 0.1-1 ms, so what ran just before a plan
+weighs on its wall time (code and data caches). ``method-major`` (default) prepares a chunk
+of ``--chunk`` instances (every table built, as charged), then runs each method over the
+whole chunk before the next method, as a planner that uses one heuristic does: its code stays
+warm, every instance's data is cold. ``interleaved`` runs all methods on one instance before
+the next (chunk of 1): every plan then runs after another method's, mostly after the clamped
+oracle's (which sweeps a whole 5-D table), and pays for reloading its own code.
+
     .venv/bin/python benchmarks/heuristics.py                  # 200 random + built-in suite
     .venv/bin/python benchmarks/heuristics.py --scenarios 20   # quick look
+    .venv/bin/python benchmarks/heuristics.py --order interleaved
 """
 
 from __future__ import annotations
@@ -137,25 +146,34 @@ def bench(
     ckpt: str | None,
     rep: RepresentationConfig,
     label: str,
+    order: str = "method-major",
+    chunk: int = 10,
 ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[float]]]:
-    """Per method, per scenario numbers; and the situation tables' build time as charged
-    (``cold``: built in ``prepare`` right after the h_ST tables) and rebuilt warm."""
+    """Per method, per scenario numbers (in the scenarios' order); and the situation tables'
+    build time as charged (``cold``: built in ``prepare`` right after the h_ST tables) and
+    rebuilt warm. ``order``: see the module docstring."""
     res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
     sit: dict[str, list[float]] = {"cold": [], "warm": []}
+    step = 1 if order == "interleaved" else max(chunk, 1)
     t0 = time.perf_counter()
-    for q, sc in enumerate(scenarios):
-        inst = PlanningInstance(sc)
-        prepare(inst, rep)
-        sit["cold"].append(inst.build_seconds[situation_key(rep)])
-        sit["warm"].append(warm_situation_seconds(inst, rep))
-        c_star = inst.oracle()[1]
+    for start in range(0, len(scenarios), step):
+        insts = []
+        for sc in scenarios[start : start + step]:
+            inst = PlanningInstance(sc)
+            prepare(inst, rep)
+            sit["cold"].append(inst.build_seconds[situation_key(rep)])
+            sit["warm"].append(warm_situation_seconds(inst, rep))
+            insts.append((inst, inst.oracle()[1]))
         for m_label, kind, anchor, eps in ms:
-            r = run_one(inst, kind, anchor, eps, ckpt, c_star)
-            for k, v in r.items():
-                res[m_label].setdefault(k, []).append(v)
+            for inst, c_star in insts:
+                r = run_one(inst, kind, anchor, eps, ckpt, c_star)
+                for k, v in r.items():
+                    res[m_label].setdefault(k, []).append(v)
         el = time.perf_counter() - t0
-        sys.stderr.write(f"\r{label}: {q + 1}/{len(scenarios)} scenarios  {el:6.1f}s")
+        done = start + len(insts)
+        sys.stderr.write(f"\r{label}: {done}/{len(scenarios)} scenarios  {el:6.1f}s")
         sys.stderr.flush()
+        del insts
     sys.stderr.write("\n")
     return res, sit
 
@@ -224,7 +242,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epsilons", default=",".join(f"{e:g}" for e in EPSILONS))
     p.add_argument("--no-builtin", action="store_true")
     p.add_argument("--json", default=None, help="write all per-scenario numbers here")
+    p.add_argument(
+        "--order",
+        choices=("method-major", "interleaved"),
+        default="method-major",
+        help="run each method over a chunk of instances (default), or all methods per instance",
+    )
+    p.add_argument("--chunk", type=int, default=10, help="instances per chunk (method-major)")
     args = p.parse_args(argv)
+    if args.chunk < 1:
+        p.error("--chunk: must be >= 1")
     epsilons = tuple(float(x) for x in args.epsilons.split(","))
     ck = load_checkpoint(args.checkpoint)
     ms = methods(epsilons)
@@ -237,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     for _m, kind, anchor, eps in ms:
         run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
     print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
+    chunk_note = f", chunks of {args.chunk} instances" if args.order == "method-major" else ""
+    print(f"order of the runs: {args.order}{chunk_note}")
     scen = held_out(args.scenarios)
     groups = {
         f"held-out random scenarios with traffic (n={len(scen)}, seeds from {SEED_BASE})": scen
@@ -245,7 +274,15 @@ def main(argv: list[str] | None = None) -> int:
         groups[f"built-in suite (n={len(builtin_scenarios())})"] = builtin_scenarios()
     out: dict[str, Any] = {}
     for title, scs in groups.items():
-        res, sit = bench(scs, ms, args.checkpoint, ck.representation, title.split(" (")[0])
+        res, sit = bench(
+            scs,
+            ms,
+            args.checkpoint,
+            ck.representation,
+            title.split(" (")[0],
+            order=args.order,
+            chunk=args.chunk,
+        )
         out[title] = {**res, "situation tables": sit}
         print()
         print(table(res, title))
