@@ -413,7 +413,10 @@ def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None
                     math.isinf(again) and math.isinf(memo[i, lane, c, j, k])
                 ), (seed, anchor)
             plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor=anchor)
-            assert plan.stats["certified_start"] == int(bool(ok))
+            # settled by the certificate: an optimal walk, or no plan at all (LB = inf)
+            assert plan.stats["certified_start"] == int(bool(ok) or not math.isfinite(lower))
+            if not math.isfinite(lower):
+                assert plan.status == "infeasible" and math.isinf(c_star), (seed, anchor)
             if ok:
                 n_certified[anchor] += 1
                 assert plan.status == "optimal"
@@ -424,6 +427,17 @@ def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None
             else:
                 n_not[anchor] += math.isfinite(c_star)
     assert min(n_certified.values()) >= 5 and min(n_not.values()) >= 2, (n_certified, n_not)
+
+
+def test_start_certificate_settles_an_infeasible_start() -> None:
+    """No plan exists (C* = inf): LB = inf, and h_ML says ``infeasible`` without its field."""
+    inst = PlanningInstance(builtin_scenario("no_collision_free_plan"))
+    assert math.isinf(inst.oracle()[1])
+    for anchor in ("dp", "st"):
+        plan = plan_with_learned_heuristic(inst, epsilon=1.1, anchor=anchor)
+        assert plan.status == "infeasible" and plan.stats["certified_start"] == 1
+        assert plan.stats["evaluations"] == 0 and plan.heuristic == f"ml-{anchor}"
+    assert not any(k.startswith("situation-") for k in inst.build_seconds)
 
 
 def test_lazy_field_equals_dense_field() -> None:

@@ -632,8 +632,9 @@ def plan_with_learned_heuristic(
     (:mod:`sbomp.learning.certificate`, CONVENTIONS 19): where the anchor's own walk from a
     best first step costs no more than the anchor's lower bound, that walk is the plan
     (optimal, status ``optimal``; its ``expanded`` are the walk's steps) and neither the model
-    nor a search is needed. Otherwise the learned search runs, reading back the walks the
-    certificate memoised. ``dense=True`` computes the field on every reachable state first
+    nor a search is needed; where no first step has a finite anchor value, the anchor's A*
+    reports ``infeasible`` at once. Otherwise the learned search runs, reading back the walks
+    the certificate memoised. ``dense=True`` computes the field on every reachable state first
     and plans through ``inst.plan("table")`` (same result as ``certify_start=False``, slower:
     for tests and the benchmark). Outside the model's support the anchor's own A* is run,
     with a warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
@@ -675,6 +676,22 @@ def plan_with_learned_heuristic(
             secs = time.perf_counter() - t1
             plan.stats.update(  # (the plan's own fresh dict)
                 seconds=secs,
+                table_seconds=anchor_seconds,
+                inference_seconds=0.0,
+                search_seconds=secs,
+                evaluations=0,
+                certified_start=1,
+                wall_seconds=_wall(inst, t0, built_before),
+            )
+            return plan
+        if not cert[1] < math.inf:
+            # no first step with a finite anchor value (or an unsafe start): C* = inf, which
+            # the anchor's A* reports at once (it expands the start only)
+            _give_back(walks.memo)
+            h_bound = inst.table(anchor)
+            res, secs = inst.search(h_bound, h_bound, 1.0, options)
+            plan = inst._to_plan(res, label, 1.0, True, secs)  # noqa: SLF001
+            plan.stats.update(
                 table_seconds=anchor_seconds,
                 inference_seconds=0.0,
                 search_seconds=secs,
