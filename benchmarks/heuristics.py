@@ -104,6 +104,7 @@ def run_one(
         "search": search,
         "total": build + infer + search,
         "ratio": ratio,
+        "certified": float(plan.stats.get("certified_start", 0)),
     }
 
 
@@ -186,6 +187,17 @@ def situation_line(sit: dict[str, list[float]]) -> str:
         "of every h_ML plan the start certificate does not settle), "
         f"{np.mean(sit['warm']) * 1e3:.3f} ms rebuilt warm; every search above is timed warm."
     )
+
+
+def certificate_line(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
+    """How many h_ML plans the start certificate settled (no field, no search; CONVENTIONS 19)
+    per anchor (the same at every epsilon: the certificate does not depend on it)."""
+    parts = []
+    for a in ("ST", "DP"):
+        rows = [res[f"h_ML[{a}] {e:g}"]["certified"] for e in epsilons]
+        counts = sorted({int(sum(r)) for r in rows})
+        parts.append(f"{a} {'/'.join(str(c) for c in counts)} of {len(rows[0])}")
+    return "h_ML plans settled by the start certificate: " + ", ".join(parts)
 
 
 def table(res: dict[str, dict[str, list[float]]], title: str) -> str:
@@ -287,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(table(res, title))
         print(situation_line(sit))
+        print(certificate_line(res, epsilons))
         print()
         print(targets(res, epsilons))
     print(f"\nbenchmark wall time {time.perf_counter() - t0:.0f} s")
