@@ -14,8 +14,8 @@ g + h_A is within the tolerance of LB (at most :data:`MAX_TRIES`).
 This is where h_ML starts (CONVENTIONS 19): where the anchor already leads straight to the
 goal, the walk is the plan, at the price of one greedy step per layer (A* with the anchor, and
 weighted A*, pay a whole expansion per layer: every successor's rules checked and queued).
-The walks are memoised in the anchor context as :func:`own_walk` memoises them, so a search
-that follows an uncertified start reads them back for free.
+The walks are :func:`sbomp.learning.features.walk_steps`, memoised as :func:`own_walk`
+memoises them, so a search that follows an uncertified start reads them back for free.
 """
 
 from __future__ import annotations
@@ -24,64 +24,11 @@ import numba
 import numpy as np
 
 from sbomp.kernels import lane_transitions, start_safe, step_feasible, terminal_cost
-from sbomp.learning.features import CERT_TOL, _greedy_step, anchor_value, log_write
+from sbomp.learning.features import CERT_TOL, anchor_value, walk_steps
 
 INF = np.inf
 #: first steps whose own walk is tried (in the order of g + h_A)
 MAX_TRIES = 3
-
-
-@numba.njit(cache=True)
-def recorded_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no-untyped-def]
-    """The own walk from a non-terminal state, step by step, memoised as :func:`own_walk`
-    memoises it (same policy, same sums). Writes per step the state reached (i, lane, c, j, k)
-    into ``states`` [>= i_horizon - i, 5], its acceleration [m/s^2] into ``acc`` and its cost
-    [J] into ``cost``; returns (steps, terminal cost of the last state [J], or inf where the
-    walk meets a dead end)."""
-    n = 0
-    tail = INF
-    ci, cl, cc, cj, ck = i, lane, c, j, k
-    while True:
-        col, nl, nc, j1, k1, step_cost = _greedy_step(L, A, ci, cl, cc, cj, ck, 0)
-        if col < 0:
-            break
-        states[n, 0] = ci + 1
-        states[n, 1] = nl
-        states[n, 2] = nc
-        states[n, 3] = j1
-        states[n, 4] = k1
-        acc[n] = (L.m_lo + col) * L.da
-        cost[n] = step_cost
-        n += 1
-        tc = terminal_cost(L, ci + 1, j1, k1, A.vfree)
-        if tc >= 0.0:
-            tail = tc
-            break
-        ci, cl, cc, cj, ck = ci + 1, nl, nc, j1, k1
-    # the memo: U_own of the walk's non-terminal states, summed from the end as own_walk does
-    if tail == INF:  # a dead end at the last state reached (the start when n == 0)
-        if n == 0:
-            _memo_put(A, i, lane, c, j, k, INF)
-        else:
-            p = states[n - 1]
-            _memo_put(A, p[0], p[1], p[2], p[3], p[4], INF)
-    u = tail
-    for q in range(n - 1, -1, -1):
-        u = cost[q] + u
-        if q == 0:
-            _memo_put(A, i, lane, c, j, k, u)
-        else:
-            p = states[q - 1]
-            _memo_put(A, p[0], p[1], p[2], p[3], p[4], u)
-    return n, tail
-
-
-@numba.njit(cache=True, inline="always")
-def _memo_put(A, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
-    """Memoise U_own = u of a state (a state already walked keeps its value: the same)."""
-    if A.walk_memo[i, lane, c, j, k] == 0.0:
-        A.walk_memo[i, lane, c, j, k] = u + 1.0
-        log_write(A.walk_memo, A.walk_log, A.walk_count, i, lane, c, j, k)
 
 
 @numba.njit(cache=True)
@@ -166,7 +113,7 @@ def start_certificate(L, A):  # type: ignore[no-untyped-def]
         steps = 1
         tail = cand_tc[q]
         if tail < 0.0:
-            m, tail = recorded_walk(
+            m, tail, _ = walk_steps(
                 L,
                 A,
                 1,
@@ -174,6 +121,7 @@ def start_certificate(L, A):  # type: ignore[no-untyped-def]
                 cand[q, 2],
                 cand[q, 4],
                 cand[q, 5],
+                False,
                 states[1:],
                 acc[1:],
                 cost[1:],

@@ -82,6 +82,7 @@ class AnchorContext(NamedTuple):
     walk_log: np.ndarray  # int64 [cap]: flat indices of the walk_memo cells written
     walk_count: np.ndarray  # int64 [1]: cells written (may exceed cap: then not all logged)
     path: np.ndarray  # int64 [i_horizon + 1, 5] buffer
+    accs: np.ndarray  # float64 [i_horizon + 1] buffer
     costs: np.ndarray  # float64 [i_horizon + 1] buffer
     vals: np.ndarray  # float64 [n_actions] buffer
     e_scale: float  # [J]
@@ -136,11 +137,11 @@ class MemoPool:
                 q = min(fits, key=lambda q: self._free[q][0].shape[0])
                 got = self._free.pop(q)
         if got is None:
-            got = (lazy_zeros((max(n + n // 4, 1),)), np.empty(0, dtype=np.int64))
-        base, log = got
-        if log.shape[0] != log_cap:
-            # the log is kept with the memo: a fresh 512 KiB array is an mmap (and page
-            # faults) on every plan
+            base, log = lazy_zeros((max(n + n // 4, 1),)), None
+        else:
+            base, log = got
+        if log is None or log.shape[0] != log_cap:
+            # (the log is kept with the memo: a fresh 512 KiB array on every plan is an mmap)
             log = np.empty(log_cap, dtype=np.int64)
         return Memo(base[:n].reshape(shape), log, np.zeros(1, dtype=np.int64), base)
 
@@ -205,6 +206,7 @@ def anchor_context(
         memo.count,
         np.zeros((L.i_horizon + 1, 5), dtype=np.int64),
         np.zeros(L.i_horizon + 1),
+        np.zeros(L.i_horizon + 1),
         np.zeros(L.m_hi - L.m_lo + 1),
         10.0 * e_ref,
     )
@@ -268,42 +270,71 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
     return -1, 0, 0, 0, 0, INF
 
 
+@numba.njit(cache=True, inline="always")
+def memo_put(A, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
+    """Memoise U_own = u of a state (a state already walked keeps its value: the same)."""
+    if A.walk_memo[i, lane, c, j, k] == 0.0:
+        A.walk_memo[i, lane, c, j, k] = u + 1.0
+        log_write(A.walk_memo, A.walk_log, A.walk_count, i, lane, c, j, k)
+
+
 @numba.njit(cache=True)
-def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """U_own of a non-terminal state [J] (memoised; inf: the walk meets a dead end)."""
+def walk_steps(L, A, i, lane, c, j, k, stop_at_memo, states, acc, cost):  # type: ignore[no-untyped-def]
+    """The own-lane greedy walk from a non-terminal state, memoising U_own of every
+    non-terminal state on it (summed from the end). Writes per step the state reached
+    (i, lane, c, j, k) into ``states`` [>= i_horizon - i, 5], its acceleration [m/s^2] into
+    ``acc`` and its cost [J] into ``cost``. ``stop_at_memo``: end at the first state already
+    walked and take its memoised value (:func:`own_walk`); else walk to the end (the steps are
+    then the whole plan). Returns (steps, the value the walk ended on [J]: a terminal cost,
+    a memoised U_own, or inf at a dead end, and U_own of the start [J])."""
     n = 0
     tail = INF
     ci, cl, cc, cj, ck = i, lane, c, j, k
     while True:
-        mem = A.walk_memo[ci, cl, cc, cj, ck]
-        if mem != 0.0:
-            tail = mem - 1.0
+        if stop_at_memo:
+            mem = A.walk_memo[ci, cl, cc, cj, ck]
+            if mem != 0.0:
+                tail = mem - 1.0
+                break
+        col, nl, nc, j1, k1, step_cost = _greedy_step(L, A, ci, cl, cc, cj, ck, 0)
+        if col < 0:  # a dead end
+            memo_put(A, ci, cl, cc, cj, ck, INF)
             break
-        col, nl, nc, j1, k1, cost = _greedy_step(L, A, ci, cl, cc, cj, ck, 0)
-        if col < 0:
-            A.walk_memo[ci, cl, cc, cj, ck] = INF
-            log_write(A.walk_memo, A.walk_log, A.walk_count, ci, cl, cc, cj, ck)
-            tail = INF
-            break
-        A.path[n, 0] = ci
-        A.path[n, 1] = cl
-        A.path[n, 2] = cc
-        A.path[n, 3] = cj
-        A.path[n, 4] = ck
-        A.costs[n] = cost
+        states[n, 0] = ci + 1
+        states[n, 1] = nl
+        states[n, 2] = nc
+        states[n, 3] = j1
+        states[n, 4] = k1
+        acc[n] = (L.m_lo + col) * L.da
+        cost[n] = step_cost
         n += 1
         tc = terminal_cost(L, ci + 1, j1, k1, A.vfree)
         if tc >= 0.0:
             tail = tc
             break
         ci, cl, cc, cj, ck = ci + 1, nl, nc, j1, k1
-    acc = tail
+    u = tail
     for q in range(n - 1, -1, -1):
-        acc = A.costs[q] + acc
-        pi, pl, pc, pj, pk = A.path[q, 0], A.path[q, 1], A.path[q, 2], A.path[q, 3], A.path[q, 4]
-        A.walk_memo[pi, pl, pc, pj, pk] = acc + 1.0
-        log_write(A.walk_memo, A.walk_log, A.walk_count, pi, pl, pc, pj, pk)
-    return acc
+        u = cost[q] + u
+        if q == 0:
+            memo_put(A, i, lane, c, j, k, u)
+        else:
+            memo_put(
+                A,
+                states[q - 1, 0],
+                states[q - 1, 1],
+                states[q - 1, 2],
+                states[q - 1, 3],
+                states[q - 1, 4],
+                u,
+            )
+    return n, tail, u
+
+
+@numba.njit(cache=True)
+def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """U_own of a non-terminal state [J] (memoised; inf: the walk meets a dead end)."""
+    return walk_steps(L, A, i, lane, c, j, k, True, A.path, A.accs, A.costs)[2]
 
 
 @numba.njit(cache=True, inline="always")

@@ -670,28 +670,19 @@ def plan_with_learned_heuristic(
     if certify_start and not dense:
         t1 = time.perf_counter()
         cert = start_certificate(inst.lattice, walks.ctx)
+        settled = None
         if cert[0]:
-            plan = _certified_plan(inst, label, cert)
-            _give_back(walks.memo)
-            secs = time.perf_counter() - t1
-            plan.stats.update(  # (the plan's own fresh dict)
-                seconds=secs,
-                table_seconds=anchor_seconds,
-                inference_seconds=0.0,
-                search_seconds=secs,
-                evaluations=0,
-                certified_start=1,
-                wall_seconds=_wall(inst, t0, built_before),
-            )
-            return plan
-        if not cert[1] < math.inf:
+            settled = _certified_plan(inst, label, cert)
+            settled.stats["seconds"] = secs = time.perf_counter() - t1
+        elif not cert[1] < math.inf:
             # no first step with a finite anchor value (or an unsafe start): C* = inf, which
             # the anchor's A* reports at once (it expands the start only)
-            _give_back(walks.memo)
             h_bound = inst.table(anchor)
             res, secs = inst.search(h_bound, h_bound, 1.0, options)
-            plan = inst._to_plan(res, label, 1.0, True, secs)  # noqa: SLF001
-            plan.stats.update(
+            settled = inst._to_plan(res, label, 1.0, True, secs)  # noqa: SLF001
+        if settled is not None:
+            _give_back(walks.memo)
+            settled.stats.update(  # (the plan's own fresh dict)
                 table_seconds=anchor_seconds,
                 inference_seconds=0.0,
                 search_seconds=secs,
@@ -699,7 +690,7 @@ def plan_with_learned_heuristic(
                 certified_start=1,
                 wall_seconds=_wall(inst, t0, built_before),
             )
-            return plan
+            return settled
     h_bound = inst.table(anchor)
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
