@@ -11,6 +11,8 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --checkpoint a.json --checkpoint b.json
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --repeat 3   # steadier wall times
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --no-incumbent-too  # rule's effect
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -65,10 +67,23 @@ def main(argv: list[str] | None = None) -> int:
         help="runs per plan; the least wall time counts (timings on a shared machine vary by "
         "up to a fifth between whole runs)",
     )
+    p.add_argument(
+        "--no-incumbent-too",
+        action="store_true",
+        help="add rows of h_ML without the incumbent rule (CONVENTIONS 20)",
+    )
+    p.add_argument(
+        "--inflation",
+        type=float,
+        action="append",
+        default=None,
+        help="lambda of the model's inflation (repeatable: rows side by side; default the "
+        "anchor's INFLATION)",
+    )
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
-    ckpts = args.checkpoint or [None]
+    ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
     rep = load_checkpoint(ckpts[0]).representation
     warm = PlanningInstance(builtin_scenarios()[4])
@@ -78,7 +93,16 @@ def main(argv: list[str] | None = None) -> int:
     short = [Path(c).name if c else "shipped" for c in ckpts]
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
-    names = ["weighted"] + [f"h_ML {s}" for s in short]
+    lams: list[float | None] = list(args.inflation or [None])
+    runs = [
+        (f"h_ML {s}" + (f" lam {lam:g}" if lam is not None else ""), ck, True, lam)
+        for s, ck in zip(short, ckpts, strict=True)
+        for lam in lams
+    ]
+    if args.no_incumbent_too:
+        runs += [(f"{n} -inc", ck, False, lam) for n, ck, _, lam in runs]
+    names = ["weighted"] + [r[0] for r in runs]
+    worst = {n: 0.0 for n in names}  # the largest cost / C*
     n_rep = args.repeat
     # per (method, eps): expansions and wall time [s] of every scenario
     exp: dict[tuple[str, float], list[int]] = {(n, e): [] for n in names for e in EPSILONS}
@@ -97,16 +121,24 @@ def main(argv: list[str] | None = None) -> int:
                 best = min(best, time.perf_counter() - t)
             exp[("weighted", e)].append(int(w.stats["expanded"]))
             wall[("weighted", e)].append(best)
-            for name, ck in zip(names[1:], ckpts, strict=True):
+            c_star = inst.oracle()[1]
+            worst["weighted"] = max(worst["weighted"], w.cost / c_star / e)
+            for name, ck, inc, lam in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
-                        inst, checkpoint=ck, epsilon=e, anchor=args.anchor
+                        inst,
+                        checkpoint=ck,
+                        epsilon=e,
+                        anchor=args.anchor,
+                        incumbent=inc,
+                        inflation=lam,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)
                 exp[(name, e)].append(int(m.stats["expanded"]))
                 wall[(name, e)].append(best)
+                worst[name] = max(worst[name], m.cost / c_star / e)
         sys.stderr.write(f"\r{q + 1}/{len(scen)} scenarios  {time.perf_counter() - t0:6.1f}s")
     sys.stderr.write("\n")
     print(
@@ -117,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     for n in names:
         cells = "".join(f"{sum(exp[(n, e)]):>12d} {sum(wall[(n, e)]):8.3f}s" for e in EPSILONS)
         print(f"{n:24s}{cells}")
+    print(
+        "largest cost / (eps C*), all epsilons: " + ", ".join(f"{n} {worst[n]:.4f}" for n in names)
+    )
     # totals over a few hundred scenarios are dominated by a handful of them: say how much,
     # and on how many scenarios each checkpoint beats weighted A*
     print("\nshare of the expansions in the 3 largest scenarios; scenarios with fewer / more")

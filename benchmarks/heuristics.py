@@ -105,6 +105,7 @@ def run_one(
         "total": build + infer + search,
         "ratio": ratio,
         "certified": float(plan.stats.get("certified_start", 0)),
+        "incumbent": float(plan.stats.get("incumbent", 0)),
     }
 
 
@@ -190,14 +191,20 @@ def situation_line(sit: dict[str, list[float]]) -> str:
 
 
 def certificate_line(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
-    """How many h_ML plans the start certificate settled (no field, no search; CONVENTIONS 19)
-    per anchor (the same at every epsilon: the certificate does not depend on it)."""
+    """Per anchor and epsilon, how many h_ML plans the start certificate settled (no field, no
+    search; CONVENTIONS 19 and, where U <= eps LB, 20) and how many searches ended with the
+    incumbent rule (CONVENTIONS 20)."""
     parts = []
     for a in ("ST", "DP"):
-        rows = [res[f"h_ML[{a}] {e:g}"]["certified"] for e in epsilons]
-        counts = sorted({int(sum(r)) for r in rows})
-        parts.append(f"{a} {'/'.join(str(c) for c in counts)} of {len(rows[0])}")
-    return "h_ML plans settled by the start certificate: " + ", ".join(parts)
+        cert = [int(sum(res[f"h_ML[{a}] {e:g}"]["certified"])) for e in epsilons]
+        inc = [int(sum(res[f"h_ML[{a}] {e:g}"]["incumbent"])) for e in epsilons]
+        n = len(res[f"h_ML[{a}] {epsilons[0]:g}"]["certified"])
+        parts.append(
+            f"{a}: start certificate {'/'.join(map(str, cert))}, incumbent rule "
+            f"{'/'.join(map(str, inc))} of {n}"
+        )
+    eps = "/".join(f"{e:g}" for e in epsilons)
+    return f"h_ML plans settled (eps {eps}): " + "; ".join(parts)
 
 
 def table(res: dict[str, dict[str, list[float]]], title: str) -> str:

@@ -104,7 +104,19 @@ def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
 
 @numba.njit(cache=True)
 def astar(  # type: ignore[no-untyped-def]
-    L, vfree, h_order, h_bound, weight, reopen, max_expansions, max_seconds, exhaust, index, defer
+    L,
+    vfree,
+    h_order,
+    h_bound,
+    weight,
+    reopen,
+    max_expansions,
+    max_seconds,
+    exhaust,
+    index,
+    defer,
+    walk_memo,
+    incumbent,
 ):
     """Search the lattice from the exact start state.
 
@@ -127,6 +139,18 @@ def astar(  # type: ignore[no-untyped-def]
     node is thus expanded exactly when its true f is the smallest in OPEN (the entries of
     the others are lower bounds of theirs): the same search as reading ``h_order`` at
     generation, with the heuristic evaluated on the popped nodes only. ``weight`` must be 1.
+
+    ``incumbent`` (with ``reopen``; h_ML, CONVENTIONS 20): ``walk_memo[i, lane, c, j, k]``
+    holds U + 1 for states from which a feasible plan to the horizon of cost U is known (0:
+    none), written by ``h_order`` as it evaluates (h_ML's own-lane walks). The cheapest
+    g + U (or g + terminal cost) seen so far is the incumbent; the search stops as soon as
+    the incumbent costs no more than the f of the node at the top of OPEN. Every f in OPEN
+    is then at least the incumbent's cost, and (reopening) OPEN holds a node of an optimal
+    path with its optimal g, whose f <= eps * C* when ``weight * h_order <= eps * h*``
+    along optimal paths (the band): the incumbent costs <= eps * C*. ``goal`` is then the
+    incumbent's node and, when it is not terminal, ``stats[4]`` = 1: the plan continues
+    with the walk from the goal's state (the caller rebuilds it). Otherwise walk_memo is
+    not read (a 1x1x1x1x1 array will do).
     """
     t_start = _now()
     cap = 1 << 10
@@ -159,7 +183,10 @@ def astar(  # type: ignore[no-untyped-def]
     closed[0] = True
     order[0] = 0
     ho[0] = 0.0
-    stats = np.zeros(4, dtype=np.int64)
+    stats = np.zeros(5, dtype=np.int64)
+    use_inc = incumbent and reopen and not exhaust
+    inc_cost = INF  # the incumbent: the cheapest known plan (path to inc_node, then its walk)
+    inc_node = -1
     out_lane = np.zeros(3, dtype=np.int64)
     out_c = np.zeros(3, dtype=np.int64)
     out_start = np.zeros(3, dtype=np.int64)
@@ -285,6 +312,16 @@ def astar(  # type: ignore[no-untyped-def]
                 if tc >= 0.0 and g1 + tc < best_term_cost:
                     best_term_cost = g1 + tc
                     best_term = nid
+                if use_inc:
+                    if tc >= 0.0:
+                        if g1 + tc < inc_cost:
+                            inc_cost = g1 + tc
+                            inc_node = nid
+                    elif not defer:
+                        wm = walk_memo[i1, nl, nc, j1, k1]
+                        if wm != 0.0 and g1 + wm - 1.0 < inc_cost:
+                            inc_cost = g1 + wm - 1.0
+                            inc_node = nid
                 if size == hf.shape[0]:
                     hf = _grow_f(hf)
                     hg = _grow_f(hg)
@@ -300,9 +337,22 @@ def astar(  # type: ignore[no-untyped-def]
             if ho[n0] != ho[n0]:  # deferred: read the ordering value now
                 di, dl, dc, dj, dk = decode_key(L, keys[n0])
                 ho[n0] = h_order[di, dl, dc, dj, dk]
+                if use_inc:
+                    wm = walk_memo[di, dl, dc, dj, dk]
+                    if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
+                        inc_cost = g0 + wm - 1.0
+                        inc_node = n0
                 if g0 + ho[n0] > f0:
                     size = _heap_push(hf, hg, hn, size, g0 + ho[n0], g0, n0)
                     continue
+            if use_inc and inc_cost <= f0:
+                # the incumbent is proven within the bound: stop (n0 stays in OPEN)
+                goal = inc_node
+                status = STATUS_FOUND
+                if term[inc_node] < 0.0:
+                    stats[4] = 1
+                size = _heap_push(hf, hg, hn, size, f0, g0, n0)
+                break
             if term[n0] >= 0.0:
                 if exhaust:
                     closed[n0] = True
@@ -342,7 +392,7 @@ def astar(  # type: ignore[no-untyped-def]
     # ---- certified lower bound: min over OPEN and INCONS of g + h_bound (+ the solution)
     lb = INF
     if status == STATUS_FOUND and not exhaust:
-        lb = g[goal] + term[goal]
+        lb = g[goal] + term[goal] if stats[4] == 0 else inc_cost
     if not exhaust:
         for q in range(size):
             n0 = hn[q]

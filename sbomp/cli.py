@@ -63,6 +63,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         options=options,
         checkpoint=args.checkpoint,
         certify_start=not args.no_certificate,
+        incumbent=not args.no_incumbent,
     )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
@@ -181,6 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-certificate",
         action="store_true",
         help="ml: search with the model at once (no start certificate, CONVENTIONS 19)",
+    )
+    pp.add_argument(
+        "--no-incumbent",
+        action="store_true",
+        help="ml: search until a terminal node is popped (no incumbent rule, CONVENTIONS 20)",
     )
     pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)

@@ -36,6 +36,10 @@ HEURISTICS = ADMISSIBLE + BOUNDED
 ANCHORS = ("dp", "st")
 
 
+#: the kernel's ``walk_memo`` when there are no walks (never read)
+_NO_WALKS = np.zeros((1, 1, 1, 1, 1))
+
+
 @dataclass(frozen=True)
 class SearchOptions:
     """A* options: reopening closed nodes (needed for the epsilon bound with inconsistent
@@ -138,12 +142,14 @@ class PlanningInstance:
         label: str | None = None,
         checkpoint: str | None = None,
         certify_start: bool = True,
+        incumbent: bool = True,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
 
         ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
-        the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19), see
-        :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19;
+        ``incumbent``: end with a walk as soon as one is proven within the bound, CONVENTIONS
+        20), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
         if heuristic == "ml" and order_table is None:
@@ -156,6 +162,7 @@ class PlanningInstance:
                 anchor=anchor,
                 options=options,
                 certify_start=certify_start,
+                incumbent=incumbent,
             )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
@@ -197,10 +204,13 @@ class PlanningInstance:
         *,
         exhaust: bool = False,
         defer: bool = False,
+        walk_memo: np.ndarray | None = None,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
-        like a table (an array, or h_ML's lazy field with ``defer=True``)."""
+        like a table (an array, or h_ML's lazy field with ``defer=True``). ``walk_memo``: the
+        known plans' costs (U + 1 per state) that ``h_order`` writes as it evaluates; given,
+        the search stops as soon as one is proven within the bound (the incumbent rule)."""
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -215,6 +225,8 @@ class PlanningInstance:
             exhaust,
             index,
             defer,
+            _NO_WALKS if walk_memo is None else walk_memo,
+            walk_memo is not None,
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
@@ -238,8 +250,22 @@ class PlanningInstance:
             sum(self.build_seconds.get(n, 0.0) for n in self.tables_used(heuristic, anchor))
         )
 
-    def _to_plan(self, res: Any, name: str, eps: float, admissible: bool, secs: float) -> Plan:
+    def _to_plan(
+        self,
+        res: Any,
+        name: str,
+        eps: float,
+        admissible: bool,
+        secs: float,
+        tail: tuple[np.ndarray, np.ndarray, float, int] | None = None,
+    ) -> Plan:
+        """The plan of a kernel result. ``tail``: where the goal is not terminal (the incumbent
+        rule, ``stats[4]`` = 1), the walk that continues it to the horizon: the states reached
+        (int [n, 5]: i, lane, code, j, k), their accelerations [m/s^2], the walk's cost [J]
+        (its steps and terminal cost) and the lane change its first step starts."""
         status_code, goal, keys, g, parent, acc, lcs, term, _order, stats, lb = res
+        if (tail is None) != (stats[4] == 0):
+            raise ValueError("tail: required exactly when the goal is an incumbent's node")
         L = self.lattice
         stats_d: dict[str, float] = {
             "expanded": int(stats[0]),
@@ -265,7 +291,17 @@ class PlanningInstance:
             d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
             states.append(PlanState(L.t0 + i * L.dt, L.s_base + j * L.ds, k * L.dv, lane, lane + d))
             actions.append(PlanAction(float(acc[n]), int(lcs[n])))
-        cost = float(g[goal] + term[goal])
+        if tail is None:
+            cost = float(g[goal] + term[goal])
+        else:
+            walk_states, walk_acc, walk_cost, first_lc = tail
+            rows = zip(walk_states.tolist(), walk_acc.tolist(), strict=True)
+            for q, ((i, lane, c, j, k), a) in enumerate(rows):
+                d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
+                t = L.t0 + i * L.dt
+                states.append(PlanState(t, L.s_base + j * L.ds, k * L.dv, lane, lane + d))
+                actions.append(PlanAction(float(a), first_lc if q == 0 else 0))
+            cost = float(g[goal] + walk_cost)
         if status_code == STATUS_FOUND:
             status = "optimal" if admissible else "bounded"
         else:

@@ -395,6 +395,7 @@ def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None
     features of the search that follows read them)."""
     n_certified = {"dp": 0, "st": 0}
     n_not = {"dp": 0, "st": 0}
+    n_within = {"dp": 0, "st": 0}
     for seed in range(7000, 7030):
         inst = PlanningInstance(random_scenario(seed, small=True))
         c_star = inst.oracle()[1]
@@ -412,7 +413,7 @@ def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None
                 assert again + 1.0 == memo[i, lane, c, j, k] or (
                     math.isinf(again) and math.isinf(memo[i, lane, c, j, k])
                 ), (seed, anchor)
-            plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor=anchor)
+            plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor=anchor, incumbent=False)
             # settled by the certificate: an optimal walk, or no plan at all (LB = inf)
             assert plan.stats["certified_start"] == int(bool(ok) or not math.isfinite(lower))
             if not math.isfinite(lower):
@@ -426,7 +427,22 @@ def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None
                 assert not _problems(inst, plan, c_star), (seed, anchor)
             else:
                 n_not[anchor] += math.isfinite(c_star)
+            # the incumbent rule at the start (CONVENTIONS 20): a walk of cost U <= eps LB,
+            # from any first step with g + h_A <= eps LB
+            upper = start_certificate(inst.lattice, anchor_walks(inst, anchor).ctx, 1.5)[2]
+            within = math.isfinite(upper) and upper <= 1.5 * lower
+            plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor=anchor)
+            settled = bool(ok) or within or not math.isfinite(lower)
+            assert plan.stats["certified_start"] == int(settled), (seed, anchor)
+            if within and not ok:
+                n_within[anchor] += 1
+                assert plan.status == "bounded" and plan.cost == pytest.approx(upper, rel=1e-12)
+                assert plan.cost <= 1.5 * c_star * (1 + 1e-9), (seed, anchor)
+                assert plan.lower_bound <= c_star * (1 + 1e-9), (seed, anchor)
+                assert plan.stats["evaluations"] == 0
+                assert not _problems(inst, plan, c_star), (seed, anchor)
     assert min(n_certified.values()) >= 5 and min(n_not.values()) >= 2, (n_certified, n_not)
+    assert min(n_within.values()) >= 1, n_within
 
 
 def test_start_certificate_settles_an_infeasible_start() -> None:
@@ -445,7 +461,7 @@ def test_lazy_field_equals_dense_field() -> None:
         inst = PlanningInstance(builtin_scenario(name))
         for anchor in ("dp", "st"):
             lazy = plan_with_learned_heuristic(
-                inst, epsilon=1.25, anchor=anchor, certify_start=False
+                inst, epsilon=1.25, anchor=anchor, certify_start=False, incumbent=False
             )
             dense = plan_with_learned_heuristic(inst, epsilon=1.25, anchor=anchor, dense=True)
             assert lazy.cost == dense.cost

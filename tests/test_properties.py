@@ -206,11 +206,30 @@ def test_property_wander(sc: Scenario, kind: str, seed: int, reopen: bool) -> No
 
 
 @scaled(1.0)
-@given(sc=scenarios(), anchor=st.sampled_from(("dp", "st")))
-def test_property_start_certificate(sc: Scenario, anchor: str) -> None:
-    """h_ML's start certificate: LB <= C* <= U, and a certified walk is an optimal plan that
-    passes the independent checker (CONVENTIONS 19)."""
-    _check("test_property_start_certificate", sc, P.start_certificate(sc, anchor))
+@given(
+    sc=scenarios(),
+    anchor=st.sampled_from(("dp", "st")),
+    epsilon=st.sampled_from((1.0, 1.05, 1.25, 1.5)),
+)
+def test_property_start_certificate(sc: Scenario, anchor: str, epsilon: float) -> None:
+    """h_ML's start certificate: LB <= C* <= U, a certified walk is an optimal plan and one
+    settled by U <= eps LB costs <= eps C*, and both pass the independent checker
+    (CONVENTIONS 19, 20)."""
+    _check("test_property_start_certificate", sc, P.start_certificate(sc, anchor, epsilon))
+
+
+@scaled(1.0)
+@given(
+    sc=scenarios(),
+    anchor=st.sampled_from(("dp", "st")),
+    epsilon=st.sampled_from((1.05, 1.1, 1.25, 1.5, 2.0)),
+    certify_start=st.booleans(),
+)
+def test_property_learned(sc: Scenario, anchor: str, epsilon: float, certify_start: bool) -> None:
+    """The h_ML planner with the incumbent rule (CONVENTIONS 20) returns cost <= eps C*, and
+    its plans, which may end with a walk, pass the independent checker."""
+    res = P.learned(sc, anchor, epsilon, certify_start=certify_start)
+    _check("test_property_learned", sc, res)
 
 
 def test_default_search_options_reopen() -> None:

@@ -20,7 +20,10 @@ Properties:
 ``weighted``            weighted A* (w h_DP or w h_ST) returns cost <= w C*
 ``start_certificate``   h_ML's start certificate (CONVENTIONS 19) is sound: its lower bound
                         LB <= C* <= U, the cost of its walk; where it certifies (U <= LB),
-                        its plan has cost C* and passes the checker
+                        its plan has cost C* and passes the checker; with eps > 1 a walk of
+                        U <= eps LB (CONVENTIONS 20) costs <= eps C*
+``learned``             the h_ML planner (shipped checkpoint; start certificate and incumbent
+                        rule as chosen) returns cost <= eps C*
 
 Every search property also checks every returned plan with the independent checker
 (:func:`verification.checker.check_plan`), that the certified lower bound is <= C*, and that
@@ -30,6 +33,7 @@ the status says what it must (``infeasible`` exactly when C* is infinite).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -562,16 +566,18 @@ def wander(source: Source, kind: str, *, seed: int = 0, reopen: bool = False) ->
     return _search_result("wander", params, inst, plan, c_star, math.inf)
 
 
-def start_certificate(source: Source, anchor: str = "st") -> PropertyResult:
+def start_certificate(source: Source, anchor: str = "st", epsilon: float = 1.0) -> PropertyResult:
     """h_ML's start certificate is sound: LB <= C* <= U (U the cost of its walk, a real plan);
-    where it certifies, its plan is optimal: cost C*, status ``optimal``, accepted by the
-    independent checker, lower bound <= C*. ``value`` is U / C* (1 where U and C* are inf)."""
+    where it certifies U <= LB (1 + tol), its plan is optimal: cost C*, status ``optimal``;
+    where it settles by U <= eps LB (``epsilon`` > 1, the incumbent rule), status ``bounded``
+    and cost <= eps C*. Either plan is accepted by the independent checker, lower bound <= C*.
+    ``value`` is U / C* (1 where U and C* are inf); ``bound`` eps."""
     from sbomp.learning.heuristic import certified_start
 
     inst = instance(source)
     c_star = inst.oracle()[1]
-    cert = certified_start(inst, anchor)
-    params = {"anchor": anchor}
+    cert = certified_start(inst, anchor, epsilon)
+    params = {"anchor": anchor, "epsilon": epsilon}
     details = {
         "certified": cert.certified,
         "lower_bound": cert.lower_bound,
@@ -587,10 +593,15 @@ def start_certificate(source: Source, anchor: str = "st") -> PropertyResult:
         if plan is None:
             problems.append("certified, but no plan")
         else:
-            if plan.status != "optimal":
+            if plan.status == "optimal":
+                if not _close(plan.cost, c_star):
+                    problems.append(f"certified plan costs {plan.cost:.9g} J, C* = {c_star:.9g} J")
+            elif plan.status != "bounded" or epsilon <= 1.0:
                 problems.append(f"certified plan has status {plan.status!r}")
-            if not _close(plan.cost, c_star):
-                problems.append(f"certified plan costs {plan.cost:.9g} J, C* = {c_star:.9g} J")
+            elif not _le(plan.cost, epsilon * c_star):
+                problems.append(
+                    f"plan settled by U <= eps LB costs {plan.cost:.9g} J > {epsilon:g} C*"
+                )
             problems += plan_problems(inst, plan, c_star)
     value = ratio(cert.upper_bound, c_star) if cert.certified else 1.0
     cost = cert.plan.cost if cert.plan is not None else math.nan
@@ -599,12 +610,45 @@ def start_certificate(source: Source, anchor: str = "st") -> PropertyResult:
         params,
         not problems,
         value,
-        1.0,
+        float(epsilon),
         "; ".join(problems),
         c_star,
         cost,
         details,
     )
+
+
+def learned(
+    source: Source,
+    anchor: str,
+    epsilon: float,
+    *,
+    certify_start: bool = True,
+    incumbent: bool = True,
+) -> PropertyResult:
+    """The h_ML planner (the shipped checkpoint, the lazy field, reopening) returns cost
+    <= eps C*, with the start certificate (CONVENTIONS 19) and the incumbent rule
+    (CONVENTIONS 20) on or off; its plan passes the checker, its lower bound is <= C*."""
+    from sbomp.learning.heuristic import plan_with_learned_heuristic
+
+    inst = instance(source)
+    c_star = inst.oracle()[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # (outside the model's support: the anchor's A*)
+        plan = plan_with_learned_heuristic(
+            inst,
+            epsilon=epsilon,
+            anchor=anchor,
+            certify_start=certify_start,
+            incumbent=incumbent,
+        )
+    params = {
+        "anchor": anchor,
+        "epsilon": epsilon,
+        "certify_start": certify_start,
+        "incumbent": incumbent,
+    }
+    return _search_result("learned", params, inst, plan, c_star, epsilon)
 
 
 def _fail(res: PropertyResult, why: str) -> PropertyResult:
@@ -726,7 +770,8 @@ DEFAULT_BATTERY: tuple[tuple[Callable[..., PropertyResult], dict[str, Any]], ...
     *((admissible_mix, {"kind": k, "reopen": True, "seed": 1}) for k in MIX_KINDS),
     *((weighted, {"weight": w, "reopen": r}) for w in (1.2, 2.0) for r in (True, False)),
     *((wander, {"kind": k, "seed": 1}) for k in WANDER_KINDS),
-    *((start_certificate, {"anchor": a}) for a in ("dp", "st")),
+    *((start_certificate, {"anchor": a, "epsilon": e}) for a in ("dp", "st") for e in (1.0, 1.5)),
+    *((learned, {"anchor": a, "epsilon": e}) for a in ("dp", "st") for e in (1.1, 1.5)),
 )
 
 
@@ -742,6 +787,7 @@ PROPERTIES: dict[str, Callable[..., PropertyResult]] = {
     "budgeted": budgeted,
     "wander": wander,
     "start_certificate": start_certificate,
+    "learned": learned,
 }
 
 
@@ -784,6 +830,7 @@ __all__ = [
     "consistency",
     "free_value",
     "instance",
+    "learned",
     "optimal_path_layers",
     "optimality",
     "plan_problems",

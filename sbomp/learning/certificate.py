@@ -32,8 +32,12 @@ MAX_TRIES = 3
 
 
 @numba.njit(cache=True)
-def start_certificate(L, A):  # type: ignore[no-untyped-def]
+def start_certificate(L, A, eps=1.0):  # type: ignore[no-untyped-def]
     """The start certificate: (certified, LB [J], U [J], first step, walk).
+
+    ``eps`` > 1 (the incumbent rule, CONVENTIONS 20): where no walk certifies, the walks from
+    the other first steps with g + h_A <= eps LB follow, in that order, until one costs
+    U <= eps LB (a plan within the bound; the caller checks U against eps LB).
 
     First step: int64 [4] (first action's column, next lane, next code, lane change started)
     and its state (1, lane, code, j1, k1) as the walk's row 0. Walk: the states reached,
@@ -99,10 +103,19 @@ def start_certificate(L, A):  # type: ignore[no-untyped-def]
     best_u = INF
     best_n = 0
     best_tail = INF
-    for r in range(min(n, MAX_TRIES)):
+    exact = lb_min * (1.0 + CERT_TOL)
+    within = max(exact, eps * lb_min)
+    tried = 0
+    for r in range(n):
         q = order[r]
-        if lb[q] > lb_min * (1.0 + CERT_TOL):
+        if lb[q] > within:
             break
+        if lb[q] <= exact:
+            if tried == MAX_TRIES:
+                continue
+            tried += 1
+        elif best_u <= within:
+            break  # (a walk within the bound is known: no need to look further)
         states[0, 0] = 1
         states[0, 1] = cand[q, 1]
         states[0, 2] = cand[q, 2]
@@ -141,9 +154,9 @@ def start_certificate(L, A):  # type: ignore[no-untyped-def]
             best_states[:steps] = states[:steps]
             best_acc[:steps] = acc[:steps]
             best_cost[:steps] = cost[:steps]
-        if u <= lb_min * (1.0 + CERT_TOL):
+        if u <= exact:
             break
-    ok = best_u <= lb_min * (1.0 + CERT_TOL)
+    ok = best_u <= exact
     return (
         ok,
         lb_min,

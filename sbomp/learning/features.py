@@ -360,6 +360,45 @@ def walk_value(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     return own_walk(L, A, i, lane, c, j, k)
 
 
+@numba.njit(cache=True)
+def cheapest_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no-untyped-def]
+    """The cheapest of the walks from a non-terminal state (own, left, right: the plan of cost
+    U_min), written step by step as :func:`walk_steps` writes them. Returns (steps, its cost
+    [J]: steps and terminal cost, inf when every walk meets a dead end, the lane change its
+    first step starts: 0, +1 left, -1 right)."""
+    u_best = walk_value(L, A, i, lane, c, j, k)
+    d_best = 0
+    for d in (1, -1):
+        u = _change_walk(L, A, i, lane, c, j, k, d)
+        if u < u_best:
+            u_best = u
+            d_best = d
+    if not u_best < INF:
+        return 0, INF, 0
+    if d_best == 0:
+        n, tail, _ = walk_steps(L, A, i, lane, c, j, k, False, states, acc, cost)
+    else:
+        col, nl, nc, j1, k1, step_cost = _greedy_step(L, A, i, lane, c, j, k, d_best)
+        states[0, 0] = i + 1
+        states[0, 1] = nl
+        states[0, 2] = nc
+        states[0, 3] = j1
+        states[0, 4] = k1
+        acc[0] = (L.m_lo + col) * L.da
+        cost[0] = step_cost
+        tail = terminal_cost(L, i + 1, j1, k1, A.vfree)
+        n = 1
+        if tail < 0.0:
+            m, tail, _ = walk_steps(
+                L, A, i + 1, nl, nc, j1, k1, False, states[1:], acc[1:], cost[1:]
+            )
+            n += m
+    total = tail
+    for q in range(n):
+        total += cost[q]
+    return n, total, d_best
+
+
 @numba.njit(cache=True, inline="always")
 def node_features(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-def]
     """Write all features of state (i, lane, c, j, k) into ``out``; return (h_A, h_DP, U_min).

@@ -5,16 +5,19 @@ time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c
 :class:`LazyField` (a numba StructRef with an ``operator.getitem`` overload) answers with
 
     h = h_A                                        where a walk certifies h_* = h_A,
-    h = clamp(min(h_A + e_scale * max(z, 0), U_min), h_A, eps * h_A)   otherwise,
+    h = clamp(min(w (h_A + e_scale * max(z, 0)), U_min), h_A, eps * h_A)   otherwise,
     h = eps * h_A                                  where the dead-end logit fires (U_min = inf),
 
+(w = 1 + lambda (eps - 1), the inflation of :data:`INFLATION`: 1 for h_DP, 1 + (eps - 1) / 2
+for h_ST)
 from the node's features (:func:`sbomp.learning.features.node_features`: the situation grid
 seen from the node's virtual obstacle, and the anchor's own-lane walks with their upper
 bounds U) and the exported MLP weights, evaluated in numba. It is a value field over the whole
 state space that costs only what the search touches: a dense field over all reachable states
 costs far more than a whole A* run on the default lattice (``dense=True`` computes it, for
 comparison). Because every value lies in the band, A* with reopening returns a plan of cost
-<= eps * C* (DESIGN.md).
+<= eps * C* (DESIGN.md). The walks are plans too: the search returns one as soon as it is
+proven within the bound (the incumbent rule, CONVENTIONS 20).
 
 Checkpoints are read from their JSON twin (no torch import); a ``.pt`` without a twin is read
 with torch. A checkpoint whose representation config, hash or feature version is not the one
@@ -55,6 +58,7 @@ from sbomp.learning.features import (
     anchor_context,
     anchor_value,
     certified,
+    cheapest_walk,
     feature_names,
     log_write,
     node_features,
@@ -79,6 +83,12 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"
 MAX_GRID_CELLS = 20_000_000
 #: how far (factor) outside the training data's range of a planning setting the model is used
 SUPPORT_FACTOR = 2.0
+#: per anchor, the default inflation lambda of the model's estimate (the field uses
+#: min(w * estimate, U_min) with w = 1 + lambda (eps - 1), clamped to the band; CONVENTIONS 21).
+#: Chosen on the validation seeds (benchmarks/h_ml_tuning.py --inflation): with h_ST, 0.5 cuts
+#: the expansions at eps 1.5 to a third and is saturated beyond; with h_DP every lambda > 0
+#: costs expansions (the band is far below h_*, and its top is weighted A*).
+INFLATION = {"dp": 0.0, "st": 0.5}
 
 
 class CheckpointError(ValueError):
@@ -247,6 +257,15 @@ def support_problem(ck: Checkpoint, inst: Any) -> str | None:
                 f"planning setting {key} = {val:g} is outside the model's support "
                 f"[{lo / SUPPORT_FACTOR:g}, {hi * SUPPORT_FACTOR:g}]"
             )
+    from sbomp.model import min_energy_per_metre
+
+    if not min_energy_per_metre(sc.vehicle) > 0.0:
+        # the features are energies in units of this one (a vehicle without rolling loss and
+        # without air drag or auxiliary power, which no training scenario has)
+        return (
+            "vehicle: the lowest dissipated energy per metre is 0 (no rolling loss, and no air "
+            "drag or no auxiliary power): the model's energy unit"
+        )
     cells = math.prod(grid_shape(inst.lattice, ck.representation))
     if cells > MAX_GRID_CELLS:
         return f"situation grid of {cells} cells exceeds {MAX_GRID_CELLS}"
@@ -314,7 +333,11 @@ FIELD_NAMES = (
     "memo",
     "memo_log",
     "memo_count",
+    "plan_memo",
+    "plan_log",
+    "plan_count",
     "eps",
+    "weight",
     "dead_threshold",
     "buf",
     "h1",
@@ -404,6 +427,14 @@ def mlp_forward(W1, b1, W2, b2, W3, b3, x, h1, h2):  # type: ignore[no-untyped-d
     return r, z
 
 
+@numba.njit(cache=True, inline="always")
+def _plan_put(F, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
+    """Record U_min = u of a state evaluated (the incumbent rule reads it: CONVENTIONS 20)."""
+    if F.plan_memo[i, lane, c, j, k] == 0.0:
+        F.plan_memo[i, lane, c, j, k] = u + 1.0
+        log_write(F.plan_memo, F.plan_log, F.plan_count, i, lane, c, j, k)
+
+
 @numba.njit(cache=True)
 def _estimate(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """(clamped value, model evaluated?) of one state."""
@@ -414,16 +445,21 @@ def _estimate(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         return h_a, False
     # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
     # so node_features reads it back for free when it does not)
-    if F.sit.walks and certified(h_a, walk_value(F.lat, F.ctx, i, lane, c, j, k)):
-        return h_a, False
+    if F.sit.walks:
+        u_own = walk_value(F.lat, F.ctx, i, lane, c, j, k)
+        if certified(h_a, u_own):
+            _plan_put(F, i, lane, c, j, k, u_own)
+            return h_a, False
     h_a, _h_dp, u_min = node_features(F.sit, F.lat, F.ctx, i, lane, c, j, k, F.buf)
+    if F.sit.walks:
+        _plan_put(F, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
         return h_a, False
     z, logit = mlp_forward(F.W1, F.b1, F.W2, F.b2, F.W3, F.b3, F.buf, F.h1, F.h2)
     if logit > F.dead_threshold and not u_min < np.inf:
         h = F.eps * h_a
     else:
-        h = min(h_a + F.ctx.e_scale * max(z, 0.0), u_min)
+        h = min(F.weight * (h_a + F.ctx.e_scale * max(z, 0.0)), u_min)
     return min(max(h, h_a), F.eps * h_a), True
 
 
@@ -541,12 +577,15 @@ def make_field(
     sit: Situation | None = None,
     log_size: int = 2048,
     walks: AnchorWalks | None = None,
+    inflation: float = 0.0,
 ) -> FieldHandle:
     """The lazy clamped field of an instance (anchor tables are built if needed). ``walks``:
     the anchor context to use, with the walks already memoised in it (it then belongs to the
-    field); default a fresh one."""
+    field); default a fresh one. ``inflation`` lambda: the model's estimate is multiplied by
+    1 + lambda (eps - 1) before the cap and the clamp (:data:`INFLATION`)."""
     walks = walks if walks is not None else anchor_walks(inst, anchor)
     field_memo = MEMO_POOL.take(inst.shape)
+    plan_memo = MEMO_POOL.take(inst.shape)
     sit = sit if sit is not None else situation_of(inst, ck.representation)
     W1, b1, W2, b2, W3, b3 = ck.weights[anchor]
     counter = np.zeros(1, dtype=np.int64)
@@ -564,7 +603,11 @@ def make_field(
         field_memo.array,
         field_memo.log,
         field_memo.count,
+        plan_memo.array,
+        plan_memo.log,
+        plan_memo.count,
         float(epsilon),
+        1.0 + float(inflation) * (float(epsilon) - 1.0),
         float(ck.dead_threshold),
         np.zeros(W1.shape[1]),
         np.zeros(W1.shape[0]),
@@ -575,8 +618,8 @@ def make_field(
     )
     field = _new_field(values)
     # both memos go back to the pool (zeroed) once the field is gone
-    weakref.finalize(field, _give_back, walks.memo, field_memo)
-    return FieldHandle(field, walks.ctx, counter, log, field_memo.array, values)
+    weakref.finalize(field, _give_back, walks.memo, field_memo, plan_memo)
+    return FieldHandle(field, walks.ctx, counter, log, field_memo.array, plan_memo.array, values)
 
 
 def _give_back(*memos: Memo) -> None:
@@ -588,14 +631,15 @@ def _give_back(*memos: Memo) -> None:
 class FieldHandle:
     """A :class:`LazyField` with Python-side views of its counter, log and memo arrays.
 
-    The memos (``memo``, ``ctx.walk_memo``) come from :data:`MEMO_POOL` and are zeroed and
-    recycled when the field is collected: copy what must outlive the handle."""
+    The memos (``memo``, ``plan_memo``, ``ctx.walk_memo``) come from :data:`MEMO_POOL` and are
+    zeroed and recycled when the field is collected: copy what must outlive the handle."""
 
     field: LazyField
     ctx: AnchorContext
     counter: np.ndarray  # [1]: model evaluations
     log: np.ndarray  # [n, 5]: the first states evaluated
     memo: np.ndarray  # the memoised values (0: not evaluated)
+    plan_memo: np.ndarray  # U_min + 1 of the states evaluated (0: none known)
     keep: tuple[Any, ...]  # what the field's unmanaged views point into
 
     @property
@@ -615,6 +659,8 @@ def plan_with_learned_heuristic(
     options: Any = None,
     dense: bool = False,
     certify_start: bool = True,
+    incumbent: bool = True,
+    inflation: float | None = None,
     expect: RepresentationConfig | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
@@ -634,8 +680,17 @@ def plan_with_learned_heuristic(
     (optimal, status ``optimal``; its ``expanded`` are the walk's steps) and neither the model
     nor a search is needed; where no first step has a finite anchor value, the anchor's A*
     reports ``infeasible`` at once. Otherwise the learned search runs, reading back the walks
-    the certificate memoised. ``dense=True`` computes the field on every reachable state first
-    and plans through ``inst.plan("table")`` (same result as ``certify_start=False``, slower:
+    the certificate memoised.
+
+    ``incumbent=True`` (default; CONVENTIONS 20) adds the incumbent rule: the walks are real
+    plans, and one proven within the bound ends the planning. At the start, a walk of cost
+    U <= eps * LB is the plan (status ``bounded``, ``certified_start`` 1); in the search, the
+    cheapest path + walk seen so far is returned as soon as it costs no more than the f at
+    the top of OPEN (``incumbent`` 1 in the stats when the plan ends with such a walk).
+    ``inflation``: lambda of :func:`make_field` (None: the anchor's :data:`INFLATION`).
+
+    ``dense=True`` computes the field on every reachable state first and plans through
+    ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
     for tests and the benchmark). Outside the model's support the anchor's own A* is run,
     with a warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
     """
@@ -645,6 +700,9 @@ def plan_with_learned_heuristic(
         raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
     if not epsilon >= 1.0:
         raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
+    lam = INFLATION[anchor] if inflation is None else float(inflation)
+    if not 0.0 <= lam <= 1.0:
+        raise ValueError(f"inflation: must lie in [0, 1], got {inflation}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -669,10 +727,10 @@ def plan_with_learned_heuristic(
     walks = anchor_walks(inst, anchor)
     if certify_start and not dense:
         t1 = time.perf_counter()
-        cert = start_certificate(inst.lattice, walks.ctx)
+        cert = start_certificate(inst.lattice, walks.ctx, float(epsilon) if incumbent else 1.0)
         settled = None
-        if cert[0]:
-            settled = _certified_plan(inst, label, cert)
+        if cert[0] or (incumbent and cert[2] < math.inf and cert[2] <= epsilon * cert[1]):
+            settled = _certified_plan(inst, label, cert, float(epsilon))
             settled.stats["seconds"] = secs = time.perf_counter() - t1
         elif not cert[1] < math.inf:
             # no first step with a finite anchor value (or an unsafe start): C* = inf, which
@@ -688,6 +746,7 @@ def plan_with_learned_heuristic(
                 search_seconds=secs,
                 evaluations=0,
                 certified_start=1,
+                incumbent=0,
                 wall_seconds=_wall(inst, t0, built_before),
             )
             return settled
@@ -695,7 +754,7 @@ def plan_with_learned_heuristic(
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
     t1 = time.perf_counter()
-    field = make_field(inst, ck, anchor, epsilon, sit, walks=walks)
+    field = make_field(inst, ck, anchor, epsilon, sit, walks=walks, inflation=lam)
     setup_seconds = time.perf_counter() - t1  # counted as inference
     if dense:
         from sbomp.graph import reachable_states
@@ -721,8 +780,10 @@ def plan_with_learned_heuristic(
         }
         return _with_stats(plan, stats)
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
-    res, secs = inst.search(field.field, h_bound, 1.0, options, defer=True)
-    plan = inst._to_plan(res, label, float(epsilon), False, secs)  # noqa: SLF001
+    plans = field.plan_memo if incumbent and sit.walks else None
+    res, secs = inst.search(field.field, h_bound, 1.0, options, defer=True, walk_memo=plans)
+    tail = _walk_tail(inst.lattice, walks.ctx, res) if res[9][4] else None
+    plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
     wall = _wall(inst, t0, built_before)
     n_eval = field.evaluations
     n_log = min(n_eval, field.log.shape[0])
@@ -739,16 +800,35 @@ def plan_with_learned_heuristic(
         "search_seconds": secs - inf_s,
         "evaluations": n_eval,
         "certified_start": 0,
+        "incumbent": int(res[9][4]),
         "wall_seconds": wall,
     }
     return _with_stats(plan, stats)
 
 
+def _walk_tail(L: Any, ctx: AnchorContext, res: Any) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """The walk (of cost U_min) that continues an incumbent's path to the horizon, from the
+    state of the kernel's goal node: (states [n, 5], accelerations [m/s^2], cost [J], the lane
+    change its first step starts)."""
+    from sbomp.planner import decode_state
+
+    goal, keys = res[1], res[2]
+    i, lane, c, j, k = decode_state(L, int(keys[goal]))
+    n_rows = L.i_horizon - i
+    states = np.zeros((n_rows, 5), dtype=np.int64)
+    acc = np.zeros(n_rows)
+    cost = np.zeros(n_rows)
+    n, total, first_lc = cheapest_walk(L, ctx, i, lane, c, j, k, states, acc, cost)
+    if not total < math.inf:  # the kernel only takes walks of finite cost
+        raise RuntimeError("incumbent: every walk from the goal state meets a dead end")
+    return states[:n], acc[:n], float(total), int(first_lc)
+
+
 @dataclass(frozen=True)
 class StartCertificate:
     """The start certificate of an instance (:func:`certified_start`): ``lower_bound`` LB and
-    ``upper_bound`` U [J] (LB <= C* <= U), ``certified`` when U <= LB (1 + CERT_TOL), and then
-    the walk's ``plan`` (optimal)."""
+    ``upper_bound`` U [J] (LB <= C* <= U), ``certified`` when U <= LB (1 + CERT_TOL) or
+    U <= eps LB, and then the walk's ``plan`` (status ``optimal`` or ``bounded``)."""
 
     certified: bool
     lower_bound: float
@@ -756,22 +836,25 @@ class StartCertificate:
     plan: Plan | None
 
 
-def certified_start(inst: Any, anchor: str = "st") -> StartCertificate:
-    """Try the start certificate of an instance with the anchor h_``anchor`` (CONVENTIONS 19);
-    the plan's heuristic is ``ml-<anchor>``."""
+def certified_start(inst: Any, anchor: str = "st", epsilon: float = 1.0) -> StartCertificate:
+    """Try the start certificate of an instance with the anchor h_``anchor`` (CONVENTIONS 19;
+    with ``epsilon`` > 1 also the incumbent rule's U <= eps LB, CONVENTIONS 20); the plan's
+    heuristic is ``ml-<anchor>``."""
     walks = anchor_walks(inst, anchor)
     try:
-        cert = start_certificate(inst.lattice, walks.ctx)
+        cert = start_certificate(inst.lattice, walks.ctx, float(epsilon))
     finally:
         _give_back(walks.memo)
-    plan = _certified_plan(inst, f"ml-{anchor}", cert) if cert[0] else None
-    return StartCertificate(bool(cert[0]), float(cert[1]), float(cert[2]), plan)
+    ok = bool(cert[0]) or bool(math.inf > cert[2] <= epsilon * cert[1])
+    plan = _certified_plan(inst, f"ml-{anchor}", cert, epsilon) if ok else None
+    return StartCertificate(ok, float(cert[1]), float(cert[2]), plan)
 
 
-def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...]) -> Plan:
-    """The plan of a start certificate (:func:`start_certificate`'s result): optimal."""
+def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float = 1.0) -> Plan:
+    """The plan of a start certificate (:func:`start_certificate`'s result): ``optimal`` when
+    it certifies U <= LB (1 + CERT_TOL), else ``bounded`` (U <= eps LB)."""
     L = inst.lattice
-    _ok, lower, cost, first, path, acc, _step_cost, _tail = cert
+    ok, lower, cost, first, path, acc, _step_cost, _tail = cert
     states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
     for i, lane, c, j, k in path.tolist():
         to_lane = lane + _lc_dir(L, c)
@@ -781,8 +864,9 @@ def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...]) -> Plan:
     n = len(actions)
     stats = {"expanded": n, "generated": n, "reopened": 0, "nodes": n + 1, "seconds": 0.0}
     cost = float(cost)
+    status, eps = ("optimal", 1.0) if ok else ("bounded", float(epsilon))
     return Plan(
-        "optimal", cost, min(float(lower), cost), label, 1.0, tuple(states), tuple(actions), stats
+        status, cost, min(float(lower), cost), label, eps, tuple(states), tuple(actions), stats
     )
 
 
