@@ -89,7 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     warm = PlanningInstance(builtin_scenarios()[4])
     prepare(warm, rep)
     for ck in ckpts:
-        plan_with_learned_heuristic(warm, checkpoint=ck, epsilon=1.1, anchor=args.anchor)
+        for certify in (True, False):  # (the certificate settles `warm`: search it too)
+            plan_with_learned_heuristic(
+                warm, checkpoint=ck, epsilon=1.1, anchor=args.anchor, certify_start=certify
+            )
     short = [Path(c).name if c else "shipped" for c in ckpts]
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]

@@ -282,6 +282,10 @@ def main(argv: list[str] | None = None) -> int:
     warm.oracle()
     for _m, kind, anchor, eps in ms:
         run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
+    for anchor in ("dp", "st"):  # h_ML's search path (the start certificate settles `warm`)
+        plan_with_learned_heuristic(
+            warm, checkpoint=args.checkpoint, epsilon=1.1, anchor=anchor, certify_start=False
+        )
     print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
     chunk_note = f", chunks of {args.chunk} instances" if args.order == "method-major" else ""
     print(f"order of the runs: {args.order}{chunk_note}")

@@ -140,17 +140,18 @@ def astar(  # type: ignore[no-untyped-def]
     the others are lower bounds of theirs): the same search as reading ``h_order`` at
     generation, with the heuristic evaluated on the popped nodes only. ``weight`` must be 1.
 
-    ``incumbent`` (with ``reopen``; h_ML, CONVENTIONS 20): ``walk_memo[i, lane, c, j, k]``
-    holds U + 1 for states from which a feasible plan to the horizon of cost U is known (0:
-    none), written by ``h_order`` as it evaluates (h_ML's own-lane walks). The cheapest
+    ``incumbent`` = eps > 0 (with ``reopen``; h_ML, CONVENTIONS 20): ``walk_memo[i, lane, c,
+    j, k]`` holds U + 1 for states from which a feasible plan to the horizon of cost U is
+    known (0: none), written by ``h_order`` as it evaluates (h_ML's walks). The cheapest
     g + U (or g + terminal cost) seen so far is the incumbent; the search stops as soon as
-    the incumbent costs no more than the f of the node at the top of OPEN. Every f in OPEN
-    is then at least the incumbent's cost, and (reopening) OPEN holds a node of an optimal
-    path with its optimal g, whose f <= eps * C* when ``weight * h_order <= eps * h*``
-    along optimal paths (the band): the incumbent costs <= eps * C*. ``goal`` is then the
-    incumbent's node and, when it is not terminal, ``stats[4]`` = 1: the plan continues
-    with the walk from the goal's state (the caller rebuilds it). Otherwise walk_memo is
-    not read (a 1x1x1x1x1 array will do).
+    the incumbent costs no more than eps * LB, LB = min over OPEN of g + h_bound (kept in a
+    second heap), or no more than the f at the top of OPEN. With reopening and an
+    admissible h_bound, LB <= C* (OPEN holds a node of an optimal path with its optimal g),
+    and the top's f <= eps * C* when ``weight * h_order <= eps * h_bound`` (the band): the
+    incumbent costs <= eps * C*. ``goal`` is then the incumbent's node and, when it is not
+    terminal, ``stats[4]`` = 1: the plan continues with the walk from the goal's state (the
+    caller rebuilds it). With ``incumbent`` = 0, walk_memo is not read (a 1x1x1x1x1 array will
+    do).
     """
     t_start = _now()
     cap = 1 << 10
@@ -184,7 +185,12 @@ def astar(  # type: ignore[no-untyped-def]
     order[0] = 0
     ho[0] = 0.0
     stats = np.zeros(5, dtype=np.int64)
-    use_inc = incumbent and reopen and not exhaust
+    use_inc = incumbent > 0.0 and reopen and not exhaust
+    # the second heap: OPEN by g + h_bound, for the lower bound of the incumbent rule
+    lf = np.empty(hcap if use_inc else 1, dtype=np.float64)
+    lg = np.empty(hcap if use_inc else 1, dtype=np.float64)
+    ln = np.empty(hcap if use_inc else 1, dtype=np.int64)
+    lsize = 0
     inc_cost = INF  # the incumbent: the cheapest known plan (path to inc_node, then its walk)
     inc_node = -1
     out_lane = np.zeros(3, dtype=np.int64)
@@ -328,6 +334,12 @@ def astar(  # type: ignore[no-untyped-def]
                     hn = _grow_f(hn)
                 hval = ho[nid] if ho[nid] == ho[nid] else hbv  # NaN: deferred, h_bound for now
                 size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
+                if use_inc:
+                    if lsize == lf.shape[0]:
+                        lf = _grow_f(lf)
+                        lg = _grow_f(lg)
+                        ln = _grow_f(ln)
+                    lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
         # ---- pop the next node
         found = False
         while size > 0:
@@ -345,7 +357,17 @@ def astar(  # type: ignore[no-untyped-def]
                 if g0 + ho[n0] > f0:
                     size = _heap_push(hf, hg, hn, size, g0 + ho[n0], g0, n0)
                     continue
-            if use_inc and inc_cost <= f0:
+            proven = use_inc and inc_cost <= f0
+            if use_inc and not proven and inc_cost < INF:
+                # the lower bound: the top of the second heap, stale entries dropped
+                while lsize > 0:
+                    n1 = ln[0]
+                    if closed[n1] or lg[0] != g[n1]:
+                        _lf, _lg, _ln, lsize = _heap_pop(lf, lg, ln, lsize)
+                        continue
+                    break
+                proven = lsize > 0 and inc_cost <= incumbent * lf[0]
+            if proven:
                 # the incumbent is proven within the bound: stop (n0 stays in OPEN)
                 goal = inc_node
                 status = STATUS_FOUND

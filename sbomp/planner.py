@@ -205,12 +205,14 @@ class PlanningInstance:
         exhaust: bool = False,
         defer: bool = False,
         walk_memo: np.ndarray | None = None,
+        epsilon: float = 1.0,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
         like a table (an array, or h_ML's lazy field with ``defer=True``). ``walk_memo``: the
         known plans' costs (U + 1 per state) that ``h_order`` writes as it evaluates; given,
-        the search stops as soon as one is proven within the bound (the incumbent rule)."""
+        the search stops as soon as one is proven within ``epsilon`` times the optimum (the
+        incumbent rule; ``h_order`` must lie in [h_bound, epsilon * h_bound])."""
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -226,7 +228,7 @@ class PlanningInstance:
             index,
             defer,
             _NO_WALKS if walk_memo is None else walk_memo,
-            walk_memo is not None,
+            float(epsilon) if walk_memo is not None else 0.0,
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)

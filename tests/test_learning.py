@@ -49,6 +49,7 @@ from sbomp.learning.representation import (
     plot_situation,
 )
 from sbomp.model import min_energy_per_metre
+from sbomp.plan import load_plan
 from sbomp.planner import PlanningInstance, SearchOptions
 from sbomp.suite import builtin_scenario, random_scenario
 
@@ -531,6 +532,26 @@ def test_outside_the_support_falls_back_to_the_anchor() -> None:
         plan = plan_with_learned_heuristic(inst, epsilon=1.1, anchor="st")
     assert plan.heuristic == "ml-st(fallback)"
     assert plan.cost == inst.plan("st").cost
+
+
+def test_cli_incumbent_rule(tmp_path: Path) -> None:
+    """`plan --heuristic ml`: a plan that ends with a walk (the incumbent rule, CONVENTIONS 20)
+    is a whole plan the checker accepts; `--no-incumbent` searches until a terminal node."""
+    from sbomp.cli import main
+
+    inst = PlanningInstance(builtin_scenario("lane_change_ban"))
+    c_star = inst.oracle()[1]
+    stats = {}
+    for flag in ([], ["--no-incumbent"]):
+        out = tmp_path / f"p{len(flag)}.json"
+        args = ["plan", "builtin:lane_change_ban", "--heuristic", "ml", "--epsilon", "1.05"]
+        assert main(args + flag + ["--json", str(out)]) == 0
+        plan = load_plan(out)
+        assert plan.status == "bounded" and plan.cost <= 1.05 * c_star * (1 + 1e-9)
+        assert not _problems(inst, plan, c_star)
+        stats[bool(flag)] = plan.stats
+    assert stats[False]["incumbent"] == 1 and stats[True]["incumbent"] == 0
+    assert stats[False]["expanded"] < stats[True]["expanded"]
 
 
 def test_cli_plan_and_dataset(tmp_path: Path) -> None:

@@ -87,7 +87,8 @@ SUPPORT_FACTOR = 2.0
 #: min(w * estimate, U_min) with w = 1 + lambda (eps - 1), clamped to the band; CONVENTIONS 21).
 #: Chosen on the validation seeds (benchmarks/h_ml_tuning.py --inflation): with h_ST, 0.5 cuts
 #: the expansions at eps 1.5 to a third and is saturated beyond; with h_DP every lambda > 0
-#: costs expansions (the band is far below h_*, and its top is weighted A*).
+#: costs expansions (the band is far below h_*, and its top is weighted A*), and lambda < 0
+#: (allowed down to -1: a deflation, still inside the band) helps at eps <= 1.1 only.
 INFLATION = {"dp": 0.0, "st": 0.5}
 
 
@@ -701,8 +702,8 @@ def plan_with_learned_heuristic(
     if not epsilon >= 1.0:
         raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
     lam = INFLATION[anchor] if inflation is None else float(inflation)
-    if not 0.0 <= lam <= 1.0:
-        raise ValueError(f"inflation: must lie in [0, 1], got {inflation}")
+    if not -1.0 <= lam <= 1.0:
+        raise ValueError(f"inflation: must lie in [-1, 1], got {inflation}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -781,7 +782,9 @@ def plan_with_learned_heuristic(
         return _with_stats(plan, stats)
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
     plans = field.plan_memo if incumbent and sit.walks else None
-    res, secs = inst.search(field.field, h_bound, 1.0, options, defer=True, walk_memo=plans)
+    res, secs = inst.search(
+        field.field, h_bound, 1.0, options, defer=True, walk_memo=plans, epsilon=float(epsilon)
+    )
     tail = _walk_tail(inst.lattice, walks.ctx, res) if res[9][4] else None
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
     wall = _wall(inst, t0, built_before)
@@ -892,7 +895,9 @@ def warm_up() -> None:
 
     inst = PlanningInstance(builtin_scenario("overtake_2_lanes"))
     if DEFAULT_CHECKPOINT.exists():
-        plan_with_learned_heuristic(inst, epsilon=1.1, anchor="st")
+        for anchor in ("dp", "st"):
+            for certify in (True, False):  # (the certificate settles this scenario)
+                plan_with_learned_heuristic(inst, epsilon=1.1, anchor=anchor, certify_start=certify)
 
 
 __all__ = [
