@@ -687,7 +687,8 @@ def plan_with_learned_heuristic(
     plans, and one proven within the bound ends the planning. At the start, a walk of cost
     U <= eps * LB is the plan (status ``bounded``, ``certified_start`` 1); in the search, the
     cheapest path + walk seen so far is returned as soon as it costs no more than the f at
-    the top of OPEN (``incumbent`` 1 in the stats when the plan ends with such a walk).
+    the top of OPEN or eps times the lower bound min over OPEN of g + h_A (``incumbent`` 1 in
+    the stats when the plan ends with such a walk).
     ``inflation``: lambda of :func:`make_field` (None: the anchor's :data:`INFLATION`).
 
     ``dense=True`` computes the field on every reachable state first and plans through
