@@ -115,7 +115,7 @@ def astar(  # type: ignore[no-untyped-def]
     exhaust,
     index,
     defer,
-    walk_memo,
+    plan_memo,
     incumbent,
 ):
     """Search the lattice from the exact start state.
@@ -140,9 +140,10 @@ def astar(  # type: ignore[no-untyped-def]
     the others are lower bounds of theirs): the same search as reading ``h_order`` at
     generation, with the heuristic evaluated on the popped nodes only. ``weight`` must be 1.
 
-    ``incumbent`` = eps > 0 (with ``reopen``; h_ML, CONVENTIONS 20): ``walk_memo[i, lane, c,
-    j, k]`` holds U + 1 for states from which a feasible plan to the horizon of cost U is
-    known (0: none), written by ``h_order`` as it evaluates (h_ML's walks). The cheapest
+    ``incumbent`` = eps > 0 (with ``reopen`` and ``defer``; h_ML, CONVENTIONS 20):
+    ``plan_memo[i, lane, c, j, k]`` holds U + 1 for states from which a feasible plan to the
+    horizon of cost U is known (0: none), written by ``h_order`` as it evaluates (h_ML's
+    walks; read right after the deferred read of ``h_order``). The cheapest
     g + U (or g + terminal cost) seen so far is the incumbent; the search stops as soon as
     the incumbent costs no more than eps * LB, LB = min over OPEN of g + h_bound (kept in a
     second heap), or no more than the f at the top of OPEN. With reopening and an
@@ -150,7 +151,7 @@ def astar(  # type: ignore[no-untyped-def]
     and the top's f <= eps * C* when ``weight * h_order <= eps * h_bound`` (the band): the
     incumbent costs <= eps * C*. ``goal`` is then the incumbent's node and, when it is not
     terminal, ``stats[4]`` = 1: the plan continues with the walk from the goal's state (the
-    caller rebuilds it). With ``incumbent`` = 0, walk_memo is not read (a 1x1x1x1x1 array will
+    caller rebuilds it). With ``incumbent`` = 0, plan_memo is not read (a 1x1x1x1x1 array will
     do).
     """
     t_start = _now()
@@ -185,7 +186,7 @@ def astar(  # type: ignore[no-untyped-def]
     order[0] = 0
     ho[0] = 0.0
     stats = np.zeros(5, dtype=np.int64)
-    use_inc = incumbent > 0.0 and reopen and not exhaust
+    use_inc = incumbent > 0.0 and reopen and defer and not exhaust
     # the second heap: OPEN by g + h_bound, for the lower bound of the incumbent rule
     lf = np.empty(hcap if use_inc else 1, dtype=np.float64)
     lg = np.empty(hcap if use_inc else 1, dtype=np.float64)
@@ -318,16 +319,9 @@ def astar(  # type: ignore[no-untyped-def]
                 if tc >= 0.0 and g1 + tc < best_term_cost:
                     best_term_cost = g1 + tc
                     best_term = nid
-                if use_inc:
-                    if tc >= 0.0:
-                        if g1 + tc < inc_cost:
-                            inc_cost = g1 + tc
-                            inc_node = nid
-                    elif not defer:
-                        wm = walk_memo[i1, nl, nc, j1, k1]
-                        if wm != 0.0 and g1 + wm - 1.0 < inc_cost:
-                            inc_cost = g1 + wm - 1.0
-                            inc_node = nid
+                if use_inc and tc >= 0.0 and g1 + tc < inc_cost:
+                    inc_cost = g1 + tc
+                    inc_node = nid
                 if size == hf.shape[0]:
                     hf = _grow_f(hf)
                     hg = _grow_f(hg)
@@ -350,7 +344,7 @@ def astar(  # type: ignore[no-untyped-def]
                 di, dl, dc, dj, dk = decode_key(L, keys[n0])
                 ho[n0] = h_order[di, dl, dc, dj, dk]
                 if use_inc:
-                    wm = walk_memo[di, dl, dc, dj, dk]
+                    wm = plan_memo[di, dl, dc, dj, dk]
                     if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
                         inc_cost = g0 + wm - 1.0
                         inc_node = n0

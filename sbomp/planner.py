@@ -36,8 +36,8 @@ HEURISTICS = ADMISSIBLE + BOUNDED
 ANCHORS = ("dp", "st")
 
 
-#: the kernel's ``walk_memo`` when there are no walks (never read)
-_NO_WALKS = np.zeros((1, 1, 1, 1, 1))
+#: the kernel's ``plan_memo`` when there are no known plans (never read)
+_NO_PLANS = np.zeros((1, 1, 1, 1, 1))
 
 
 @dataclass(frozen=True)
@@ -204,15 +204,16 @@ class PlanningInstance:
         *,
         exhaust: bool = False,
         defer: bool = False,
-        walk_memo: np.ndarray | None = None,
+        plan_memo: np.ndarray | None = None,
         epsilon: float = 1.0,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
-        like a table (an array, or h_ML's lazy field with ``defer=True``). ``walk_memo``: the
-        known plans' costs (U + 1 per state) that ``h_order`` writes as it evaluates; given,
-        the search stops as soon as one is proven within ``epsilon`` times the optimum (the
-        incumbent rule; ``h_order`` must lie in [h_bound, epsilon * h_bound])."""
+        like a table (an array, or h_ML's lazy field with ``defer=True``). ``plan_memo`` (with
+        ``defer``): the known plans' costs (U + 1 per state) that ``h_order`` writes as it
+        evaluates; given, the search stops as soon as one is proven within ``epsilon`` times
+        the optimum (the incumbent rule; ``h_order`` must lie in [h_bound, epsilon *
+        h_bound])."""
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -227,8 +228,8 @@ class PlanningInstance:
             exhaust,
             index,
             defer,
-            _NO_WALKS if walk_memo is None else walk_memo,
-            float(epsilon) if walk_memo is not None else 0.0,
+            _NO_PLANS if plan_memo is None else plan_memo,
+            float(epsilon) if plan_memo is not None else 0.0,
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
@@ -289,19 +290,15 @@ class PlanningInstance:
         states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
         actions = []
         for n in path[1:]:
-            i, lane, c, j, k = decode_state(L, int(keys[n]))
-            d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
-            states.append(PlanState(L.t0 + i * L.dt, L.s_base + j * L.ds, k * L.dv, lane, lane + d))
+            states.append(plan_state(L, *decode_state(L, int(keys[n]))))
             actions.append(PlanAction(float(acc[n]), int(lcs[n])))
         if tail is None:
             cost = float(g[goal] + term[goal])
         else:
             walk_states, walk_acc, walk_cost, first_lc = tail
             rows = zip(walk_states.tolist(), walk_acc.tolist(), strict=True)
-            for q, ((i, lane, c, j, k), a) in enumerate(rows):
-                d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
-                t = L.t0 + i * L.dt
-                states.append(PlanState(t, L.s_base + j * L.ds, k * L.dv, lane, lane + d))
+            for q, (row, a) in enumerate(rows):
+                states.append(plan_state(L, *row))
                 actions.append(PlanAction(float(a), first_lc if q == 0 else 0))
             cost = float(g[goal] + walk_cost)
         if status_code == STATUS_FOUND:
@@ -313,6 +310,13 @@ class PlanningInstance:
 
     def start_is_safe(self) -> bool:
         return bool(start_safe(self.lattice))
+
+
+def plan_state(L: Lattice, i: int, lane: int, c: int, j: int, k: int) -> PlanState:
+    """The plan state of lattice state (i, lane, lane-change code c, j, k): t [s], s [m],
+    v [m/s], lane and target lane."""
+    d = 0 if c == 0 else (-1 if c < L.lc_steps else 1)
+    return PlanState(L.t0 + i * L.dt, L.s_base + j * L.ds, k * L.dv, lane, lane + d)
 
 
 def decode_state(L: Lattice, key: int) -> tuple[int, int, int, int, int]:

@@ -731,7 +731,7 @@ def plan_with_learned_heuristic(
         t1 = time.perf_counter()
         cert = start_certificate(inst.lattice, walks.ctx, float(epsilon) if incumbent else 1.0)
         settled = None
-        if cert[0] or (incumbent and cert[2] < math.inf and cert[2] <= epsilon * cert[1]):
+        if _settles(cert, float(epsilon) if incumbent else 1.0):
             settled = _certified_plan(inst, label, cert, float(epsilon))
             settled.stats["seconds"] = secs = time.perf_counter() - t1
         elif not cert[1] < math.inf:
@@ -784,7 +784,7 @@ def plan_with_learned_heuristic(
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
     plans = field.plan_memo if incumbent and sit.walks else None
     res, secs = inst.search(
-        field.field, h_bound, 1.0, options, defer=True, walk_memo=plans, epsilon=float(epsilon)
+        field.field, h_bound, 1.0, options, defer=True, plan_memo=plans, epsilon=float(epsilon)
     )
     tail = _walk_tail(inst.lattice, walks.ctx, res) if res[9][4] else None
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
@@ -849,9 +849,15 @@ def certified_start(inst: Any, anchor: str = "st", epsilon: float = 1.0) -> Star
         cert = start_certificate(inst.lattice, walks.ctx, float(epsilon))
     finally:
         _give_back(walks.memo)
-    ok = bool(cert[0]) or bool(math.inf > cert[2] <= epsilon * cert[1])
+    ok = _settles(cert, epsilon)
     plan = _certified_plan(inst, f"ml-{anchor}", cert, epsilon) if ok else None
     return StartCertificate(ok, float(cert[1]), float(cert[2]), plan)
+
+
+def _settles(cert: tuple[Any, ...], epsilon: float) -> bool:
+    """Whether a start certificate's walk is the plan: certified optimal (U <= LB (1 +
+    CERT_TOL)), or U <= eps LB (the incumbent rule, CONVENTIONS 20)."""
+    return bool(cert[0]) or bool(math.inf > cert[2] <= epsilon * cert[1])
 
 
 def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float = 1.0) -> Plan:
@@ -859,10 +865,10 @@ def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float
     it certifies U <= LB (1 + CERT_TOL), else ``bounded`` (U <= eps LB)."""
     L = inst.lattice
     ok, lower, cost, first, path, acc, _step_cost, _tail = cert
+    from sbomp.planner import plan_state
+
     states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
-    for i, lane, c, j, k in path.tolist():
-        to_lane = lane + _lc_dir(L, c)
-        states.append(PlanState(L.t0 + i * L.dt, L.s_base + j * L.ds, k * L.dv, lane, to_lane))
+    states += [plan_state(L, *row) for row in path.tolist()]
     a = acc.tolist()
     actions = [PlanAction(a[0], int(first[3]))] + [PlanAction(x, 0) for x in a[1:]]
     n = len(actions)
@@ -872,11 +878,6 @@ def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float
     return Plan(
         status, cost, min(float(lower), cost), label, eps, tuple(states), tuple(actions), stats
     )
-
-
-def _lc_dir(L: Any, c: int) -> int:
-    """Direction (-1, 0, +1) of a lane-change code (as :func:`sbomp.kernels.lc_dir`)."""
-    return 0 if c == 0 else (-1 if c < L.lc_steps else 1)
 
 
 def _wall(inst: Any, t0: float, built_before: float) -> float:
