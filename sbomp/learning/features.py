@@ -31,6 +31,7 @@ import numba
 import numpy as np
 
 from sbomp.kernels import (
+    ban_ok,
     lane_mask,
     lc_code,
     lc_dir,
@@ -213,10 +214,16 @@ def anchor_context(
 
 
 @numba.njit(cache=True, inline="always")
+def _anchor_of(use_st, h_st, vfree, i, j, k):  # type: ignore[no-untyped-def]
+    """h_A of layer i, station j, speed k [J]: h_ST, or h_DP (vfree) when not ``use_st``."""
+    if use_st:
+        return h_st[i, j, k]
+    return vfree[j, k]
+
+
+@numba.njit(cache=True, inline="always")
 def anchor_value(A, i, j, k):  # type: ignore[no-untyped-def]
-    if A.use_st:
-        return A.h_st[i, j, k]
-    return A.vfree[j, k]
+    return _anchor_of(A.use_st, A.h_st, A.vfree, i, j, k)
 
 
 @numba.njit(cache=True, inline="always")
@@ -240,17 +247,27 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
             nl, nc = lane + d, 0
         else:
             nl, nc = lane, lc_code(L, d, p + 1)
+    s = L.s_base + j * L.ds
+    d = start_dir if start_dir != 0 else lc_dir(L, c)
+    if d != 0 and not ban_ok(L, lane, lane + d, s, s):
+        # the step starts inside a ban zone of its lane change: every step meets it (s1 >= s)
+        return -1, 0, 0, 0, 0, INF
     n_m = L.m_hi - L.m_lo + 1
+    # the arrays read in the loop, bound once (each read of a tuple's array costs numba a
+    # reference-count update)
     vals = A.vals
+    vfree = A.vfree
+    h_st = A.h_st
+    use_st = A.use_st
+    cost_table = L.cost_table
     for col in range(n_m):
         vals[col] = INF
         j1, k1, ok = step_target(L, j, k, col)
         if not ok:
             continue
-        tc = terminal_cost(L, i + 1, j1, k1, A.vfree)
-        rest = tc if tc >= 0.0 else anchor_value(A, i + 1, j1, k1)
-        vals[col] = L.cost_table[k, col] + rest
-    s = L.s_base + j * L.ds
+        tc = terminal_cost(L, i + 1, j1, k1, vfree)
+        rest = tc if tc >= 0.0 else _anchor_of(use_st, h_st, vfree, i + 1, j1, k1)
+        vals[col] = cost_table[k, col] + rest
     v = k * L.dv
     for _ in range(n_m):
         best = -1
