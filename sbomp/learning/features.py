@@ -86,6 +86,7 @@ class AnchorContext(NamedTuple):
     accs: np.ndarray  # float64 [i_horizon + 1] buffer
     costs: np.ndarray  # float64 [i_horizon + 1] buffer
     vals: np.ndarray  # float64 [n_actions] buffer
+    targets: np.ndarray  # int64 [n_actions, 2] buffer: (j1, k1) of each action
     e_scale: float  # [J]
 
 
@@ -209,6 +210,7 @@ def anchor_context(
         np.zeros(L.i_horizon + 1),
         np.zeros(L.i_horizon + 1),
         np.zeros(L.m_hi - L.m_lo + 1),
+        np.zeros((L.m_hi - L.m_lo + 1, 2), dtype=np.int64),
         10.0 * e_ref,
     )
 
@@ -253,9 +255,11 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
         # the step starts inside a ban zone of its lane change: every step meets it (s1 >= s)
         return -1, 0, 0, 0, 0, INF
     n_m = L.m_hi - L.m_lo + 1
-    # the arrays read in the loop, bound once (each read of a tuple's array costs numba a
-    # reference-count update)
+    # the arrays read in the loops, bound once: each read of an array held in a named tuple
+    # costs numba a reference-count update (about 0.1 us per action tried when the second loop
+    # called step_target again)
     vals = A.vals
+    targets = A.targets
     vfree = A.vfree
     h_st = A.h_st
     use_st = A.use_st
@@ -265,6 +269,8 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
         j1, k1, ok = step_target(L, j, k, col)
         if not ok:
             continue
+        targets[col, 0] = j1
+        targets[col, 1] = k1
         tc = terminal_cost(L, i + 1, j1, k1, vfree)
         rest = tc if tc >= 0.0 else _anchor_of(use_st, h_st, vfree, i + 1, j1, k1)
         vals[col] = cost_table[k, col] + rest
@@ -279,10 +285,11 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
         if best < 0:
             break
         vals[best] = INF
-        j1, k1, _ = step_target(L, j, k, best)  # in range: its value is finite
+        j1 = targets[best, 0]  # its value is finite: the target is in range
+        k1 = targets[best, 1]
         a = (L.m_lo + best) * L.da
         if step_feasible(L, i, lane, c, s, v, a, L.s_base + j1 * L.ds, nl, nc, start_dir, j1, k1):
-            cost = L.cost_table[k, best] + (L.lc_cost if start_dir != 0 else 0.0)
+            cost = cost_table[k, best] + (L.lc_cost if start_dir != 0 else 0.0)
             return best, nl, nc, j1, k1, cost
     return -1, 0, 0, 0, 0, INF
 
