@@ -22,6 +22,7 @@ energy per metre, capped at 20).
 
 from __future__ import annotations
 
+import math
 import mmap
 import threading
 from dataclasses import dataclass
@@ -94,7 +95,7 @@ def lazy_zeros(shape: tuple[int, ...]) -> np.ndarray:
     """A float64 array of zeros whose pages are mapped only when touched (4 KiB pages, unlike
     large NumPy allocations, which ask for 2 MiB huge pages: a sparse first touch then costs
     ~0.3 ms per page)."""
-    n = int(np.prod(shape))
+    n = math.prod(shape)
     mm = mmap.mmap(-1, max(8 * n, 8), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
     return np.frombuffer(mm, dtype=np.float64, count=n).reshape(shape)
 
@@ -128,16 +129,18 @@ class MemoPool:
     def __init__(self, max_bytes: int = 1 << 28) -> None:
         self.max_bytes = max_bytes
         self._free: list[tuple[np.ndarray, np.ndarray]] = []  # (base, log)
+        self._bytes = 0  # held in _free
         self._lock = threading.Lock()
 
     def take(self, shape: tuple[int, ...], log_cap: int = MEMO_LOG_CAP) -> Memo:
-        n = int(np.prod(shape))
+        n = math.prod(shape)
         got = None
         with self._lock:
             fits = [q for q, (b, _) in enumerate(self._free) if n <= b.shape[0] <= 2 * n]
             if fits:
                 q = min(fits, key=lambda q: self._free[q][0].shape[0])
                 got = self._free.pop(q)
+                self._bytes -= got[0].nbytes + got[1].nbytes
         if got is None:
             base, log = lazy_zeros((max(n + n // 4, 1),)), None
         else:
@@ -159,8 +162,10 @@ class MemoPool:
             if 2 * nbytes > self.max_bytes:
                 return
             self._free.append((memo.base, memo.log))
-            while sum(b.nbytes + lg.nbytes for b, lg in self._free) > self.max_bytes:
-                self._free.pop(0)
+            self._bytes += nbytes
+            while self._bytes > self.max_bytes:
+                b, lg = self._free.pop(0)
+                self._bytes -= b.nbytes + lg.nbytes
 
 
 #: the memos of h_ML's fields and walks (:func:`sbomp.learning.heuristic.make_field`)
@@ -169,7 +174,7 @@ MEMO_POOL = MemoPool()
 
 def fresh_memo(shape: tuple[int, ...]) -> Memo:
     """A memo that is not recycled (its writes are counted, not logged)."""
-    n = int(np.prod(shape))
+    n = math.prod(shape)
     base = lazy_zeros((max(n, 1),))
     return Memo(base[:n].reshape(shape), np.empty(0, dtype=np.int64), np.zeros(1, np.int64), base)
 
