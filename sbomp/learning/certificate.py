@@ -25,6 +25,7 @@ import numpy as np
 
 from sbomp.kernels import lane_transitions, start_safe, step_feasible, terminal_cost
 from sbomp.learning.features import CERT_TOL, anchor_value, walk_steps
+from sbomp.learning.unmanaged import unmanaged
 
 INF = np.inf
 #: first steps whose own walk is tried (in the order of g + h_A)
@@ -33,6 +34,14 @@ MAX_TRIES = 3
 
 @numba.njit(cache=True)
 def start_certificate(L, A, eps=1.0):  # type: ignore[no-untyped-def]
+    """The start certificate (:func:`_start_certificate`), its walks reading the lattice and
+    the anchor context without reference counts (:mod:`sbomp.learning.unmanaged`; the
+    returned arrays are the kernel's own)."""
+    return _start_certificate(unmanaged(L), unmanaged(A), eps)
+
+
+@numba.njit(cache=True)
+def _start_certificate(L, A, eps):  # type: ignore[no-untyped-def]
     """The start certificate: (certified, LB [J], U [J], first step, walk).
 
     ``eps`` > 1 (the incumbent rule, CONVENTIONS 20): where no walk certifies, the walks from

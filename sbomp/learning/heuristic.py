@@ -46,9 +46,9 @@ from typing import Any
 
 import numba
 import numpy as np
-from numba.core import cgutils, types
+from numba.core import types
 from numba.experimental import structref
-from numba.extending import intrinsic, overload
+from numba.extending import overload
 
 from sbomp.learning.certificate import start_certificate
 from sbomp.learning.features import (
@@ -75,6 +75,7 @@ from sbomp.learning.representation import (
     grid_shape,
     instance_scalars,
 )
+from sbomp.learning.unmanaged import unmanaged
 from sbomp.plan import Plan, PlanAction, PlanState
 
 CHECKPOINT_FORMAT = "sbomp.h_ml/1"
@@ -347,31 +348,6 @@ FIELD_NAMES = (
     "log",
     _ABI_FIELD,
 )
-
-
-def _strip(context: Any, builder: Any, ty: Any, value: Any) -> Any:
-    if isinstance(ty, types.Array):
-        ary = context.make_array(ty)(context, builder, value=value)
-        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
-        ary.parent = cgutils.get_null_value(ary.parent.type)
-        return ary._getvalue()
-    if isinstance(ty, types.BaseTuple):
-        out = value
-        for n, t in enumerate(getattr(ty, "types", ())):
-            item = builder.extract_value(value, n)
-            out = builder.insert_value(out, _strip(context, builder, t, item), n)
-        return out
-    return value
-
-
-@intrinsic
-def unmanaged(typingctx, val):  # type: ignore[no-untyped-def]
-    """The same value with every array's reference count detached (NULL meminfo)."""
-
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
-        return _strip(context, builder, sig.args[0], args[0])
-
-    return val(val), codegen
 
 
 def _struct_of(*values):  # type: ignore[no-untyped-def]
