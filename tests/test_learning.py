@@ -616,3 +616,51 @@ def test_cli_plan_and_dataset(tmp_path: Path) -> None:
         )
         == 2
     )
+
+
+def test_walk_step_finds_a_lane_change_exactly_when_one_is_feasible() -> None:
+    """The greedy step (features._greedy_step, with its early exit inside a ban zone) starts a
+    lane change exactly when some action of finite anchor value passes the planner's
+    step_feasible, on every state of a scenario with a ban zone."""
+    import numba
+
+    from sbomp.kernels import lc_code, step_feasible, step_target, terminal_cost
+    from sbomp.learning.features import _greedy_step, anchor_value
+
+    @numba.njit
+    def compare(L, A):  # type: ignore[no-untyped-def]
+        n_m = L.m_hi - L.m_lo + 1
+        checked = 0
+        for i in range(L.i_horizon):
+            for lane in range(L.n_lanes):
+                for d in (-1, 1):
+                    if not 0 <= lane + d < L.n_lanes:
+                        continue
+                    nl, nc = (lane + d, 0) if L.lc_steps == 1 else (lane, lc_code(L, d, 1))
+                    for j in range(L.j_goal):
+                        for k in range(L.n_k):
+                            any_ok = False
+                            s = L.s_base + j * L.ds
+                            for col in range(n_m):
+                                j1, k1, ok = step_target(L, j, k, col)
+                                a = (L.m_lo + col) * L.da
+                                s1 = L.s_base + j1 * L.ds
+                                if not ok:
+                                    continue
+                                tc = terminal_cost(L, i + 1, j1, k1, A.vfree)
+                                rest = tc if tc >= 0.0 else anchor_value(A, i + 1, j1, k1)
+                                if rest < np.inf and step_feasible(
+                                    L, i, lane, 0, s, k * L.dv, a, s1, nl, nc, d, j1, k1
+                                ):
+                                    any_ok = True
+                                    break
+                            got = _greedy_step(L, A, i, lane, 0, j, k, d)[0] >= 0
+                            if got != any_ok:
+                                return -1
+                            checked += 1
+        return checked
+
+    inst = PlanningInstance(builtin_scenario("lane_change_ban"))
+    assert inst.lattice.ban_lo.shape[0] > 0
+    A = anchor_context(inst.lattice, inst.free_cost_to_go(), inst.spatiotemporal()[0], 1.0)
+    assert compare(inst.lattice, A) > 0
