@@ -35,7 +35,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.heuristics import EPSILONS, prepare  # noqa: E402
-from sbomp.learning.heuristic import load_checkpoint, plan_with_learned_heuristic  # noqa: E402
+from sbomp.learning.heuristic import (  # noqa: E402
+    load_checkpoint,
+    plan_with_learned_heuristic,
+    warm_up,
+)
 from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
@@ -89,10 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     warm = PlanningInstance(builtin_scenarios()[4])
     prepare(warm, rep)
     for ck in ckpts:
-        for certify in (True, False):  # (the certificate settles `warm`: search it too)
-            plan_with_learned_heuristic(
-                warm, checkpoint=ck, epsilon=1.1, anchor=args.anchor, certify_start=certify
-            )
+        warm_up(warm, ck, (args.anchor,))
     short = [Path(c).name if c else "shipped" for c in ckpts]
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]

@@ -43,6 +43,7 @@ from sbomp.learning.heuristic import (  # noqa: E402
     plan_with_learned_heuristic,
     situation_key,
     situation_of,
+    warm_up,
 )
 from sbomp.learning.representation import RepresentationConfig  # noqa: E402
 from sbomp.planner import PlanningInstance  # noqa: E402
@@ -282,10 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     warm.oracle()
     for _m, kind, anchor, eps in ms:
         run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
-    for anchor in ("dp", "st"):  # h_ML's search path (the start certificate settles `warm`)
-        plan_with_learned_heuristic(
-            warm, checkpoint=args.checkpoint, epsilon=1.1, anchor=anchor, certify_start=False
-        )
+    warm_up(warm, args.checkpoint)  # h_ML's search path too (the certificate settles `warm`)
     print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
     chunk_note = f", chunks of {args.chunk} instances" if args.order == "method-major" else ""
     print(f"order of the runs: {args.order}{chunk_note}")

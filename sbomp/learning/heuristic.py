@@ -277,33 +277,6 @@ def support_problem(ck: Checkpoint, inst: Any) -> str | None:
 # --------------------------------------------------------------------------- the lazy field
 
 
-def _source_fingerprint() -> str:
-    """Hash of the sources compiled into the A* kernel's specialisation for LazyField.
-
-    numba's cache of the kernel is keyed by the kernel's own file and argument types only;
-    making this hash part of LazyField's type (a field name) recompiles it when they change.
-    """
-    import hashlib
-
-    here = Path(__file__).resolve()
-    files = [
-        here,
-        here.with_name("features.py"),
-        here.with_name("representation.py"),
-        here.parents[1] / "kernels.py",
-    ]
-    h = hashlib.sha256()
-    for f in files:
-        try:
-            h.update(f.read_bytes())
-        except OSError:
-            pass
-    return h.hexdigest()[:12]
-
-
-_ABI_FIELD = f"abi_{_source_fingerprint()}"
-
-
 @structref.register
 class LazyFieldType(types.StructRef):
     def preprocess_fields(self, fields: Any) -> Any:
@@ -346,7 +319,6 @@ FIELD_NAMES = (
     "h2",
     "counter",
     "log",
-    _ABI_FIELD,
 )
 
 
@@ -591,7 +563,6 @@ def make_field(
         np.zeros(W2.shape[0]),
         counter,
         log,
-        0,
     )
     field = _new_field(values)
     # both memos go back to the pool (zeroed) once the field is gone
@@ -705,9 +676,10 @@ def plan_with_learned_heuristic(
     walks = anchor_walks(inst, anchor)
     if certify_start and not dense:
         t1 = time.perf_counter()
-        cert = start_certificate(inst.lattice, walks.ctx, float(epsilon) if incumbent else 1.0)
+        eps_start = float(epsilon) if incumbent else 1.0  # (U <= eps LB is the incumbent rule)
+        cert = start_certificate(inst.lattice, walks.ctx, eps_start)
         settled = None
-        if _settles(cert, float(epsilon) if incumbent else 1.0):
+        if _settles(cert, eps_start):
             settled = _certified_plan(inst, label, cert, float(epsilon))
             settled.stats["seconds"] = secs = time.perf_counter() - t1
         elif not cert[1] < math.inf:
@@ -866,16 +838,25 @@ def _with_stats(plan: Any, extra: dict[str, float]) -> Any:
     return replace(plan, stats={**plan.stats, **extra})
 
 
-def warm_up() -> None:
-    """Compile (or load from the numba cache) the kernels h_ML uses."""
-    from sbomp.planner import PlanningInstance
-    from sbomp.suite import builtin_scenario
+def warm_up(
+    inst: Any = None, checkpoint: str | None = None, anchors: tuple[str, ...] = ("dp", "st")
+) -> None:
+    """Compile (or load from the numba cache) the kernels h_ML uses: one plan per anchor with
+    the start certificate and one without (it settles the default instance, overtake_2_lanes,
+    so the search path would otherwise first load inside a timed plan). No-op when the
+    default checkpoint is asked for and not there."""
+    if checkpoint is None and not DEFAULT_CHECKPOINT.exists():
+        return
+    if inst is None:
+        from sbomp.planner import PlanningInstance
+        from sbomp.suite import builtin_scenario
 
-    inst = PlanningInstance(builtin_scenario("overtake_2_lanes"))
-    if DEFAULT_CHECKPOINT.exists():
-        for anchor in ("dp", "st"):
-            for certify in (True, False):  # (the certificate settles this scenario)
-                plan_with_learned_heuristic(inst, epsilon=1.1, anchor=anchor, certify_start=certify)
+        inst = PlanningInstance(builtin_scenario("overtake_2_lanes"))
+    for anchor in anchors:
+        for certify in (True, False):
+            plan_with_learned_heuristic(
+                inst, checkpoint=checkpoint, epsilon=1.1, anchor=anchor, certify_start=certify
+            )
 
 
 __all__ = [
