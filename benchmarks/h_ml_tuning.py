@@ -13,6 +13,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --repeat 3   # steadier wall times
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --no-incumbent-too  # rule's effect
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 2
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -84,9 +85,19 @@ def main(argv: list[str] | None = None) -> int:
         help="lambda of the model's inflation (repeatable: rows side by side; default the "
         "anchor's INFLATION)",
     )
+    p.add_argument(
+        "--cleanup",
+        type=int,
+        action="append",
+        default=None,
+        help="cleanup period of the incumbent rule's search (repeatable: rows side by side; "
+        "default the anchor's CLEANUP; 0 none)",
+    )
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
+    if any(c < 0 for c in args.cleanup or []):
+        p.error("--cleanup: must be >= 0")
     ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
     rep = load_checkpoint(ckpts[0]).representation
@@ -98,13 +109,23 @@ def main(argv: list[str] | None = None) -> int:
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
     lams: list[float | None] = list(args.inflation or [None])
+    cls: list[int | None] = list(args.cleanup or [None])
     runs = [
-        (f"h_ML {s}" + (f" lam {lam:g}" if lam is not None else ""), ck, True, lam)
+        (
+            f"h_ML {s}"
+            + (f" lam {lam:g}" if lam is not None else "")
+            + (f" cl {cl}" if cl is not None else ""),
+            ck,
+            True,
+            lam,
+            cl,
+        )
         for s, ck in zip(short, ckpts, strict=True)
         for lam in lams
+        for cl in cls
     ]
     if args.no_incumbent_too:
-        runs += [(f"{n} -inc", ck, False, lam) for n, ck, _, lam in runs]
+        runs += [(f"{n} -inc", ck, False, lam, cl) for n, ck, _, lam, cl in runs]
     names = ["weighted"] + [r[0] for r in runs]
     worst = {n: 0.0 for n in names}  # the largest cost / C*
     n_rep = args.repeat
@@ -127,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             wall[("weighted", e)].append(best)
             c_star = inst.oracle()[1]
             worst["weighted"] = max(worst["weighted"], w.cost / c_star / e)
-            for name, ck, inc, lam in runs:
+            for name, ck, inc, lam, cl in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
@@ -137,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                         anchor=args.anchor,
                         incumbent=inc,
                         inflation=lam,
+                        cleanup=cl,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)

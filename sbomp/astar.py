@@ -117,6 +117,7 @@ def astar(  # type: ignore[no-untyped-def]
     defer,
     plan_memo,
     incumbent,
+    cleanup,
 ):
     """Search the lattice from the exact start state.
 
@@ -153,6 +154,13 @@ def astar(  # type: ignore[no-untyped-def]
     terminal, ``stats[4]`` = 1: the plan continues with the walk from the goal's state (the
     caller rebuilds it). With ``incumbent`` = 0, plan_memo is not read (a 1x1x1x1x1 array will
     do).
+
+    ``cleanup`` = N > 0 (with the incumbent rule): once an incumbent is known, every N-th
+    expansion is a *cleanup* expansion (as in optimistic search, Thayer & Ruml 2008): the node
+    of least g + h_bound, the one that holds LB down, is expanded instead of the top of OPEN,
+    without reading its ``h_order``. The other expansions follow ``h_order`` and may find a
+    cheaper incumbent; the cleanup ones raise LB towards incumbent / eps. The proof above
+    holds for any expansion order, so the bound is the same; 0 = never.
     """
     t_start = _now()
     cap = 1 << 10
@@ -194,6 +202,7 @@ def astar(  # type: ignore[no-untyped-def]
     lsize = 0
     inc_cost = INF  # the incumbent: the cheapest known plan (path to inc_node, then its walk)
     inc_node = -1
+    pops = 0
     out_lane = np.zeros(3, dtype=np.int64)
     out_c = np.zeros(3, dtype=np.int64)
     out_start = np.zeros(3, dtype=np.int64)
@@ -336,7 +345,23 @@ def astar(  # type: ignore[no-untyped-def]
                     lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
         # ---- pop the next node
         found = False
-        while size > 0:
+        if use_inc and cleanup > 0 and inc_cost < INF:
+            pops += 1
+            if pops % cleanup == 0:
+                # a cleanup expansion: the node of least g + h_bound, which holds LB down
+                # (expanded without reading h_order: it may still be deferred)
+                while lsize > 0:
+                    n1 = ln[0]
+                    if closed[n1] or lg[0] != g[n1]:
+                        _lf, _lg, _ln, lsize = _heap_pop(lf, lg, ln, lsize)
+                        continue
+                    break
+                if lsize > 0 and inc_cost > incumbent * lf[0] and term[ln[0]] < 0.0:
+                    node = ln[0]
+                    g0 = g[node]
+                    f0 = lf[0]
+                    found = True
+        while size > 0 and not found:
             f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
             if closed[n0] or g0 != g[n0]:
                 continue  # stale entry
