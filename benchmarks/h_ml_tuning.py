@@ -13,7 +13,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --repeat 3   # steadier wall times
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --no-incumbent-too  # rule's effect
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
-    .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 2
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 0.5
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -87,17 +87,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--cleanup",
-        type=int,
+        type=float,
         action="append",
         default=None,
-        help="cleanup period of the incumbent rule's search (repeatable: rows side by side; "
-        "default the anchor's CLEANUP; 0 none)",
+        help="share of cleanup expansions in the incumbent rule's search, in [0, 1] "
+        "(repeatable: rows side by side; default the anchor's CLEANUP; 0 none)",
     )
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
-    if any(c < 0 for c in args.cleanup or []):
-        p.error("--cleanup: must be >= 0")
+    if any(not 0.0 <= c <= 1.0 for c in args.cleanup or []):
+        p.error("--cleanup: must lie in [0, 1]")
     ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
     rep = load_checkpoint(ckpts[0]).representation
@@ -109,12 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
     lams: list[float | None] = list(args.inflation or [None])
-    cls: list[int | None] = list(args.cleanup or [None])
+    cls: list[float | None] = list(args.cleanup or [None])
     runs = [
         (
             f"h_ML {s}"
             + (f" lam {lam:g}" if lam is not None else "")
-            + (f" cl {cl}" if cl is not None else ""),
+            + (f" cl {cl:g}" if cl is not None else ""),
             ck,
             True,
             lam,

@@ -155,12 +155,13 @@ def astar(  # type: ignore[no-untyped-def]
     caller rebuilds it). With ``incumbent`` = 0, plan_memo is not read (a 1x1x1x1x1 array will
     do).
 
-    ``cleanup`` = N > 0 (with the incumbent rule): once an incumbent is known, every N-th
-    expansion is a *cleanup* expansion (as in optimistic search, Thayer & Ruml 2008): the node
-    of least g + h_bound, the one that holds LB down, is expanded instead of the top of OPEN,
-    without reading its ``h_order``. The other expansions follow ``h_order`` and may find a
-    cheaper incumbent; the cleanup ones raise LB towards incumbent / eps. The proof above
-    holds for any expansion order, so the bound is the same; 0 = never.
+    ``cleanup`` = a share in [0, 1] (with the incumbent rule): once an incumbent is known,
+    that share of the expansions are *cleanup* expansions (as in optimistic search, Thayer &
+    Ruml 2008; 0.5: every second, 0.75: three of four): the node of least g + h_bound, the
+    one that holds LB down, is expanded instead of the top of OPEN, without reading its
+    ``h_order``. The other expansions follow ``h_order`` and may find a cheaper incumbent; the
+    cleanup ones raise LB towards incumbent / eps. The proof above holds for any expansion
+    order, so the bound is the same; 0 = never.
     """
     t_start = _now()
     cap = 1 << 10
@@ -202,7 +203,8 @@ def astar(  # type: ignore[no-untyped-def]
     lsize = 0
     inc_cost = INF  # the incumbent: the cheapest known plan (path to inc_node, then its walk)
     inc_node = -1
-    pops = 0
+    pops = 0  # pops since the first incumbent, and the cleanup expansions among them
+    n_cleanup = 0
     out_lane = np.zeros(3, dtype=np.int64)
     out_c = np.zeros(3, dtype=np.int64)
     out_start = np.zeros(3, dtype=np.int64)
@@ -345,9 +347,10 @@ def astar(  # type: ignore[no-untyped-def]
                     lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
         # ---- pop the next node
         found = False
-        if use_inc and cleanup > 0 and inc_cost < INF:
+        if use_inc and cleanup > 0.0 and inc_cost < INF:
             pops += 1
-            if pops % cleanup == 0:
+            if n_cleanup + 1 <= cleanup * pops:
+                n_cleanup += 1
                 # a cleanup expansion: the node of least g + h_bound, which holds LB down
                 # (expanded without reading h_order: it may still be deferred)
                 while lsize > 0:

@@ -206,7 +206,7 @@ class PlanningInstance:
         defer: bool = False,
         plan_memo: np.ndarray | None = None,
         epsilon: float = 1.0,
-        cleanup: int = 0,
+        cleanup: float = 0.0,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
@@ -214,8 +214,9 @@ class PlanningInstance:
         ``defer``): the known plans' costs (U + 1 per state) that ``h_order`` writes as it
         evaluates; given, the search stops as soon as one is proven within ``epsilon`` times
         the optimum (the incumbent rule; ``h_order`` must lie in [h_bound, epsilon *
-        h_bound]); ``cleanup`` N > 0 makes every N-th expansion after the first incumbent a
-        cleanup expansion (the node of least g + h_bound: :func:`sbomp.astar.astar`)."""
+        h_bound]); ``cleanup`` in [0, 1] is the share of the expansions after the first
+        incumbent that are cleanup expansions (the node of least g + h_bound:
+        :func:`sbomp.astar.astar`)."""
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -232,7 +233,7 @@ class PlanningInstance:
             defer,
             _NO_PLANS if plan_memo is None else plan_memo,
             float(epsilon) if plan_memo is not None else 0.0,
-            int(cleanup),
+            float(cleanup),
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)

@@ -460,28 +460,29 @@ def test_start_certificate_settles_an_infeasible_start() -> None:
 def test_cleanup_expansions_raise_the_lower_bound_the_incumbent_rule_needs() -> None:
     """lane_change_ban: a walk within 4.3 % of C* is known after the first expansion, but the
     h_ST lower bound starts 15 % below C* (CONVENTIONS 20). Cleanup expansions (the node of
-    least g + h_A every second expansion) prove a plan sooner, with fewer model evaluations;
-    every cleanup period keeps cost <= eps C* and the lower bound <= C*, and the plans pass
+    least g + h_A, every second expansion) prove a plan sooner, with fewer model evaluations;
+    every share of cleanups keeps cost <= eps C* and the lower bound <= C*, and the plans pass
     the checker."""
     inst = PlanningInstance(builtin_scenario("lane_change_ban"))
     c_star = inst.oracle()[1]
     for anchor, eps in (("st", 1.05), ("st", 1.1), ("dp", 1.1)):
         plans = {
             n: plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, cleanup=n)
-            for n in (0, 1, 2, 3)
+            for n in (0.0, 0.25, 0.5, 0.75, 1.0)
         }
         for n, plan in plans.items():
             assert plan.cost <= eps * c_star * (1 + 1e-9), (anchor, eps, n)
             assert plan.lower_bound <= c_star * (1 + 1e-9), (anchor, eps, n)
             assert not _problems(inst, plan, c_star), (anchor, eps, n)
-        assert plans[2].stats["incumbent"] == 1, (anchor, eps)
-        assert plans[2].stats["expanded"] < plans[0].stats["expanded"], (anchor, eps)
-        assert plans[2].stats["evaluations"] < plans[0].stats["evaluations"], (anchor, eps)
+        assert plans[0.5].stats["incumbent"] == 1, (anchor, eps)
+        assert plans[0.5].stats["expanded"] < plans[0.0].stats["expanded"], (anchor, eps)
+        assert plans[0.5].stats["evaluations"] < plans[0.0].stats["evaluations"], (anchor, eps)
         if (anchor, eps) == ("st", 1.1):  # the default period
             default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
-            assert default.stats["expanded"] == plans[2].stats["expanded"]
-    with pytest.raises(ValueError, match="cleanup: must be >= 0"):
-        plan_with_learned_heuristic(inst, epsilon=1.1, cleanup=-1)
+            assert default.stats["expanded"] == plans[0.5].stats["expanded"]
+    for bad in (-0.5, 1.5, math.nan):
+        with pytest.raises(ValueError, match="cleanup: must lie in"):
+            plan_with_learned_heuristic(inst, epsilon=1.1, cleanup=bad)
 
 
 def test_lazy_field_equals_dense_field() -> None:

@@ -224,13 +224,13 @@ def test_property_start_certificate(sc: Scenario, anchor: str, epsilon: float) -
     anchor=st.sampled_from(("dp", "st")),
     epsilon=st.sampled_from((1.05, 1.1, 1.25, 1.5, 2.0)),
     certify_start=st.booleans(),
-    cleanup=st.sampled_from((None, 0, 1, 3)),
+    cleanup=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
 )
 def test_property_learned(
-    sc: Scenario, anchor: str, epsilon: float, certify_start: bool, cleanup: int | None
+    sc: Scenario, anchor: str, epsilon: float, certify_start: bool, cleanup: float | None
 ) -> None:
     """The h_ML planner with the incumbent rule (CONVENTIONS 20) returns cost <= eps C*, with
-    any cleanup period, and its plans, which may end with a walk, pass the independent
+    any share of cleanup expansions, and its plans, which may end with a walk, pass the independent
     checker."""
     res = P.learned(sc, anchor, epsilon, certify_start=certify_start, cleanup=cleanup)
     _check("test_property_learned", sc, res)

@@ -625,12 +625,12 @@ def learned(
     *,
     certify_start: bool = True,
     incumbent: bool = True,
-    cleanup: int | None = None,
+    cleanup: float | None = None,
 ) -> PropertyResult:
     """The h_ML planner (the shipped checkpoint, the lazy field, reopening) returns cost
     <= eps C*, with the start certificate (CONVENTIONS 19) and the incumbent rule
-    (CONVENTIONS 20) on or off, with any cleanup period (None: the default); its plan passes
-    the checker, its lower bound is <= C*."""
+    (CONVENTIONS 20) on or off, with any share of cleanup expansions (None: the default);
+    its plan passes the checker, its lower bound is <= C*."""
     from sbomp.learning.heuristic import plan_with_learned_heuristic
 
     inst = instance(source)

@@ -91,12 +91,11 @@ SUPPORT_FACTOR = 2.0
 #: costs expansions (the band is far below h_*, and its top is weighted A*), and lambda < 0
 #: (allowed down to -1: a deflation, still inside the band) helps at eps <= 1.1 only.
 INFLATION = {"dp": 0.0, "st": 0.5}
-#: per anchor, the cleanup period of the incumbent rule's search: once a walk is known, every
-#: CLEANUP-th expansion is the node of least g + h_A, which raises the lower bound the rule
-#: needs (0: none; CONVENTIONS 20). Chosen on the validation seeds (benchmarks/h_ml_tuning.py
-#: --cleanup): every second expansion cut h_ST's at eps 1.1 from 22 289 to 13 804 and h_DP's
-#: from 1.59 M to 1.36 M; every expansion, or every fourth, did worse.
-CLEANUP = {"dp": 2, "st": 2}
+#: per anchor, the share of cleanup expansions in the incumbent rule's search: once a walk is
+#: known, that share of the expansions take the node of least g + h_A, which raises the lower
+#: bound the rule needs (0: none; CONVENTIONS 20). Chosen on the validation seeds
+#: (benchmarks/h_ml_tuning.py --cleanup): see CONVENTIONS 20 for the figures.
+CLEANUP = {"dp": 0.75, "st": 0.5}
 
 
 class CheckpointError(ValueError):
@@ -616,7 +615,7 @@ def plan_with_learned_heuristic(
     incumbent: bool = True,
     inflation: float | None = None,
     expect: RepresentationConfig | None = None,
-    cleanup: int | None = None,
+    cleanup: float | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
@@ -644,9 +643,9 @@ def plan_with_learned_heuristic(
     the top of OPEN or eps times the lower bound min over OPEN of g + h_A (``incumbent`` 1 in
     the stats when the plan ends with such a walk).
     ``inflation``: lambda of :func:`make_field` (None: the anchor's :data:`INFLATION`).
-    ``cleanup``: with the incumbent rule, every ``cleanup``-th expansion after the first walk
-    is found takes the node of least g + h_A instead (None: the anchor's :data:`CLEANUP`;
-    0: none).
+    ``cleanup``: with the incumbent rule, the share (in [0, 1]) of the expansions after the
+    first walk is found that take the node of least g + h_A instead of the top of OPEN (None:
+    the anchor's :data:`CLEANUP`; 0: none).
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
@@ -662,9 +661,9 @@ def plan_with_learned_heuristic(
     lam = INFLATION[anchor] if inflation is None else float(inflation)
     if not -1.0 <= lam <= 1.0:
         raise ValueError(f"inflation: must lie in [-1, 1], got {inflation}")
-    n_clean = CLEANUP[anchor] if cleanup is None else int(cleanup)
-    if n_clean < 0:
-        raise ValueError(f"cleanup: must be >= 0, got {cleanup}")
+    share = CLEANUP[anchor] if cleanup is None else float(cleanup)
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"cleanup: must lie in [0, 1], got {cleanup}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -752,7 +751,7 @@ def plan_with_learned_heuristic(
         defer=True,
         plan_memo=plans,
         epsilon=float(epsilon),
-        cleanup=n_clean,
+        cleanup=share,
     )
     tail = _walk_tail(inst.lattice, walks.ctx, res) if res[9][4] else None
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
