@@ -22,8 +22,8 @@ Properties:
                         LB <= C* <= U, the cost of its walk; where it certifies (U <= LB),
                         its plan has cost C* and passes the checker; with eps > 1 a walk of
                         U <= eps LB (CONVENTIONS 20) costs <= eps C*
-``learned``             the h_ML planner (shipped checkpoint; start certificate and incumbent
-                        rule as chosen) returns cost <= eps C*
+``learned``             the h_ML planner (shipped checkpoint; start certificate, incumbent
+                        rule and share of cleanup expansions as chosen) returns cost <= eps C*
 
 Every search property also checks every returned plan with the independent checker
 (:func:`verification.checker.check_plan`), that the certified lower bound is <= C*, and that
