@@ -76,6 +76,18 @@ def _heap_push(hf, hg, hn, size, f, g, n):  # type: ignore[no-untyped-def]
     return size + 1
 
 
+@numba.njit(cache=True, inline="always")
+def _drop_stale_top(hf, hg, hn, size, closed, g):  # type: ignore[no-untyped-def]
+    """Pop stale entries (closed node, or an older g) off the heap's top; returns the size."""
+    while size > 0:
+        n = hn[0]
+        if closed[n] or hg[0] != g[n]:
+            _f, _g, _n, size = _heap_pop(hf, hg, hn, size)
+            continue
+        break
+    return size
+
+
 @numba.njit(cache=True)
 def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
     f0, g0, n0 = hf[0], hg[0], hn[0]
@@ -353,12 +365,7 @@ def astar(  # type: ignore[no-untyped-def]
                 n_cleanup += 1
                 # a cleanup expansion: the node of least g + h_bound, which holds LB down
                 # (expanded without reading h_order: it may still be deferred)
-                while lsize > 0:
-                    n1 = ln[0]
-                    if closed[n1] or lg[0] != g[n1]:
-                        _lf, _lg, _ln, lsize = _heap_pop(lf, lg, ln, lsize)
-                        continue
-                    break
+                lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
                 if lsize > 0 and inc_cost > incumbent * lf[0] and term[ln[0]] < 0.0:
                     node = ln[0]
                     g0 = g[node]
@@ -382,12 +389,7 @@ def astar(  # type: ignore[no-untyped-def]
             proven = use_inc and inc_cost <= f0
             if use_inc and not proven and inc_cost < INF:
                 # the lower bound: the top of the second heap, stale entries dropped
-                while lsize > 0:
-                    n1 = ln[0]
-                    if closed[n1] or lg[0] != g[n1]:
-                        _lf, _lg, _ln, lsize = _heap_pop(lf, lg, ln, lsize)
-                        continue
-                    break
+                lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
                 proven = lsize > 0 and inc_cost <= incumbent * lf[0]
             if proven:
                 # the incumbent is proven within the bound: stop (n0 stays in OPEN)
