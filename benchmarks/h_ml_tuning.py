@@ -14,6 +14,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --no-incumbent-too  # rule's effect
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 0.5
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inherit 0 --inherit 1 --oracle
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -93,11 +94,27 @@ def main(argv: list[str] | None = None) -> int:
         help="share of cleanup expansions in the incumbent rule's search, in [0, 1] "
         "(repeatable: rows side by side; default the anchor's CLEANUP; 0 none)",
     )
+    p.add_argument(
+        "--inherit",
+        type=float,
+        action="append",
+        default=None,
+        help="beta in [0, 1] of the deferred nodes' key inheritance (repeatable: rows side "
+        "by side; default the anchor's INHERIT_FROM rule; 0 none)",
+    )
+    p.add_argument(
+        "--oracle",
+        action="store_true",
+        help="also run the anchor alone and the clamped oracle, and print each h_ML row's "
+        "share of the oracle's reduction in expansions (the benchmark's >= 70 %% target)",
+    )
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
     if any(not 0.0 <= c <= 1.0 for c in args.cleanup or []):
         p.error("--cleanup: must lie in [0, 1]")
+    if any(not 0.0 <= b <= 1.0 for b in args.inherit or []):
+        p.error("--inherit: must lie in [0, 1]")
     ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
     rep = load_checkpoint(ckpts[0]).representation
@@ -110,33 +127,41 @@ def main(argv: list[str] | None = None) -> int:
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
     lams: list[float | None] = list(args.inflation or [None])
     cls: list[float | None] = list(args.cleanup or [None])
+    ihs: list[float | None] = list(args.inherit or [None])
     runs = [
         (
             f"h_ML {s}"
             + (f" lam {lam:g}" if lam is not None else "")
-            + (f" cl {cl:g}" if cl is not None else ""),
+            + (f" cl {cl:g}" if cl is not None else "")
+            + (f" in {ih:g}" if ih is not None else ""),
             ck,
             True,
             lam,
             cl,
+            ih,
         )
         for s, ck in zip(short, ckpts, strict=True)
         for lam in lams
         for cl in cls
+        for ih in ihs
     ]
     if args.no_incumbent_too:
-        runs += [(f"{n} -inc", ck, False, lam, cl) for n, ck, _, lam, cl in runs]
+        runs += [(f"{n} -inc", ck, False, lam, cl, ih) for n, ck, _, lam, cl, ih in runs]
     names = ["weighted"] + [r[0] for r in runs]
     worst = {n: 0.0 for n in names}  # the largest cost / C*
     n_rep = args.repeat
     # per (method, eps): expansions and wall time [s] of every scenario
     exp: dict[tuple[str, float], list[int]] = {(n, e): [] for n in names for e in EPSILONS}
     wall: dict[tuple[str, float], list[float]] = {(n, e): [] for n in names for e in EPSILONS}
+    oracle_exp = {e: 0 for e in EPSILONS}  # (with --oracle) the clamped oracle's expansions
+    anchor_exp = 0  # and the anchor's alone
     scen = validation_scenarios(args.scenarios, args.seed_base)
     t0 = time.perf_counter()
     for q, sc in enumerate(scen):
         inst = PlanningInstance(sc)
         prepare(inst, rep)
+        if args.oracle:
+            anchor_exp += int(inst.plan(args.anchor).stats["expanded"])
         anchor_s = inst.heuristic_build_seconds("weighted", args.anchor)
         for e in EPSILONS:
             best = math.inf
@@ -148,7 +173,10 @@ def main(argv: list[str] | None = None) -> int:
             wall[("weighted", e)].append(best)
             c_star = inst.oracle()[1]
             worst["weighted"] = max(worst["weighted"], w.cost / c_star / e)
-            for name, ck, inc, lam, cl in runs:
+            if args.oracle:
+                o = inst.plan("clamped-oracle", epsilon=e, anchor=args.anchor)
+                oracle_exp[e] += int(o.stats["expanded"])
+            for name, ck, inc, lam, cl, ih in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
@@ -159,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                         incumbent=inc,
                         inflation=lam,
                         cleanup=cl,
+                        inherit=ih,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)
@@ -178,6 +207,19 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "largest cost / (eps C*), all epsilons: " + ", ".join(f"{n} {worst[n]:.4f}" for n in names)
     )
+    if args.oracle:
+        print(
+            f"\nh_{args.anchor.upper()} alone {anchor_exp} expansions; clamped oracle "
+            + " / ".join(str(oracle_exp[e]) for e in EPSILONS)
+            + "; share of the oracle's reduction (>= 70 % wanted; nan: the oracle has none)"
+        )
+        for n in names[1:]:
+            cells = ""
+            for e in EPSILONS:
+                gain = anchor_exp - oracle_exp[e]
+                share = (anchor_exp - sum(exp[(n, e)])) / gain if gain > 0 else math.nan
+                cells += f"{share:>22.1%}"
+            print(f"{n:24s}{cells}")
     # totals over a few hundred scenarios are dominated by a handful of them: say how much,
     # and on how many scenarios each checkpoint beats weighted A*
     print("\nshare of the expansions in the 3 largest scenarios; scenarios with fewer / more")

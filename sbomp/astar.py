@@ -130,6 +130,7 @@ def astar(  # type: ignore[no-untyped-def]
     plan_memo,
     incumbent,
     cleanup,
+    inherit,
 ):
     """Search the lattice from the exact start state.
 
@@ -148,10 +149,21 @@ def astar(  # type: ignore[no-untyped-def]
     ``defer`` (deferred heuristic evaluation, for expensive ordering heuristics such as
     h_ML): a new node is queued with f = g + h_bound (h_order >= h_bound must hold, as it
     does for every table clamped to the band) and ``h_order`` is read only when the node
-    reaches the top of OPEN; if it is larger, the node is queued again with its true f. A
-    node is thus expanded exactly when its true f is the smallest in OPEN (the entries of
-    the others are lower bounds of theirs): the same search as reading ``h_order`` at
-    generation, with the heuristic evaluated on the popped nodes only. ``weight`` must be 1.
+    reaches the top of OPEN; if it is larger, the node is queued again with its true f
+    (unless that still beats the next entry: it is then expanded at once, as the pop after
+    queueing it would). A node is thus expanded exactly when its true f is the smallest in
+    OPEN (the entries of the others are lower bounds of theirs): the same search as reading
+    ``h_order`` at generation, with the heuristic evaluated on the popped nodes only.
+    ``weight`` must be 1.
+
+    ``inherit`` = beta in [0, 1] (with the incumbent rule): a deferred node is queued with
+    g + rho h_bound instead, rho = 1 + beta (r - 1), where r is its parent's h_order /
+    h_bound (clamped to [1, eps]) when the parent's value was read, else the parent's own
+    rho. The entries are then estimates of the true f rather than lower bounds: a node
+    queued too high waits, one queued too low is evaluated and queued again, so the order is
+    no longer exactly A*'s with ``h_order``; and a node that a cleanup expansion takes before
+    it reaches the top of OPEN is never evaluated. Every entry stays <= g + eps h_bound, so
+    the bound below holds (beta = 0: lower bounds, the exact order).
 
     ``incumbent`` = eps > 0 (with ``reopen`` and ``defer``; h_ML, CONVENTIONS 20):
     ``plan_memo[i, lane, c, j, k]`` holds U + 1 for states from which a feasible plan to the
@@ -161,11 +173,11 @@ def astar(  # type: ignore[no-untyped-def]
     the incumbent costs no more than eps * LB, LB = min over OPEN of g + h_bound (kept in a
     second heap), or no more than the f at the top of OPEN. With reopening and an
     admissible h_bound, LB <= C* (OPEN holds a node of an optimal path with its optimal g),
-    and the top's f <= eps * C* when ``weight * h_order <= eps * h_bound`` (the band): the
-    incumbent costs <= eps * C*. ``goal`` is then the incumbent's node and, when it is not
-    terminal, ``stats[4]`` = 1: the plan continues with the walk from the goal's state (the
-    caller rebuilds it). With ``incumbent`` = 0, plan_memo is not read (a 1x1x1x1x1 array will
-    do).
+    and the top's f <= eps * C* when ``weight * h_order <= eps * h_bound`` (the band; a
+    deferred entry is <= g + eps * h_bound too): the incumbent costs <= eps * C*. ``goal`` is
+    then the incumbent's node and, when it is not terminal, ``stats[4]`` = 1: the plan
+    continues with the walk from the goal's state (the caller rebuilds it). With
+    ``incumbent`` = 0, plan_memo is not read (a 1x1x1x1x1 array will do).
 
     ``cleanup`` = a share in [0, 1] (with the incumbent rule): once an incumbent is known,
     that share of the expansions are *cleanup* expansions (as in optimistic search, Thayer &
@@ -189,6 +201,7 @@ def astar(  # type: ignore[no-untyped-def]
     incons = np.zeros(cap, dtype=np.bool_)
     order = np.empty(cap, dtype=np.int64)
     ho = np.empty(cap, dtype=np.float64)  # the ordering h of a node (NaN: not read yet)
+    rho = np.ones(cap, dtype=np.float64)  # a deferred node's key ratio, h_key / h_bound
     hcap = 1 << 10
     hf = np.empty(hcap, dtype=np.float64)
     hg = np.empty(hcap, dtype=np.float64)
@@ -259,6 +272,15 @@ def astar(  # type: ignore[no-untyped-def]
             v = k * L.dv
             n_act = n_m
         n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
+        # the key ratio the deferred children inherit: the node's own h_order / h_bound
+        # when it was read, else the ratio it inherited (kept in [1, eps]: keys stay in the band)
+        rho_parent = 1.0
+        if use_inc and inherit > 0.0:
+            if ho[node] == ho[node] and hb[node] > 0.0:
+                r = min(max(ho[node] / hb[node], 1.0), incumbent)
+                rho_parent = 1.0 + inherit * (r - 1.0)
+            else:
+                rho_parent = rho[node]
         for col in range(n_act):
             if node == 0:
                 k1 = L.first_k[col]
@@ -308,6 +330,7 @@ def astar(  # type: ignore[no-untyped-def]
                         incons = _grow_f(incons)
                         order = _grow_f(order)
                         ho = _grow_f(ho)
+                        rho = _grow_f(rho)
                     nid = n_nodes
                     n_nodes += 1
                     keys[nid] = key
@@ -349,7 +372,11 @@ def astar(  # type: ignore[no-untyped-def]
                     hf = _grow_f(hf)
                     hg = _grow_f(hg)
                     hn = _grow_f(hn)
-                hval = ho[nid] if ho[nid] == ho[nid] else hbv  # NaN: deferred, h_bound for now
+                if ho[nid] == ho[nid]:
+                    hval = ho[nid]
+                else:  # NaN: deferred, h_bound times the inherited ratio for now
+                    rho[nid] = rho_parent
+                    hval = hbv * rho_parent
                 size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
                 if use_inc:
                     if lsize == lf.shape[0]:
@@ -384,8 +411,12 @@ def astar(  # type: ignore[no-untyped-def]
                         inc_cost = g0 + wm - 1.0
                         inc_node = n0
                 if g0 + ho[n0] > f0:
-                    size = _heap_push(hf, hg, hn, size, g0 + ho[n0], g0, n0)
-                    continue
+                    f_new = g0 + ho[n0]
+                    if size > 0 and not _less(f_new, g0, hf[0], hg[0]):
+                        size = _heap_push(hf, hg, hn, size, f_new, g0, n0)
+                        continue
+                    # it would be the top again: the pop that pushing it back leads to
+                    f0 = f_new
             proven = use_inc and inc_cost <= f0
             if use_inc and not proven and inc_cost < INF:
                 # the lower bound: the top of the second heap, stale entries dropped

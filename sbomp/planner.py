@@ -207,6 +207,7 @@ class PlanningInstance:
         plan_memo: np.ndarray | None = None,
         epsilon: float = 1.0,
         cleanup: float = 0.0,
+        inherit: float = 0.0,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
@@ -216,7 +217,10 @@ class PlanningInstance:
         the optimum (the incumbent rule; ``h_order`` must lie in [h_bound, epsilon *
         h_bound]); ``cleanup`` in [0, 1] is the share of the expansions after the first
         incumbent that are cleanup expansions (the node of least g + h_bound:
-        :func:`sbomp.astar.astar`)."""
+        :func:`sbomp.astar.astar`); ``inherit`` in [0, 1] is beta of the deferred nodes' key
+        inheritance (the same function)."""
+        if not 0.0 <= inherit <= 1.0:
+            raise ValueError(f"inherit: must lie in [0, 1], got {inherit}")
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -234,6 +238,7 @@ class PlanningInstance:
             _NO_PLANS if plan_memo is None else plan_memo,
             float(epsilon) if plan_memo is not None else 0.0,
             float(cleanup),
+            float(inherit),
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)

@@ -460,9 +460,9 @@ def test_start_certificate_settles_an_infeasible_start() -> None:
 def test_cleanup_expansions_raise_the_lower_bound_the_incumbent_rule_needs() -> None:
     """lane_change_ban: a walk within 4.3 % of C* is known after the first expansion, but the
     h_ST lower bound starts 15 % below C* (CONVENTIONS 20). Cleanup expansions (the node of
-    least g + h_A, every second expansion) prove a plan sooner, with fewer model evaluations;
-    every share of cleanups keeps cost <= eps C* and the lower bound <= C*, and the plans pass
-    the checker."""
+    least g + h_A; three expansions of four by default) prove a plan sooner, with fewer model
+    evaluations; every share of cleanups keeps cost <= eps C* and the lower bound <= C*, and
+    the plans pass the checker."""
     inst = PlanningInstance(builtin_scenario("lane_change_ban"))
     c_star = inst.oracle()[1]
     for anchor, eps in (("st", 1.05), ("st", 1.1), ("dp", 1.1)):
@@ -477,12 +477,48 @@ def test_cleanup_expansions_raise_the_lower_bound_the_incumbent_rule_needs() -> 
         assert plans[0.5].stats["incumbent"] == 1, (anchor, eps)
         assert plans[0.5].stats["expanded"] < plans[0.0].stats["expanded"], (anchor, eps)
         assert plans[0.5].stats["evaluations"] < plans[0.0].stats["evaluations"], (anchor, eps)
-        if (anchor, eps) == ("st", 1.1):  # the default period
+        if (anchor, eps) == ("st", 1.1):  # the default share
             default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
-            assert default.stats["expanded"] == plans[0.5].stats["expanded"]
+            assert default.stats["expanded"] == plans[0.75].stats["expanded"]
     for bad in (-0.5, 1.5, math.nan):
         with pytest.raises(ValueError, match="cleanup: must lie in"):
             plan_with_learned_heuristic(inst, epsilon=1.1, cleanup=bad)
+
+
+def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
+    """With deferred nodes queued at their parent's key ratio (beta = 1, CONVENTIONS 22) the
+    cleanup expansions take nodes the model has not evaluated, so the search evaluates fewer
+    nodes than with lower-bound keys (beta = 0); every beta keeps cost <= eps C* and the
+    lower bound <= C*, and the plans pass the checker. The default is beta = 1 for h_ST, and
+    for h_DP from eps 1.2 on."""
+    from sbomp.learning.heuristic import inherit_share
+
+    for name, anchor, eps in (
+        ("lane_change_ban", "st", 1.05),
+        ("lane_change_ban", "st", 1.1),
+        ("lane_change_ban", "dp", 1.1),
+        ("stop_and_go", "dp", 1.25),
+    ):
+        inst = PlanningInstance(builtin_scenario(name))
+        c_star = inst.oracle()[1]
+        plans = {
+            b: plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, inherit=b)
+            for b in (0.0, 0.5, 1.0)
+        }
+        for b, plan in plans.items():
+            assert plan.cost <= eps * c_star * (1 + 1e-9), (anchor, eps, b)
+            assert plan.lower_bound <= c_star * (1 + 1e-9), (anchor, eps, b)
+            assert not _problems(inst, plan, c_star), (anchor, eps, b)
+        ev = {b: p.stats["evaluations"] for b, p in plans.items()}
+        assert ev[1.0] < ev[0.0], (anchor, eps, ev)
+        default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
+        beta = inherit_share(anchor, eps)
+        assert beta == (1.0 if anchor == "st" or eps >= 1.2 else 0.0)
+        assert default.stats["expanded"] == plans[beta].stats["expanded"], (anchor, eps)
+        assert default.stats["evaluations"] == ev[beta], (anchor, eps)
+    for bad in (-0.5, 1.5, math.nan):
+        with pytest.raises(ValueError, match="inherit: must lie in"):
+            plan_with_learned_heuristic(inst, epsilon=1.1, inherit=bad)
 
 
 def test_lazy_field_equals_dense_field() -> None:

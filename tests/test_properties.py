@@ -225,14 +225,22 @@ def test_property_start_certificate(sc: Scenario, anchor: str, epsilon: float) -
     epsilon=st.sampled_from((1.05, 1.1, 1.25, 1.5, 2.0)),
     certify_start=st.booleans(),
     cleanup=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
+    inherit=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
 )
 def test_property_learned(
-    sc: Scenario, anchor: str, epsilon: float, certify_start: bool, cleanup: float | None
+    sc: Scenario,
+    anchor: str,
+    epsilon: float,
+    certify_start: bool,
+    cleanup: float | None,
+    inherit: float | None,
 ) -> None:
     """The h_ML planner with the incumbent rule (CONVENTIONS 20) returns cost <= eps C*, with
-    any share of cleanup expansions, and its plans, which may end with a walk, pass the independent
-    checker."""
-    res = P.learned(sc, anchor, epsilon, certify_start=certify_start, cleanup=cleanup)
+    any share of cleanup expansions and any beta of the deferred keys' inheritance
+    (CONVENTIONS 22), and its plans, which may end with a walk, pass the independent checker."""
+    res = P.learned(
+        sc, anchor, epsilon, certify_start=certify_start, cleanup=cleanup, inherit=inherit
+    )
     _check("test_property_learned", sc, res)
 
 

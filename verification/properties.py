@@ -23,7 +23,8 @@ Properties:
                         its plan has cost C* and passes the checker; with eps > 1 a walk of
                         U <= eps LB (CONVENTIONS 20) costs <= eps C*
 ``learned``             the h_ML planner (shipped checkpoint; start certificate, incumbent
-                        rule and share of cleanup expansions as chosen) returns cost <= eps C*
+                        rule, share of cleanup expansions and key inheritance as chosen)
+                        returns cost <= eps C*
 
 Every search property also checks every returned plan with the independent checker
 (:func:`verification.checker.check_plan`), that the certified lower bound is <= C*, and that
@@ -626,11 +627,13 @@ def learned(
     certify_start: bool = True,
     incumbent: bool = True,
     cleanup: float | None = None,
+    inherit: float | None = None,
 ) -> PropertyResult:
     """The h_ML planner (the shipped checkpoint, the lazy field, reopening) returns cost
     <= eps C*, with the start certificate (CONVENTIONS 19) and the incumbent rule
-    (CONVENTIONS 20) on or off, with any share of cleanup expansions (None: the default);
-    its plan passes the checker, its lower bound is <= C*."""
+    (CONVENTIONS 20) on or off, with any share of cleanup expansions and any beta of the
+    deferred keys' inheritance (None: the defaults; CONVENTIONS 22); its plan passes the
+    checker, its lower bound is <= C*."""
     from sbomp.learning.heuristic import plan_with_learned_heuristic
 
     inst = instance(source)
@@ -644,6 +647,7 @@ def learned(
             certify_start=certify_start,
             incumbent=incumbent,
             cleanup=cleanup,
+            inherit=inherit,
         )
     params = {
         "anchor": anchor,
@@ -651,6 +655,7 @@ def learned(
         "certify_start": certify_start,
         "incumbent": incumbent,
         "cleanup": cleanup,
+        "inherit": inherit,
     }
     return _search_result("learned", params, inst, plan, c_star, epsilon)
 

@@ -95,7 +95,20 @@ INFLATION = {"dp": 0.0, "st": 0.5}
 #: known, that share of the expansions take the node of least g + h_A, which raises the lower
 #: bound the rule needs (0: none; CONVENTIONS 20). Chosen on the validation seeds
 #: (benchmarks/h_ml_tuning.py --cleanup): see CONVENTIONS 20 for the figures.
-CLEANUP = {"dp": 0.75, "st": 0.5}
+CLEANUP = {"dp": 0.75, "st": 0.75}
+#: per anchor, the eps from which the deferred nodes of the incumbent rule's search inherit
+#: their parent's key ratio h_ML / h_A (beta = 1 of :func:`sbomp.astar.astar`'s ``inherit``;
+#: below it beta = 0, every deferred entry g + h_A, A*'s exact order): a node that a cleanup
+#: expansion takes first is then never evaluated. Chosen on the validation seeds
+#: (benchmarks/h_ml_tuning.py --inherit; CONVENTIONS 22): with h_DP, beta = 1 at eps <= 1.1
+#: costs 10-14 % more expansions (walks from fewer nodes: worse incumbents where the proof
+#: needs a good one), more than the evaluations it saves.
+INHERIT_FROM = {"dp": 1.2, "st": 1.0}
+
+
+def inherit_share(anchor: str, epsilon: float) -> float:
+    """beta of the search's key inheritance for an anchor and eps (:data:`INHERIT_FROM`)."""
+    return 1.0 if epsilon >= INHERIT_FROM[anchor] else 0.0
 
 
 class CheckpointError(ValueError):
@@ -616,6 +629,7 @@ def plan_with_learned_heuristic(
     inflation: float | None = None,
     expect: RepresentationConfig | None = None,
     cleanup: float | None = None,
+    inherit: float | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
@@ -646,6 +660,9 @@ def plan_with_learned_heuristic(
     ``cleanup``: with the incumbent rule, the share (in [0, 1]) of the expansions after the
     first walk is found that take the node of least g + h_A instead of the top of OPEN (None:
     the anchor's :data:`CLEANUP`; 0: none).
+    ``inherit``: with the incumbent rule, beta in [0, 1] of the deferred nodes' key
+    inheritance (:func:`sbomp.astar.astar`; None: :func:`inherit_share`, 1 from the anchor's
+    :data:`INHERIT_FROM` on, else 0; 0: every deferred entry is g + h_A).
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
@@ -664,6 +681,9 @@ def plan_with_learned_heuristic(
     share = CLEANUP[anchor] if cleanup is None else float(cleanup)
     if not 0.0 <= share <= 1.0:
         raise ValueError(f"cleanup: must lie in [0, 1], got {cleanup}")
+    beta = inherit_share(anchor, float(epsilon)) if inherit is None else float(inherit)
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"inherit: must lie in [0, 1], got {inherit}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -752,6 +772,7 @@ def plan_with_learned_heuristic(
         plan_memo=plans,
         epsilon=float(epsilon),
         cleanup=share,
+        inherit=beta,
     )
     tail = _walk_tail(inst.lattice, walks.ctx, res) if res[9][4] else None
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
