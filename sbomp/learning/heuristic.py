@@ -100,9 +100,8 @@ CLEANUP = {"dp": 0.75, "st": 0.75}
 #: their parent's key ratio h_ML / h_A (beta = 1 of :func:`sbomp.astar.astar`'s ``inherit``;
 #: below it beta = 0, every deferred entry g + h_A, A*'s exact order): a node that a cleanup
 #: expansion takes first is then never evaluated. Chosen on the validation seeds
-#: (benchmarks/h_ml_tuning.py --inherit; CONVENTIONS 22): with h_DP, beta = 1 at eps <= 1.1
-#: costs 10-14 % more expansions (walks from fewer nodes: worse incumbents where the proof
-#: needs a good one), more than the evaluations it saves.
+#: (benchmarks/h_ml_tuning.py --inherit --oracle; CONVENTIONS 22): with h_DP, beta = 1 at
+#: eps <= 1.1 costs 10-14 % more expansions and the oracle-gain target at 1.1.
 INHERIT_FROM = {"dp": 1.2, "st": 1.0}
 
 
