@@ -506,16 +506,16 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
             for b in (0.0, 0.5, 1.0)
         }
         for b, plan in plans.items():
-            assert plan.cost <= eps * c_star * (1 + 1e-9), (anchor, eps, b)
-            assert plan.lower_bound <= c_star * (1 + 1e-9), (anchor, eps, b)
-            assert not _problems(inst, plan, c_star), (anchor, eps, b)
+            assert plan.cost <= eps * c_star * (1 + 1e-9), (name, anchor, eps, b)
+            assert plan.lower_bound <= c_star * (1 + 1e-9), (name, anchor, eps, b)
+            assert not _problems(inst, plan, c_star), (name, anchor, eps, b)
         ev = {b: p.stats["evaluations"] for b, p in plans.items()}
-        assert ev[1.0] < ev[0.0], (anchor, eps, ev)
+        assert ev[1.0] < ev[0.0], (name, anchor, eps, ev)
         default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
         beta = inherit_share(anchor, eps)
         assert beta == (1.0 if anchor == "st" or eps >= 1.2 else 0.0)
-        assert default.stats["expanded"] == plans[beta].stats["expanded"], (anchor, eps)
-        assert default.stats["evaluations"] == ev[beta], (anchor, eps)
+        assert default.stats["expanded"] == plans[beta].stats["expanded"], (name, anchor, eps)
+        assert default.stats["evaluations"] == ev[beta], (name, anchor, eps)
     for bad in (-0.5, 1.5, math.nan):
         with pytest.raises(ValueError, match="inherit: must lie in"):
             plan_with_learned_heuristic(inst, epsilon=1.1, inherit=bad)
