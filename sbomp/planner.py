@@ -219,8 +219,9 @@ class PlanningInstance:
         incumbent that are cleanup expansions (the node of least g + h_bound:
         :func:`sbomp.astar.astar`); ``inherit`` in [0, 1] is beta of the deferred nodes' key
         inheritance (the same function)."""
-        if not 0.0 <= inherit <= 1.0:
-            raise ValueError(f"inherit: must lie in [0, 1], got {inherit}")
+        for name, value in (("cleanup", cleanup), ("inherit", inherit)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name}: must lie in [0, 1], got {value}")
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(

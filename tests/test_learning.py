@@ -491,7 +491,7 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
     nodes than with lower-bound keys (beta = 0); every beta keeps cost <= eps C* and the
     lower bound <= C*, and the plans pass the checker. The default is beta = 1 for h_ST, and
     for h_DP from eps 1.2 on."""
-    from sbomp.learning.heuristic import inherit_share
+    from sbomp.learning.heuristic import inherit_beta
 
     for name, anchor, eps in (
         ("lane_change_ban", "st", 1.05),
@@ -512,7 +512,7 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
         ev = {b: p.stats["evaluations"] for b, p in plans.items()}
         assert ev[1.0] < ev[0.0], (name, anchor, eps, ev)
         default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
-        beta = inherit_share(anchor, eps)
+        beta = inherit_beta(anchor, eps)
         assert beta == (1.0 if anchor == "st" or eps >= 1.2 else 0.0)
         assert default.stats["expanded"] == plans[beta].stats["expanded"], (name, anchor, eps)
         assert default.stats["evaluations"] == ev[beta], (name, anchor, eps)

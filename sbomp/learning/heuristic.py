@@ -105,7 +105,7 @@ CLEANUP = {"dp": 0.75, "st": 0.75}
 INHERIT_FROM = {"dp": 1.2, "st": 1.0}
 
 
-def inherit_share(anchor: str, epsilon: float) -> float:
+def inherit_beta(anchor: str, epsilon: float) -> float:
     """beta of the search's key inheritance for an anchor and eps (:data:`INHERIT_FROM`)."""
     return 1.0 if epsilon >= INHERIT_FROM[anchor] else 0.0
 
@@ -660,7 +660,7 @@ def plan_with_learned_heuristic(
     first walk is found that take the node of least g + h_A instead of the top of OPEN (None:
     the anchor's :data:`CLEANUP`; 0: none).
     ``inherit``: with the incumbent rule, beta in [0, 1] of the deferred nodes' key
-    inheritance (:func:`sbomp.astar.astar`; None: :func:`inherit_share`, 1 from the anchor's
+    inheritance (:func:`sbomp.astar.astar`; None: :func:`inherit_beta`, 1 from the anchor's
     :data:`INHERIT_FROM` on, else 0; 0: every deferred entry is g + h_A).
 
     ``dense=True`` computes the field on every reachable state first and plans through
@@ -680,7 +680,7 @@ def plan_with_learned_heuristic(
     share = CLEANUP[anchor] if cleanup is None else float(cleanup)
     if not 0.0 <= share <= 1.0:
         raise ValueError(f"cleanup: must lie in [0, 1], got {cleanup}")
-    beta = inherit_share(anchor, float(epsilon)) if inherit is None else float(inherit)
+    beta = inherit_beta(anchor, float(epsilon)) if inherit is None else float(inherit)
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"inherit: must lie in [0, 1], got {inherit}")
     options = options or SearchOptions()
