@@ -12,8 +12,11 @@ import time
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.extending import overload
 
 from sbomp.kernels import (
+    NO_REFCOUNT,
     decode_key,
     lane_transitions,
     start_safe,
@@ -45,6 +48,20 @@ def state_index_size(L) -> int:  # type: ignore[no-untyped-def]
     return int((L.i_horizon + 1) * L.n_lanes * L.n_lc * L.n_j * L.n_k)
 
 
+def lookup(table):  # type: ignore[no-untyped-def]
+    """What the kernel indexes for a heuristic table (numba only): an array itself; another
+    table type gives its own view by an overload of this function (h_ML's lazy field: its
+    parts, so that reading them in the search loop updates no reference counts)."""
+    return table
+
+
+@overload(lookup, inline="always")
+def _lookup_array(table):  # type: ignore[no-untyped-def]
+    if isinstance(table, types.Array):
+        return lambda table: table
+    return None
+
+
 @numba.njit(cache=True)
 def _grow_f(a):  # type: ignore[no-untyped-def]
     b = np.empty(a.shape[0] * 2, dtype=a.dtype)
@@ -58,7 +75,7 @@ def _less(f1, g1, f2, g2):  # type: ignore[no-untyped-def]
     return f1 < f2 or (f1 == f2 and g1 > g2)
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def _heap_push(hf, hg, hn, size, f, g, n):  # type: ignore[no-untyped-def]
     pos = size
     while pos > 0:
@@ -88,7 +105,7 @@ def _drop_stale_top(hf, hg, hn, size, closed, g):  # type: ignore[no-untyped-def
     return size
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
     f0, g0, n0 = hf[0], hg[0], hn[0]
     size -= 1
@@ -220,6 +237,7 @@ def astar(  # type: ignore[no-untyped-def]
     order[0] = 0
     ho[0] = 0.0
     stats = np.zeros(5, dtype=np.int64)
+    h_look = lookup(h_order)
     use_inc = incumbent > 0.0 and reopen and defer and not exhaust
     # the second heap: OPEN by g + h_bound, for the lower bound of the incumbent rule
     lf = np.empty(hcap if use_inc else 1, dtype=np.float64)
@@ -261,211 +279,230 @@ def astar(  # type: ignore[no-untyped-def]
     c = 0
     j = 0
     k = 0
+    # The arrays grow outside the search loop (the inner one): an array variable that the loop
+    # may reassign becomes a phi node, and numba updates its reference count on every pass.
+    room = 3 * max(n_m, L.first_k.shape[0])
+    grow = False
     while True:
-        # ---- expand `node` (state i, lane, c, j, k; the start when node == 0)
-        if node == 0:
-            s = L.s0
-            v = L.v0
-            n_act = L.first_k.shape[0]
-        else:
-            s = L.s_base + j * L.ds
-            v = k * L.dv
-            n_act = n_m
-        n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
-        # the key ratio the deferred children inherit: the node's own h_order / h_bound
-        # when it was read, else the ratio it inherited (kept in [1, eps]: keys stay in the band)
-        rho_parent = 1.0
-        if use_inc and inherit > 0.0:
-            if ho[node] == ho[node] and hb[node] > 0.0:
-                r = min(max(ho[node] / hb[node], 1.0), incumbent)
-                rho_parent = 1.0 + inherit * (r - 1.0)
-            else:
-                rho_parent = rho[node]
-        for col in range(n_act):
+        if grow:
+            grow = False
+            if n_nodes + room > keys.shape[0]:
+                keys = _grow_f(keys)
+                g = _grow_f(g)
+                best_g = _grow_f(best_g)
+                hb = _grow_f(hb)
+                parent = _grow_f(parent)
+                acc = _grow_f(acc)
+                lcs = _grow_f(lcs)
+                term = _grow_f(term)
+                closed = _grow_f(closed)
+                incons = _grow_f(incons)
+                order = _grow_f(order)
+                ho = _grow_f(ho)
+                rho = _grow_f(rho)
+            if size + room > hf.shape[0]:
+                hf = _grow_f(hf)
+                hg = _grow_f(hg)
+                hn = _grow_f(hn)
+            if use_inc and lsize + room > lf.shape[0]:
+                lf = _grow_f(lf)
+                lg = _grow_f(lg)
+                ln = _grow_f(ln)
+        while True:
+            # room for this expansion's successors (each adds at most one node and one entry
+            # to each heap; the pops after it push back no more than they pop), else grow
+            if (
+                n_nodes + room > keys.shape[0]
+                or size + room > hf.shape[0]
+                or (use_inc and lsize + room > lf.shape[0])
+            ):
+                grow = True
+                break
+            # ---- expand `node` (state i, lane, c, j, k; the start when node == 0)
             if node == 0:
-                k1 = L.first_k[col]
-                j1 = k1
-                a = L.first_a[col]
-                step_cost = L.first_cost[col]
+                s = L.s0
+                v = L.v0
+                n_act = L.first_k.shape[0]
             else:
-                j1, k1, ok = step_target(L, j, k, col)
-                if not ok:
-                    continue
-                a = (L.m_lo + col) * L.da
-                step_cost = L.cost_table[k, col]
-            s1 = L.s_base + j1 * L.ds
-            i1 = i + 1
-            tc = terminal_cost(L, i1, j1, k1, vfree)
-            if tc == INF:
-                continue  # a time-horizon state from which the goal is unreachable: a dead end
-            for q in range(n_tr):
-                nl, nc, sd = out_lane[q], out_c[q], out_start[q]
-                g1 = g[node] + step_cost + (L.lc_cost if sd != 0 else 0.0)
-                if tc >= 0.0:
-                    hbv = tc
+                s = L.s_base + j * L.ds
+                v = k * L.dv
+                n_act = n_m
+            n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
+            # the key ratio the deferred children inherit: the node's own h_order / h_bound
+            # when it was read, else the ratio it inherited (kept in [1, eps]: keys stay in
+            # the band)
+            rho_parent = 1.0
+            if use_inc and inherit > 0.0:
+                if ho[node] == ho[node] and hb[node] > 0.0:
+                    r = min(max(ho[node] / hb[node], 1.0), incumbent)
+                    rho_parent = 1.0 + inherit * (r - 1.0)
                 else:
-                    hbv = h_bound[i1, nl, nc, j1, k1]
-                    if hbv == INF:
+                    rho_parent = rho[node]
+            for col in range(n_act):
+                if node == 0:
+                    k1 = L.first_k[col]
+                    j1 = k1
+                    a = L.first_a[col]
+                    step_cost = L.first_cost[col]
+                else:
+                    j1, k1, ok = step_target(L, j, k, col)
+                    if not ok:
                         continue
-                if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
-                    continue
-                stats[1] += 1
-                key = state_key(L, i1, nl, nc, j1, k1)
-                nid = np.int64(index[key]) - 1
-                # an improvement must beat float noise: equal-cost paths summed in another
-                # order differ in the last bits and must not trigger reopenings
-                if nid >= 0 and g1 >= best_g[nid] - G_TOL * (1.0 + best_g[nid]):
-                    continue
-                if nid < 0:
-                    if n_nodes == keys.shape[0]:
-                        keys = _grow_f(keys)
-                        g = _grow_f(g)
-                        best_g = _grow_f(best_g)
-                        hb = _grow_f(hb)
-                        parent = _grow_f(parent)
-                        acc = _grow_f(acc)
-                        lcs = _grow_f(lcs)
-                        term = _grow_f(term)
-                        closed = _grow_f(closed)
-                        incons = _grow_f(incons)
-                        order = _grow_f(order)
-                        ho = _grow_f(ho)
-                        rho = _grow_f(rho)
-                    nid = n_nodes
-                    n_nodes += 1
-                    keys[nid] = key
-                    closed[nid] = False
-                    incons[nid] = False
-                    order[nid] = -1
-                    term[nid] = tc
-                    hb[nid] = hbv
-                    # the ordering value is read only for feasible new states (a lazily
-                    # evaluated field, h_ML, computes nothing for rejected steps), and with
-                    # ``defer`` only when the node reaches the top of OPEN
+                    a = (L.m_lo + col) * L.da
+                    step_cost = L.cost_table[k, col]
+                s1 = L.s_base + j1 * L.ds
+                i1 = i + 1
+                tc = terminal_cost(L, i1, j1, k1, vfree)
+                if tc == INF:
+                    continue  # a time-horizon state from which the goal is unreachable: a dead end
+                for q in range(n_tr):
+                    nl, nc, sd = out_lane[q], out_c[q], out_start[q]
+                    g1 = g[node] + step_cost + (L.lc_cost if sd != 0 else 0.0)
                     if tc >= 0.0:
-                        ho[nid] = tc
-                    elif defer:
-                        ho[nid] = np.nan
+                        hbv = tc
                     else:
-                        ho[nid] = weight * h_order[i1, nl, nc, j1, k1]
-                    index[key] = nid + 1
-                elif closed[nid]:
-                    if not reopen:
-                        # ARA*'s INCONS: keep the better g for the lower bound only
-                        best_g[nid] = g1
-                        incons[nid] = True
+                        hbv = h_bound[i1, nl, nc, j1, k1]
+                        if hbv == INF:
+                            continue
+                    if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
                         continue
-                    closed[nid] = False
-                    stats[2] += 1
-                g[nid] = g1
-                best_g[nid] = g1
-                parent[nid] = node
-                acc[nid] = a
-                lcs[nid] = sd
-                if tc >= 0.0 and g1 + tc < best_term_cost:
-                    best_term_cost = g1 + tc
-                    best_term = nid
-                if use_inc and tc >= 0.0 and g1 + tc < inc_cost:
-                    inc_cost = g1 + tc
-                    inc_node = nid
-                if size == hf.shape[0]:
-                    hf = _grow_f(hf)
-                    hg = _grow_f(hg)
-                    hn = _grow_f(hn)
-                if ho[nid] == ho[nid]:
-                    hval = ho[nid]
-                else:  # NaN: deferred, h_bound times the inherited ratio for now
-                    rho[nid] = rho_parent
-                    hval = hbv * rho_parent
-                size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
-                if use_inc:
-                    if lsize == lf.shape[0]:
-                        lf = _grow_f(lf)
-                        lg = _grow_f(lg)
-                        ln = _grow_f(ln)
-                    lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
-        # ---- pop the next node
-        found = False
-        if use_inc and cleanup > 0.0 and inc_cost < INF:
-            pops += 1
-            if n_cleanup + 1 <= cleanup * pops:
-                n_cleanup += 1
-                # a cleanup expansion: the node of least g + h_bound, which holds LB down
-                # (expanded without reading h_order: it may still be deferred)
-                lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
-                if lsize > 0 and inc_cost > incumbent * lf[0] and term[ln[0]] < 0.0:
-                    node = ln[0]
-                    g0 = g[node]
-                    f0 = lf[0]
-                    found = True
-        while size > 0 and not found:
-            f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
-            if closed[n0] or g0 != g[n0]:
-                continue  # stale entry
-            if ho[n0] != ho[n0]:  # deferred: read the ordering value now
-                di, dl, dc, dj, dk = decode_key(L, keys[n0])
-                ho[n0] = h_order[di, dl, dc, dj, dk]
-                if use_inc:
-                    wm = plan_memo[di, dl, dc, dj, dk]
-                    if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
-                        inc_cost = g0 + wm - 1.0
-                        inc_node = n0
-                if g0 + ho[n0] > f0:
-                    f_new = g0 + ho[n0]
-                    if size > 0 and not _less(f_new, g0, hf[0], hg[0]):
-                        size = _heap_push(hf, hg, hn, size, f_new, g0, n0)
+                    stats[1] += 1
+                    key = state_key(L, i1, nl, nc, j1, k1)
+                    nid = np.int64(index[key]) - 1
+                    # an improvement must beat float noise: equal-cost paths summed in another
+                    # order differ in the last bits and must not trigger reopenings
+                    if nid >= 0 and g1 >= best_g[nid] - G_TOL * (1.0 + best_g[nid]):
                         continue
-                    # it would be the top again: the pop that pushing it back leads to
-                    f0 = f_new
-            proven = use_inc and inc_cost <= f0
-            if use_inc and not proven and inc_cost < INF:
-                # the lower bound: the top of the second heap, stale entries dropped
-                lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
-                proven = lsize > 0 and inc_cost <= incumbent * lf[0]
-            if proven:
-                # the incumbent is proven within the bound: stop (n0 stays in OPEN)
-                goal = inc_node
-                status = STATUS_FOUND
-                if term[inc_node] < 0.0:
-                    stats[4] = 1
-                size = _heap_push(hf, hg, hn, size, f0, g0, n0)
+                    if nid < 0:
+                        nid = n_nodes
+                        n_nodes += 1
+                        keys[nid] = key
+                        closed[nid] = False
+                        incons[nid] = False
+                        order[nid] = -1
+                        term[nid] = tc
+                        hb[nid] = hbv
+                        # the ordering value is read only for feasible new states (a lazily
+                        # evaluated field, h_ML, computes nothing for rejected steps), and with
+                        # ``defer`` only when the node reaches the top of OPEN
+                        if tc >= 0.0:
+                            ho[nid] = tc
+                        elif defer:
+                            ho[nid] = np.nan
+                        else:
+                            ho[nid] = weight * h_look[i1, nl, nc, j1, k1]
+                        index[key] = nid + 1
+                    elif closed[nid]:
+                        if not reopen:
+                            # ARA*'s INCONS: keep the better g for the lower bound only
+                            best_g[nid] = g1
+                            incons[nid] = True
+                            continue
+                        closed[nid] = False
+                        stats[2] += 1
+                    g[nid] = g1
+                    best_g[nid] = g1
+                    parent[nid] = node
+                    acc[nid] = a
+                    lcs[nid] = sd
+                    if tc >= 0.0 and g1 + tc < best_term_cost:
+                        best_term_cost = g1 + tc
+                        best_term = nid
+                    if use_inc and tc >= 0.0 and g1 + tc < inc_cost:
+                        inc_cost = g1 + tc
+                        inc_node = nid
+                    if ho[nid] == ho[nid]:
+                        hval = ho[nid]
+                    else:  # NaN: deferred, h_bound times the inherited ratio for now
+                        rho[nid] = rho_parent
+                        hval = hbv * rho_parent
+                    size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
+                    if use_inc:
+                        lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
+            # ---- pop the next node
+            found = False
+            if use_inc and cleanup > 0.0 and inc_cost < INF:
+                pops += 1
+                if n_cleanup + 1 <= cleanup * pops:
+                    n_cleanup += 1
+                    # a cleanup expansion: the node of least g + h_bound, which holds LB down
+                    # (expanded without reading h_order: it may still be deferred)
+                    lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
+                    if lsize > 0 and inc_cost > incumbent * lf[0] and term[ln[0]] < 0.0:
+                        node = ln[0]
+                        g0 = g[node]
+                        f0 = lf[0]
+                        found = True
+            while size > 0 and not found:
+                f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
+                if closed[n0] or g0 != g[n0]:
+                    continue  # stale entry
+                if ho[n0] != ho[n0]:  # deferred: read the ordering value now
+                    di, dl, dc, dj, dk = decode_key(L, keys[n0])
+                    ho[n0] = h_look[di, dl, dc, dj, dk]
+                    if use_inc:
+                        wm = plan_memo[di, dl, dc, dj, dk]
+                        if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
+                            inc_cost = g0 + wm - 1.0
+                            inc_node = n0
+                    if g0 + ho[n0] > f0:
+                        f_new = g0 + ho[n0]
+                        if size > 0 and not _less(f_new, g0, hf[0], hg[0]):
+                            size = _heap_push(hf, hg, hn, size, f_new, g0, n0)
+                            continue
+                        # it would be the top again: the pop that pushing it back leads to
+                        f0 = f_new
+                proven = use_inc and inc_cost <= f0
+                if use_inc and not proven and inc_cost < INF:
+                    # the lower bound: the top of the second heap, stale entries dropped
+                    lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
+                    proven = lsize > 0 and inc_cost <= incumbent * lf[0]
+                if proven:
+                    # the incumbent is proven within the bound: stop (n0 stays in OPEN)
+                    goal = inc_node
+                    status = STATUS_FOUND
+                    if term[inc_node] < 0.0:
+                        stats[4] = 1
+                    size = _heap_push(hf, hg, hn, size, f0, g0, n0)
+                    break
+                if term[n0] >= 0.0:
+                    if exhaust:
+                        closed[n0] = True
+                        order[n0] = expanded
+                        expanded += 1
+                        continue
+                    goal = n0
+                    status = STATUS_FOUND
+                    heap_back = _heap_push(
+                        hf, hg, hn, size, f0, g0, n0
+                    )  # keep it in OPEN for the bound
+                    size = heap_back
+                    break
+                found = True
+                node = n0
                 break
-            if term[n0] >= 0.0:
-                if exhaust:
-                    closed[n0] = True
-                    order[n0] = expanded
-                    expanded += 1
-                    continue
-                goal = n0
-                status = STATUS_FOUND
-                heap_back = _heap_push(
-                    hf, hg, hn, size, f0, g0, n0
-                )  # keep it in OPEN for the bound
-                size = heap_back
+            if status == STATUS_FOUND:
                 break
-            found = True
-            node = n0
-            break
-        if status == STATUS_FOUND:
-            break
-        if not found:
-            if best_term >= 0:
+            if not found:
+                if best_term >= 0:
+                    goal = best_term
+                    status = STATUS_FOUND
+                break
+            if expanded >= max_expansions or (
+                (expanded & 4095) == 0 and _now() - t_start > max_seconds
+            ):
+                # budget spent: the popped node was not expanded, so it stays in OPEN (and in the
+                # certified lower bound)
+                status = STATUS_BUDGET
                 goal = best_term
-                status = STATUS_FOUND
+                size = _heap_push(hf, hg, hn, size, f0, g0, node)
+                break
+            closed[node] = True
+            order[node] = expanded
+            expanded += 1
+            i, lane, c, j, k = decode_key(L, keys[node])
+        if not grow:
             break
-        if expanded >= max_expansions or (
-            (expanded & 4095) == 0 and _now() - t_start > max_seconds
-        ):
-            # budget spent: the popped node was not expanded, so it stays in OPEN (and in the
-            # certified lower bound)
-            status = STATUS_BUDGET
-            goal = best_term
-            size = _heap_push(hf, hg, hn, size, f0, g0, node)
-            break
-        closed[node] = True
-        order[node] = expanded
-        expanded += 1
-        i, lane, c, j, k = decode_key(L, keys[node])
     # ---- certified lower bound: min over OPEN and INCONS of g + h_bound (+ the solution)
     lb = INF
     if status == STATUS_FOUND and not exhaust:

@@ -6,11 +6,18 @@ Everything here takes the :class:`sbomp.lattice.Lattice` named tuple ``L`` and p
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
 
 INF = np.inf
+
+#: njit options of the helpers that allocate nothing and take only scalars, arrays and named
+#: tuples of arrays: compiled without reference counting (numba's ``_nrt=False``), so that
+#: passing and reading their arrays calls nothing (README, Development: in a search loop those
+#: calls cost more than the work). A helper that allocates cannot take them (numba refuses).
+NO_REFCOUNT: dict[str, Any] = {"cache": True, "_nrt": False}
 
 
 @numba.njit(cache=True, inline="always")
@@ -59,7 +66,7 @@ def lane_mask(L, lane, c):  # type: ignore[no-untyped-def]
     return m
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def safe_instant(L, inst, mask, se, ve):  # type: ignore[no-untyped-def]
     """Ego front at ``se`` [m], speed ``ve`` [m/s], lanes ``mask``: safe at instant ``inst``."""
     for o in range(L.obs_len.shape[0]):
@@ -73,7 +80,7 @@ def safe_instant(L, inst, mask, se, ve):  # type: ignore[no-untyped-def]
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def step_safe(L, i, s, v, a, mask0, mask1):  # type: ignore[no-untyped-def]
     """Safety of the step from layer i at (s, v) with acceleration a, at q = 1..Q.
 
@@ -91,7 +98,7 @@ def step_safe(L, i, s, v, a, mask0, mask1):  # type: ignore[no-untyped-def]
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def crossing_time(s, v, a, s_light):  # type: ignore[no-untyped-def]
     """Smallest tau >= 0 with s + v tau + a tau^2/2 = s_light (the crossing is known to happen)."""
     d = s_light - s
@@ -106,7 +113,7 @@ def crossing_time(s, v, a, s_light):  # type: ignore[no-untyped-def]
     return 2.0 * d / den
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def lights_ok(L, t, s, v, a, s1):  # type: ignore[no-untyped-def]
     """True when no light is crossed outside green during the step from s to s1 at time t."""
     for n in range(L.light_s.shape[0]):
@@ -123,7 +130,7 @@ def lights_ok(L, t, s, v, a, s1):  # type: ignore[no-untyped-def]
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def ban_ok(L, lane_a, lane_b, s, s1):  # type: ignore[no-untyped-def]
     """True when a lane-change step between lanes a and b over [s, s1] meets no ban zone."""
     pair = (np.int64(1) << lane_a) | (np.int64(1) << lane_b)
@@ -133,7 +140,7 @@ def ban_ok(L, lane_a, lane_b, s, s1):  # type: ignore[no-untyped-def]
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def lane_transitions(L, lane, c, out_lane, out_c, out_start):  # type: ignore[no-untyped-def]
     """Lane/lane-change successors of (lane, c); returns their count (at most 3).
 
@@ -169,7 +176,7 @@ def lane_transitions(L, lane, c, out_lane, out_c, out_start):  # type: ignore[no
     return n
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def speed_ok(L, mask, j1, k1):  # type: ignore[no-untyped-def]
     """Speed index k1 within the limit of every lane of ``mask`` at station j1."""
     for lane in range(L.n_lanes):
@@ -179,7 +186,7 @@ def speed_ok(L, mask, j1, k1):  # type: ignore[no-untyped-def]
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def step_feasible(L, i, lane, c, s, v, a, s1, nlane, nc, start_dir, j1, k1):  # type: ignore[no-untyped-def]
     """All rules of one step (speed limits, ban zones, lights, safety)."""
     mask1 = lane_mask(L, nlane, nc)
@@ -194,13 +201,13 @@ def step_feasible(L, i, lane, c, s, v, a, s1, nlane, nc, start_dir, j1, k1):  # 
     return step_safe(L, i, s, v, a, lane_mask(L, lane, c), mask1)
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def start_safe(L):  # type: ignore[no-untyped-def]
     """The start state is safe at t0 (instant 0)."""
     return safe_instant(L, 0, np.int64(1) << L.lane0, L.s0, L.v0)
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def terminal_cost(L, i1, j1, k1, vfree):  # type: ignore[no-untyped-def]
     """Terminal cost of a state at layer i1, or -1 when it is not terminal."""
     if j1 >= L.j_goal:
@@ -210,12 +217,12 @@ def terminal_cost(L, i1, j1, k1, vfree):  # type: ignore[no-untyped-def]
     return -1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def state_key(L, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     return (((np.int64(i) * L.n_lanes + lane) * L.n_lc + c) * L.n_j + j) * L.n_k + k
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def decode_key(L, key):  # type: ignore[no-untyped-def]
     k = key % L.n_k
     key //= L.n_k

@@ -490,7 +490,7 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
     cleanup expansions take nodes the model has not evaluated, so the search evaluates fewer
     nodes than with lower-bound keys (beta = 0); every beta keeps cost <= eps C* and the
     lower bound <= C*, and the plans pass the checker. The default is beta = 1 for h_ST, and
-    for h_DP from eps 1.2 on."""
+    for h_DP from eps 1.5 on."""
     from sbomp.learning.heuristic import inherit_beta
 
     for name, anchor, eps in (
@@ -513,7 +513,7 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
         assert ev[1.0] < ev[0.0], (name, anchor, eps, ev)
         default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
         beta = inherit_beta(anchor, eps)
-        assert beta == (1.0 if anchor == "st" or eps >= 1.2 else 0.0)
+        assert beta == (1.0 if anchor == "st" or eps >= 1.5 else 0.0)
         assert default.stats["expanded"] == plans[beta].stats["expanded"], (name, anchor, eps)
         assert default.stats["evaluations"] == ev[beta], (name, anchor, eps)
     for bad in (-0.5, 1.5, math.nan):

@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from sbomp.kernels import (
+    NO_REFCOUNT,
     ban_ok,
     lane_mask,
     lc_code,
@@ -307,7 +308,7 @@ def memo_put(A, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
         log_write(A.walk_memo, A.walk_log, A.walk_count, i, lane, c, j, k)
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def walk_steps(L, A, i, lane, c, j, k, stop_at_memo, states, acc, cost):  # type: ignore[no-untyped-def]
     """The own-lane greedy walk from a non-terminal state, memoising U_own of every
     non-terminal state on it (summed from the end). Writes per step the state reached
@@ -360,7 +361,7 @@ def walk_steps(L, A, i, lane, c, j, k, stop_at_memo, states, acc, cost):  # type
     return n, tail, u
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """U_own of a non-terminal state [J] (memoised; inf: the walk meets a dead end)."""
     return walk_steps(L, A, i, lane, c, j, k, True, A.path, A.accs, A.costs)[2]
@@ -457,7 +458,7 @@ def node_features(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-de
     return h_a, h_dp, u_min
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def state_ok(L, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """The state itself keeps its lanes' speed limits and is safe at its own instant (no step
     into it can be feasible otherwise, so the search never uses its value)."""

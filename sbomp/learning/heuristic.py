@@ -1,8 +1,9 @@
 """h_ML in the search: the learned heuristic clamped to [h_A, eps * h_A].
 
 The value of a state is computed on demand, inside the planner's numba A* kernel, the first
-time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c, j, k]`` and
-:class:`LazyField` (a numba StructRef with an ``operator.getitem`` overload) answers with
+time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c, j, k]`` of
+:class:`LazyField` (a numba StructRef) through :func:`sbomp.astar.lookup`, which gives a
+:class:`FieldView` of its parts with an ``operator.getitem`` overload, and that answers with
 
     h = h_A                                        where a walk certifies h_* = h_A,
     h = clamp(min(w (h_A + e_scale * max(z, 0)), U_min), h_A, eps * h_A)   otherwise,
@@ -39,6 +40,7 @@ import os
 import time
 import warnings
 import weakref
+from collections import namedtuple
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -50,6 +52,8 @@ from numba.core import types
 from numba.experimental import structref
 from numba.extending import overload
 
+from sbomp.astar import lookup
+from sbomp.kernels import NO_REFCOUNT
 from sbomp.learning.certificate import start_certificate
 from sbomp.learning.features import (
     MEMO_POOL,
@@ -101,8 +105,11 @@ CLEANUP = {"dp": 0.75, "st": 0.75}
 #: below it beta = 0, every deferred entry g + h_A, A*'s exact order): a node that a cleanup
 #: expansion takes first is then never evaluated. Chosen on the validation seeds
 #: (benchmarks/h_ml_tuning.py --inherit --oracle; CONVENTIONS 22): with h_DP, beta = 1 at
-#: eps <= 1.1 costs 10-14 % more expansions and the oracle-gain target at 1.1.
-INHERIT_FROM = {"dp": 1.2, "st": 1.0}
+#: eps <= 1.1 costs 10-14 % more expansions and the oracle-gain target at 1.1, at 1.25 it
+#: keeps only 77 % of the oracle's reduction on validation (65 % on the benchmark's set), and
+#: since the searches lost their reference-count overhead its wall-time win at 1.25 is gone
+#: (weighted A* gained more); so h_DP takes beta = 1 at 1.5 only (measured there, not between).
+INHERIT_FROM = {"dp": 1.5, "st": 1.0}
 
 
 def inherit_beta(anchor: str, epsilon: float) -> float:
@@ -339,6 +346,13 @@ FIELD_NAMES = (
 )
 
 
+#: the parts of a LazyField as the kernels read them (:func:`sbomp.astar.lookup` gives it):
+#: the struct's fields are read once per search, and the functions that take the view are
+#: compiled without reference counting (``_nrt=False``: each read of an array held in a
+#: struct or tuple would otherwise call the runtime, even for the unmanaged views)
+FieldView = namedtuple("FieldView", FIELD_NAMES)  # type: ignore[misc]  # (names from FIELD_NAMES)
+
+
 def _struct_of(*values):  # type: ignore[no-untyped-def]
     """A LazyField of ``values`` (FIELD_NAMES order); numba only (see :func:`_new_struct`)."""
     raise NotImplementedError
@@ -372,7 +386,7 @@ def _new_field(values: tuple[Any, ...]) -> LazyField:
     return field  # type: ignore[no-any-return]
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(fastmath=True, **NO_REFCOUNT)
 def mlp_forward(W1, b1, W2, b2, W3, b3, x, h1, h2):  # type: ignore[no-untyped-def]
     """The exported MLP on one feature vector: (excess z, dead logit)."""
     for u in range(W1.shape[0]):
@@ -394,44 +408,48 @@ def mlp_forward(W1, b1, W2, b2, W3, b3, x, h1, h2):  # type: ignore[no-untyped-d
 
 
 @numba.njit(cache=True, inline="always")
-def _plan_put(F, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
+def _plan_put(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
     """Record U_min = u of a state evaluated (the incumbent rule reads it: CONVENTIONS 20)."""
-    if F.plan_memo[i, lane, c, j, k] == 0.0:
-        F.plan_memo[i, lane, c, j, k] = u + 1.0
-        log_write(F.plan_memo, F.plan_log, F.plan_count, i, lane, c, j, k)
+    if V.plan_memo[i, lane, c, j, k] == 0.0:
+        V.plan_memo[i, lane, c, j, k] = u + 1.0
+        log_write(V.plan_memo, V.plan_log, V.plan_count, i, lane, c, j, k)
 
 
-@numba.njit(cache=True)
-def _estimate(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """(clamped value, model evaluated?) of one state."""
-    h_a = anchor_value(F.ctx, i, j, k)
+@numba.njit(**NO_REFCOUNT)
+def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """(clamped value, model evaluated?) of one state; ``V`` the field's :class:`FieldView`."""
+    S = V.sit
+    L = V.lat
+    A = V.ctx
+    h_a = anchor_value(A, i, j, k)
     if not h_a < np.inf:
         return np.inf, False
-    if not state_ok(F.lat, i, lane, c, j, k):  # never entered: any value in the band will do
+    if not state_ok(L, i, lane, c, j, k):  # never entered: any value in the band will do
         return h_a, False
     # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
     # so node_features reads it back for free when it does not)
-    if F.sit.walks:
-        u_own = walk_value(F.lat, F.ctx, i, lane, c, j, k)
+    if S.walks:
+        u_own = walk_value(L, A, i, lane, c, j, k)
         if certified(h_a, u_own):
-            _plan_put(F, i, lane, c, j, k, u_own)
+            _plan_put(V, i, lane, c, j, k, u_own)
             return h_a, False
-    h_a, _h_dp, u_min = node_features(F.sit, F.lat, F.ctx, i, lane, c, j, k, F.buf)
-    if F.sit.walks:
-        _plan_put(F, i, lane, c, j, k, u_min)
+    h_a, _h_dp, u_min = node_features(S, L, A, i, lane, c, j, k, V.buf)
+    if S.walks:
+        _plan_put(V, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
         return h_a, False
-    z, logit = mlp_forward(F.W1, F.b1, F.W2, F.b2, F.W3, F.b3, F.buf, F.h1, F.h2)
-    if logit > F.dead_threshold and not u_min < np.inf:
-        h = F.eps * h_a
+    z, logit = mlp_forward(V.W1, V.b1, V.W2, V.b2, V.W3, V.b3, V.buf, V.h1, V.h2)
+    if logit > V.dead_threshold and not u_min < np.inf:
+        h = V.eps * h_a
     else:
-        h = min(F.weight * (h_a + F.ctx.e_scale * max(z, 0.0)), u_min)
-    return min(max(h, h_a), F.eps * h_a), True
+        h = min(V.weight * (h_a + A.e_scale * max(z, 0.0)), u_min)
+    return min(max(h, h_a), V.eps * h_a), True
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def field_value(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """The clamped value of one state, memoised (inf where the anchor is inf)."""
+    """The clamped value of one state, memoised (inf where the anchor is inf); ``F`` the
+    field's :class:`FieldView`."""
     m = F.memo[i, lane, c, j, k]
     if m != 0.0:
         return m
@@ -451,14 +469,29 @@ def field_value(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     return h
 
 
-@overload(operator.getitem, inline="always")
-def _field_getitem(obj, idx):  # type: ignore[no-untyped-def]
-    if isinstance(obj, LazyFieldType):
+def _view_of_impl(table):  # type: ignore[no-untyped-def]
+    src = ["def impl(table):", "    return FieldView("]
+    src += [f"        table.{n}," for n in FIELD_NAMES]
+    src += ["    )"]
+    ns = {"FieldView": FieldView}
+    exec("\n".join(src), ns)  # noqa: S102 - generated from FIELD_NAMES only
+    return ns["impl"]
+
+
+@overload(lookup, inline="always")
+def _lookup_field(table):  # type: ignore[no-untyped-def]
+    if isinstance(table, LazyFieldType):
+        return _view_of_impl(table)
+    return None
+
+
+# (not inlined: an inlined body would copy the view into a variable, which numba does with a
+# reference-count update of every array in it; compiled without reference counting instead)
+@overload(operator.getitem, jit_options={"_nrt": False})  # type: ignore[typeddict-unknown-key]
+def _view_getitem(obj, idx):  # type: ignore[no-untyped-def]
+    if isinstance(obj, types.BaseNamedTuple) and obj.instance_class is FieldView:
 
         def impl(obj, idx):  # type: ignore[no-untyped-def]
-            m = obj.memo[idx]
-            if m != 0.0:
-                return m
             return field_value(obj, idx[0], idx[1], idx[2], idx[3], idx[4])
 
         return impl
@@ -468,9 +501,10 @@ def _field_getitem(obj, idx):  # type: ignore[no-untyped-def]
 @numba.njit(cache=True)
 def _retime(F, log, n):  # type: ignore[no-untyped-def]
     """Evaluate the model on the first n logged states again (for the inference time)."""
+    V = lookup(F)
     acc = 0.0
     for q in range(n):
-        h, _ = _estimate(F, log[q, 0], log[q, 1], log[q, 2], log[q, 3], log[q, 4])
+        h, _ = _estimate(V, log[q, 0], log[q, 1], log[q, 2], log[q, 3], log[q, 4])
         acc += h
     return acc
 
@@ -480,14 +514,15 @@ def dense_field(F, reach):  # type: ignore[no-untyped-def]
     """The field on every state where ``reach`` [i, lane, c, j, k] is True (else the anchor)."""
     n_i, n_l, n_c, n_j, n_k = reach.shape
     out = np.empty(reach.shape)
-    A = F.ctx
+    V = lookup(F)
+    A = V.ctx
     for i in range(n_i):
         for lane in range(n_l):
             for c in range(n_c):
                 for j in range(n_j):
                     for k in range(n_k):
                         if reach[i, lane, c, j, k]:
-                            out[i, lane, c, j, k] = field_value(F, i, lane, c, j, k)
+                            out[i, lane, c, j, k] = field_value(V, i, lane, c, j, k)
                         else:
                             out[i, lane, c, j, k] = A.h_st[i, j, k] if A.use_st else A.vfree[j, k]
     return out

@@ -37,6 +37,7 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
+from sbomp.kernels import NO_REFCOUNT
 from sbomp.lattice import Lattice
 
 #: bump when the meaning of a feature changes (part of the config hash)
@@ -437,7 +438,7 @@ def _scell(S, s):  # type: ignore[no-untyped-def]
     return c, (x - c) * S.cell_s
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def situation_features(S, i, lane, c, j, k, h_anchor, h_dp, out):  # type: ignore[no-untyped-def]
     """Write the situation features of lattice state (i, lane, c, j, k) into ``out[0:]``.
 
