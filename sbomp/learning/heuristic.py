@@ -447,25 +447,25 @@ def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(**NO_REFCOUNT)
-def field_value(F, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """The clamped value of one state, memoised (inf where the anchor is inf); ``F`` the
+def field_value(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """The clamped value of one state, memoised (inf where the anchor is inf); ``V`` the
     field's :class:`FieldView`."""
-    m = F.memo[i, lane, c, j, k]
+    m = V.memo[i, lane, c, j, k]
     if m != 0.0:
         return m
-    h, used_model = _estimate(F, i, lane, c, j, k)
+    h, used_model = _estimate(V, i, lane, c, j, k)
     if h < np.inf:
-        F.memo[i, lane, c, j, k] = h
-        log_write(F.memo, F.memo_log, F.memo_count, i, lane, c, j, k)
+        V.memo[i, lane, c, j, k] = h
+        log_write(V.memo, V.memo_log, V.memo_count, i, lane, c, j, k)
     if used_model:
-        n = F.counter[0]
-        if n < F.log.shape[0]:
-            F.log[n, 0] = i
-            F.log[n, 1] = lane
-            F.log[n, 2] = c
-            F.log[n, 3] = j
-            F.log[n, 4] = k
-        F.counter[0] = n + 1
+        n = V.counter[0]
+        if n < V.log.shape[0]:
+            V.log[n, 0] = i
+            V.log[n, 1] = lane
+            V.log[n, 2] = c
+            V.log[n, 3] = j
+            V.log[n, 4] = k
+        V.counter[0] = n + 1
     return h
 
 
@@ -486,7 +486,8 @@ def _lookup_field(table):  # type: ignore[no-untyped-def]
 
 
 # (not inlined: an inlined body would copy the view into a variable, which numba does with a
-# reference-count update of every array in it; compiled without reference counting instead)
+# reference-count update of every array in it; compiled without reference counting instead,
+# as the helpers of :data:`sbomp.kernels.NO_REFCOUNT`, whose ``cache`` an overload does not take)
 @overload(operator.getitem, jit_options={"_nrt": False})  # type: ignore[typeddict-unknown-key]
 def _view_getitem(obj, idx):  # type: ignore[no-untyped-def]
     if isinstance(obj, types.BaseNamedTuple) and obj.instance_class is FieldView:
