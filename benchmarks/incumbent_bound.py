@@ -14,7 +14,8 @@ measures, on the validation seeds of ``h_ml_tuning.py`` (never the benchmark's):
    feasible successor of least step cost + h_hat, where h_hat is the model's *unclamped*
    estimate capped by the walks' U_min (the terminal cost at the horizon), without
    backtracking. Per instance the start certificate does not settle: its cost / C*, whether
-   it would settle the plan at the start (U <= eps LB with the certificate's LB) and its time.
+   it would settle the plan at the start (U <= eps LB with the certificate's LB) and its time
+   (its walks computed afresh: the certificate's memo is not shared with it).
 
     .venv/bin/python benchmarks/incumbent_bound.py --scenarios 60
 
@@ -40,11 +41,10 @@ from benchmarks.h_ml_tuning import VALIDATION_SEED_BASE, validation_scenarios  #
 from benchmarks.heuristics import EPSILONS, prepare  # noqa: E402
 from sbomp.astar import lookup  # noqa: E402
 from sbomp.kernels import lane_transitions, step_feasible, step_target, terminal_cost  # noqa: E402
-from sbomp.learning.certificate import start_certificate  # noqa: E402
 from sbomp.learning.features import certified, node_features  # noqa: E402
 from sbomp.learning.heuristic import (  # noqa: E402
     CLEANUP,
-    anchor_walks,
+    certified_start,
     load_checkpoint,
     make_field,
     mlp_forward,
@@ -180,14 +180,13 @@ def main(argv: list[str] | None = None) -> int:
                 secs[(row, e)] += s
                 exp[(row, e)] += int(res[9][0])
                 del field
-        walks = anchor_walks(inst, anchor)
-        cert = start_certificate(inst.lattice, walks.ctx, 1.0)
-        if not cert[0]:
-            field = make_field(inst, ck, anchor, 1.0, sit, walks=walks)
+        cert = certified_start(inst, anchor)
+        if not cert.certified:
+            field = make_field(inst, ck, anchor, 1.0, sit)
             t = time.perf_counter()
             u, _n = greedy_rollout(field.field, inst.free_cost_to_go())
             dt = time.perf_counter() - t
-            roll.append((q, u / c_star, float(cert[1]) / c_star, dt))
+            roll.append((q, u / c_star, cert.lower_bound / c_star, dt))
             del field
         sys.stderr.write(f"\r{q + 1}/{len(scen)} scenarios  {time.perf_counter() - t0:6.1f}s")
     sys.stderr.write("\n")
