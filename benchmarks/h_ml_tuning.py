@@ -12,6 +12,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --checkpoint a.json --checkpoint b.json
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --repeat 3   # steadier wall times
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --no-incumbent-too  # rule's effect
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --toggle-rollout  # rollout's effect
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inherit 0 --inherit 1 --oracle
@@ -38,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.heuristics import EPSILONS, prepare  # noqa: E402
 from sbomp.learning.heuristic import (  # noqa: E402
+    ROLLOUT,
     load_checkpoint,
     plan_with_learned_heuristic,
     warm_up,
@@ -77,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         "--no-incumbent-too",
         action="store_true",
         help="add rows of h_ML without the incumbent rule (CONVENTIONS 20)",
+    )
+    p.add_argument(
+        "--toggle-rollout",
+        action="store_true",
+        help="add rows of h_ML with the learned rollout (sbomp.learning.rollout) toggled: off "
+        "(-roll) where the anchor's ROLLOUT runs it, on (+roll) where it does not",
     )
     p.add_argument(
         "--inflation",
@@ -139,14 +147,19 @@ def main(argv: list[str] | None = None) -> int:
             lam,
             cl,
             ih,
+            None,
         )
         for s, ck in zip(short, ckpts, strict=True)
         for lam in lams
         for cl in cls
         for ih in ihs
     ]
+    if args.toggle_rollout:
+        on = not ROLLOUT[args.anchor]
+        tag = "+roll" if on else "-roll"
+        runs += [(f"{n} {tag}", ck, inc, lam, cl, ih, on) for n, ck, inc, lam, cl, ih, _ in runs]
     if args.no_incumbent_too:
-        runs += [(f"{n} -inc", ck, False, lam, cl, ih) for n, ck, _, lam, cl, ih in runs]
+        runs += [(f"{n} -inc", ck, False, lam, cl, ih, ro) for n, ck, _, lam, cl, ih, ro in runs]
     names = ["weighted"] + [r[0] for r in runs]
     worst = {n: 0.0 for n in names}  # the largest cost / C*
     n_rep = args.repeat
@@ -176,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.oracle:
                 o = inst.plan("clamped-oracle", epsilon=e, anchor=args.anchor)
                 oracle_exp[e] += int(o.stats["expanded"])
-            for name, ck, inc, lam, cl, ih in runs:
+            for name, ck, inc, lam, cl, ih, ro in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
@@ -188,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                         inflation=lam,
                         cleanup=cl,
                         inherit=ih,
+                        rollout=ro,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)

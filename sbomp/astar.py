@@ -17,12 +17,13 @@ from numba.extending import overload
 
 from sbomp.kernels import (
     NO_REFCOUNT,
+    action_step,
     decode_key,
     lane_transitions,
+    node_motion,
     start_safe,
     state_key,
     step_feasible,
-    step_target,
     terminal_cost,
 )
 
@@ -148,6 +149,7 @@ def astar(  # type: ignore[no-untyped-def]
     incumbent,
     cleanup,
     inherit,
+    inc_init,
 ):
     """Search the lattice from the exact start state.
 
@@ -203,6 +205,11 @@ def astar(  # type: ignore[no-untyped-def]
     ``h_order``. The other expansions follow ``h_order`` and may find a cheaper incumbent; the
     cleanup ones raise LB towards incumbent / eps. The proof above holds for any expansion
     order, so the bound is the same; 0 = never.
+
+    ``inc_init`` (with the incumbent rule): the cost [J] of a feasible plan from the start
+    known before the search (h_ML's learned rollout; inf: none). It is the first incumbent,
+    held by the start node: when it is the one returned, ``goal`` is 0 with ``stats[4]`` = 1
+    and the caller continues the plan with that plan's steps.
     """
     t_start = _now()
     cap = 1 << 10
@@ -244,8 +251,9 @@ def astar(  # type: ignore[no-untyped-def]
     lg = np.empty(hcap if use_inc else 1, dtype=np.float64)
     ln = np.empty(hcap if use_inc else 1, dtype=np.int64)
     lsize = 0
-    inc_cost = INF  # the incumbent: the cheapest known plan (path to inc_node, then its walk)
-    inc_node = -1
+    # the incumbent: the cheapest known plan (path to inc_node, then its walk)
+    inc_cost = inc_init if use_inc and inc_init < INF else INF
+    inc_node = 0 if inc_cost < INF else -1
     pops = 0  # pops since the first incumbent, and the cleanup expansions among them
     n_cleanup = 0
     out_lane = np.zeros(3, dtype=np.int64)
@@ -319,14 +327,7 @@ def astar(  # type: ignore[no-untyped-def]
                 grow = True
                 break
             # ---- expand `node` (state i, lane, c, j, k; the start when node == 0)
-            if node == 0:
-                s = L.s0
-                v = L.v0
-                n_act = L.first_k.shape[0]
-            else:
-                s = L.s_base + j * L.ds
-                v = k * L.dv
-                n_act = n_m
+            s, v, n_act = node_motion(L, node == 0, j, k)
             n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
             # the key ratio the deferred children inherit: the node's own h_order / h_bound
             # when it was read, else the ratio it inherited (kept in [1, eps]: keys stay in
@@ -339,17 +340,9 @@ def astar(  # type: ignore[no-untyped-def]
                 else:
                     rho_parent = rho[node]
             for col in range(n_act):
-                if node == 0:
-                    k1 = L.first_k[col]
-                    j1 = k1
-                    a = L.first_a[col]
-                    step_cost = L.first_cost[col]
-                else:
-                    j1, k1, ok = step_target(L, j, k, col)
-                    if not ok:
-                        continue
-                    a = (L.m_lo + col) * L.da
-                    step_cost = L.cost_table[k, col]
+                j1, k1, a, step_cost, ok = action_step(L, node == 0, j, k, col)
+                if not ok:
+                    continue
                 s1 = L.s_base + j1 * L.ds
                 i1 = i + 1
                 tc = terminal_cost(L, i1, j1, k1, vfree)

@@ -64,6 +64,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         checkpoint=args.checkpoint,
         certify_start=not args.no_certificate,
         incumbent=not args.no_incumbent,
+        rollout={"default": None, "on": True, "off": False}[args.rollout],
     )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
@@ -187,6 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-incumbent",
         action="store_true",
         help="ml: search until a terminal node is popped (no incumbent rule, CONVENTIONS 20)",
+    )
+    pp.add_argument(
+        "--rollout",
+        choices=("default", "on", "off"),
+        default="default",
+        help="ml: the learned rollout before the search (CONVENTIONS 23; default: the "
+        "anchor's choice, on for dp, off for st)",
     )
     pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)

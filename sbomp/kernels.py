@@ -57,6 +57,29 @@ def step_target(L, j, k, col):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
+def node_motion(L, at_start, j, k):  # type: ignore[no-untyped-def]
+    """(s [m], v [m/s], number of action columns) of the state expanded: the exact start when
+    ``at_start`` (its first-step actions), else lattice station j and speed k."""
+    if at_start:
+        return L.s0, L.v0, L.first_k.shape[0]
+    return L.s_base + j * L.ds, k * L.dv, L.m_hi - L.m_lo + 1
+
+
+@numba.njit(cache=True, inline="always")
+def action_step(L, at_start, j, k, col):  # type: ignore[no-untyped-def]
+    """(j1, k1, a [m/s^2], step cost [J], ok) of action column ``col`` from the state expanded
+    (:func:`node_motion`): from the start its exact first step, else :func:`step_target` and
+    the lattice's cost table (ok False: the column leaves the grid; nothing else is valid)."""
+    if at_start:
+        k1 = L.first_k[col]
+        return k1, k1, L.first_a[col], L.first_cost[col], True
+    j1, k1, ok = step_target(L, j, k, col)
+    if not ok:
+        return 0, 0, 0.0, 0.0, False
+    return j1, k1, (L.m_lo + col) * L.da, L.cost_table[k, col], True
+
+
+@numba.njit(cache=True, inline="always")
 def lane_mask(L, lane, c):  # type: ignore[no-untyped-def]
     """Bitmask of the lanes a state occupies."""
     d = lc_dir(L, c)

@@ -143,13 +143,15 @@ class PlanningInstance:
         checkpoint: str | None = None,
         certify_start: bool = True,
         incumbent: bool = True,
+        rollout: bool | None = None,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
 
         ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
         the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19;
         ``incumbent``: end with a walk as soon as one is proven within the bound, CONVENTIONS
-        20), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        20; ``rollout``: the learned rollout first, None the anchor's choice, CONVENTIONS
+        23), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
         if heuristic == "ml" and order_table is None:
@@ -163,6 +165,7 @@ class PlanningInstance:
                 options=options,
                 certify_start=certify_start,
                 incumbent=incumbent,
+                rollout=rollout,
             )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
@@ -208,6 +211,7 @@ class PlanningInstance:
         epsilon: float = 1.0,
         cleanup: float = 0.0,
         inherit: float = 0.0,
+        initial_incumbent: float = np.inf,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
@@ -218,7 +222,9 @@ class PlanningInstance:
         h_bound]); ``cleanup`` in [0, 1] is the share of the expansions after the first
         incumbent that are cleanup expansions (the node of least g + h_bound:
         :func:`sbomp.astar.astar`); ``inherit`` in [0, 1] is beta of the deferred nodes' key
-        inheritance (the same function)."""
+        inheritance (the same function); ``initial_incumbent`` [J] the cost of a feasible
+        plan from the start known beforehand (the kernel's ``inc_init``: returned as goal 0
+        with ``stats[4]`` = 1 when the search proves it; inf: none)."""
         for name, value in (("cleanup", cleanup), ("inherit", inherit)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}: must lie in [0, 1], got {value}")
@@ -240,6 +246,7 @@ class PlanningInstance:
             float(epsilon) if plan_memo is not None else 0.0,
             float(cleanup),
             float(inherit),
+            float(initial_incumbent),
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
@@ -270,12 +277,12 @@ class PlanningInstance:
         eps: float,
         admissible: bool,
         secs: float,
-        tail: tuple[np.ndarray, np.ndarray, float, int] | None = None,
+        tail: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None,
     ) -> Plan:
         """The plan of a kernel result. ``tail``: where the goal is not terminal (the incumbent
         rule, ``stats[4]`` = 1), the walk that continues it to the horizon: the states reached
         (int [n, 5]: i, lane, code, j, k), their accelerations [m/s^2], the walk's cost [J]
-        (its steps and terminal cost) and the lane change its first step starts."""
+        (its steps and terminal cost) and the lane change each step starts (int [n])."""
         status_code, goal, keys, g, parent, acc, lcs, term, _order, stats, lb = res
         if (tail is None) != (stats[4] == 0):
             raise ValueError("tail: required exactly when the goal is an incumbent's node")
@@ -305,11 +312,11 @@ class PlanningInstance:
         if tail is None:
             cost = float(g[goal] + term[goal])
         else:
-            walk_states, walk_acc, walk_cost, first_lc = tail
-            rows = zip(walk_states.tolist(), walk_acc.tolist(), strict=True)
-            for q, (row, a) in enumerate(rows):
+            walk_states, walk_acc, walk_cost, walk_lcs = tail
+            rows = zip(walk_states.tolist(), walk_acc.tolist(), walk_lcs.tolist(), strict=True)
+            for row, a, lc in rows:
                 states.append(plan_state(L, *row))
-                actions.append(PlanAction(float(a), first_lc if q == 0 else 0))
+                actions.append(PlanAction(float(a), int(lc)))
             cost = float(g[goal] + walk_cost)
         if status_code == STATUS_FOUND:
             status = "optimal" if admissible else "bounded"

@@ -466,8 +466,10 @@ def test_cleanup_expansions_raise_the_lower_bound_the_incumbent_rule_needs() -> 
     inst = PlanningInstance(builtin_scenario("lane_change_ban"))
     c_star = inst.oracle()[1]
     for anchor, eps in (("st", 1.05), ("st", 1.1), ("dp", 1.1)):
-        plans = {
-            n: plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, cleanup=n)
+        plans = {  # (without the rollout: its incumbent would be there from the start)
+            n: plan_with_learned_heuristic(
+                inst, epsilon=eps, anchor=anchor, cleanup=n, rollout=False
+            )
             for n in (0.0, 0.25, 0.5, 0.75, 1.0)
         }
         for n, plan in plans.items():
@@ -501,8 +503,11 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
     ):
         inst = PlanningInstance(builtin_scenario(name))
         c_star = inst.oracle()[1]
+        # (share 0.75 and no rollout: with h_DP's defaults, rollout and share 1, deferred
+        # nodes are seldom read, CONVENTIONS 23)
+        kw = {"cleanup": 0.75, "rollout": False}
         plans = {
-            b: plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, inherit=b)
+            b: plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, inherit=b, **kw)
             for b in (0.0, 0.5, 1.0)
         }
         for b, plan in plans.items():
@@ -511,7 +516,7 @@ def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
             assert not _problems(inst, plan, c_star), (name, anchor, eps, b)
         ev = {b: p.stats["evaluations"] for b, p in plans.items()}
         assert ev[1.0] < ev[0.0], (name, anchor, eps, ev)
-        default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
+        default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, **kw)
         beta = inherit_beta(anchor, eps)
         assert beta == (1.0 if anchor == "st" or eps >= 1.5 else 0.0)
         assert default.stats["expanded"] == plans[beta].stats["expanded"], (name, anchor, eps)
@@ -728,3 +733,55 @@ def test_walk_step_finds_a_lane_change_exactly_when_one_is_feasible() -> None:
     assert inst.lattice.ban_lo.shape[0] > 0
     A = anchor_context(inst.lattice, inst.free_cost_to_go(), inst.spatiotemporal()[0], 1.0)
     assert compare(inst.lattice, A) > 0
+
+
+def test_an_initial_incumbent_is_returned_by_the_start_node_once_proven() -> None:
+    """The kernel's ``inc_init`` (CONVENTIONS 23): a plan known before the search is the first
+    incumbent, held by the start node; proven within eps (here any plan is, eps huge), the
+    search returns goal 0 with ``stats[4]`` = 1 after expanding the start alone; the lower
+    bound stays <= C*. Without one the search is A* as before."""
+    inst = PlanningInstance(builtin_scenario("lane_change_ban"))
+    c_star = inst.oracle()[1]
+    h = inst.table("dp")
+    memo = np.zeros(inst.shape)
+    res, _s = inst.search(
+        h, h, 1.0, SearchOptions(), defer=True, plan_memo=memo, epsilon=1e9,
+        initial_incumbent=1.5 * c_star,
+    )  # fmt: skip
+    assert res[1] == 0 and res[9][4] == 1 and res[9][0] == 1
+    assert res[10] <= c_star * (1 + 1e-9)
+    plain, _s = inst.search(h, h, 1.0, SearchOptions(), defer=True, plan_memo=memo, epsilon=1.0)
+    assert plain[9][4] == 0 and plain[1] > 0
+    assert plain[3][plain[1]] + plain[7][plain[1]] == pytest.approx(c_star, rel=1e-9)
+
+
+def test_learned_rollout_is_a_real_plan_and_seeds_the_search() -> None:
+    """The learned rollout (CONVENTIONS 23) is a lattice plan the independent checker accepts,
+    of cost U >= C*, and none where no plan exists; h_ML with it returns cost <= eps C*, the
+    rollout's own plan where it settles the start (U <= eps LB) or where the search proves it
+    (its incumbent), and the plans pass the checker."""
+    from sbomp.learning.rollout import rollout_from_start
+
+    found = settled = seeded = 0
+    for seed in range(7000, 7030):
+        inst = PlanningInstance(random_scenario(seed, small=True))
+        c_star = inst.oracle()[1]
+        roll = rollout_from_start(inst, "dp")
+        assert roll is not None
+        if math.isinf(c_star):
+            assert roll.status == "infeasible", seed
+            continue
+        if roll.status == "infeasible":
+            continue
+        found += 1
+        assert roll.cost >= c_star * (1 - 1e-9) - 1e-6, seed
+        assert not _problems(inst, roll, c_star), seed
+        for eps in (1.05, 1.25):
+            plan = plan_with_learned_heuristic(inst, epsilon=eps, anchor="dp", rollout=True)
+            assert plan.cost <= eps * c_star * (1 + 1e-9) + 1e-6, (seed, eps)
+            assert not _problems(inst, plan, c_star), (seed, eps)
+            if plan.stats["rollout"]:
+                assert plan.cost == pytest.approx(roll.cost, rel=1e-12), (seed, eps)
+                settled += plan.stats["incumbent"] == 0
+                seeded += plan.stats["incumbent"] == 1
+    assert found >= 10 and settled >= 1 and seeded >= 1, (found, settled, seeded)

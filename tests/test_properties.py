@@ -226,6 +226,7 @@ def test_property_start_certificate(sc: Scenario, anchor: str, epsilon: float) -
     certify_start=st.booleans(),
     cleanup=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
     inherit=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
+    rollout=st.sampled_from((None, True, False)),
 )
 def test_property_learned(
     sc: Scenario,
@@ -234,14 +235,30 @@ def test_property_learned(
     certify_start: bool,
     cleanup: float | None,
     inherit: float | None,
+    rollout: bool | None,
 ) -> None:
     """The h_ML planner with the incumbent rule (CONVENTIONS 20) returns cost <= eps C*, with
-    any share of cleanup expansions and any beta of the deferred keys' inheritance
-    (CONVENTIONS 22), and its plans, which may end with a walk, pass the independent checker."""
+    any share of cleanup expansions, any beta of the deferred keys' inheritance
+    (CONVENTIONS 22), with or without the learned rollout (CONVENTIONS 23), and its plans,
+    which may end with a walk or be the rollout's, pass the independent checker."""
     res = P.learned(
-        sc, anchor, epsilon, certify_start=certify_start, cleanup=cleanup, inherit=inherit
+        sc,
+        anchor,
+        epsilon,
+        certify_start=certify_start,
+        cleanup=cleanup,
+        inherit=inherit,
+        rollout=rollout,
     )
     _check("test_property_learned", sc, res)
+
+
+@scaled(1.0)
+@given(sc=scenarios(), anchor=st.sampled_from(("dp", "st")))
+def test_property_learned_rollout(sc: Scenario, anchor: str) -> None:
+    """h_ML's learned rollout (CONVENTIONS 23) is a real plan: the independent checker accepts
+    it and it costs >= C*; it finds none where no plan exists."""
+    _check("test_property_learned_rollout", sc, P.learned_rollout(sc, anchor))
 
 
 def test_default_search_options_reopen() -> None:

@@ -25,6 +25,8 @@ Properties:
 ``learned``             the h_ML planner (shipped checkpoint; start certificate, incumbent
                         rule, share of cleanup expansions and key inheritance as chosen)
                         returns cost <= eps C*
+``learned_rollout``     h_ML's learned rollout (CONVENTIONS 23) is a real plan: accepted by
+                        the checker, cost >= C*; none where C* is inf
 
 Every search property also checks every returned plan with the independent checker
 (:func:`verification.checker.check_plan`), that the certified lower bound is <= C*, and that
@@ -628,12 +630,14 @@ def learned(
     incumbent: bool = True,
     cleanup: float | None = None,
     inherit: float | None = None,
+    rollout: bool | None = None,
 ) -> PropertyResult:
     """The h_ML planner (the shipped checkpoint, the lazy field, reopening) returns cost
-    <= eps C*, with the start certificate (CONVENTIONS 19) and the incumbent rule
-    (CONVENTIONS 20) on or off, with any share of cleanup expansions and any beta of the
-    deferred keys' inheritance (None: the defaults; CONVENTIONS 22); its plan passes the
-    checker, its lower bound is <= C*."""
+    <= eps C*, with the start certificate (CONVENTIONS 19), the incumbent rule
+    (CONVENTIONS 20) and the learned rollout (CONVENTIONS 23; None: the anchor's choice) on
+    or off, with any share of cleanup expansions and any beta of the deferred keys'
+    inheritance (None: the defaults; CONVENTIONS 22); its plan passes the checker, its lower
+    bound is <= C*."""
     from sbomp.learning.heuristic import plan_with_learned_heuristic
 
     inst = instance(source)
@@ -648,6 +652,7 @@ def learned(
             incumbent=incumbent,
             cleanup=cleanup,
             inherit=inherit,
+            rollout=rollout,
         )
     params = {
         "anchor": anchor,
@@ -656,8 +661,39 @@ def learned(
         "incumbent": incumbent,
         "cleanup": cleanup,
         "inherit": inherit,
+        "rollout": rollout,
     }
     return _search_result("learned", params, inst, plan, c_star, epsilon)
+
+
+def learned_rollout(source: Source, anchor: str = "st") -> PropertyResult:
+    """h_ML's learned rollout (CONVENTIONS 23) is a real plan: where it finds one, the
+    independent checker accepts it and its cost U >= C*; where C* is inf it finds none (a
+    rollout that finds no plan claims nothing). ``value`` is U / C* (inf: none found, 1 where
+    C* is inf); ``bound`` inf."""
+    from sbomp.learning.rollout import rollout_from_start
+
+    inst = instance(source)
+    c_star = inst.oracle()[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plan = rollout_from_start(inst, anchor)
+    params = {"anchor": anchor}
+    if plan is None:  # outside the model's support: h_ML falls back to its anchor
+        return PropertyResult("learned_rollout", params, True, 1.0, math.inf, "", c_star, math.nan)
+    problems = [] if plan.status == "infeasible" else plan_problems(inst, plan, c_star)
+    details = {"expanded": int(plan.stats["expanded"]), "status": plan.status}
+    return PropertyResult(
+        "learned_rollout",
+        params,
+        not problems,
+        ratio(plan.cost, c_star),
+        math.inf,
+        "; ".join(problems),
+        c_star,
+        plan.cost,
+        details,
+    )
 
 
 def _fail(res: PropertyResult, why: str) -> PropertyResult:
@@ -781,6 +817,7 @@ DEFAULT_BATTERY: tuple[tuple[Callable[..., PropertyResult], dict[str, Any]], ...
     *((wander, {"kind": k, "seed": 1}) for k in WANDER_KINDS),
     *((start_certificate, {"anchor": a, "epsilon": e}) for a in ("dp", "st") for e in (1.0, 1.5)),
     *((learned, {"anchor": a, "epsilon": e}) for a in ("dp", "st") for e in (1.1, 1.5)),
+    *((learned_rollout, {"anchor": a}) for a in ("dp", "st")),
 )
 
 
@@ -797,6 +834,7 @@ PROPERTIES: dict[str, Callable[..., PropertyResult]] = {
     "wander": wander,
     "start_certificate": start_certificate,
     "learned": learned,
+    "learned_rollout": learned_rollout,
 }
 
 
@@ -840,6 +878,7 @@ __all__ = [
     "free_value",
     "instance",
     "learned",
+    "learned_rollout",
     "optimal_path_layers",
     "optimality",
     "plan_problems",

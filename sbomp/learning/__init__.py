@@ -15,6 +15,8 @@ Modules, bottom up:
 * :mod:`~sbomp.learning.train` -- ``sbomp train``;
 * :mod:`~sbomp.learning.heuristic` -- h_ML in the search, clamped to [h_A, eps h_A]
   (:func:`plan_with_learned_heuristic`, used by ``sbomp plan --heuristic ml``);
+* :mod:`~sbomp.learning.rollout` -- the learned rollout: a first plan from the start,
+  following the model's unclamped estimates, that settles the instance or seeds the search;
 * :mod:`~sbomp.learning.cli` -- the ``dataset`` and ``train`` subcommands.
 
 The shipped checkpoint ``sbomp/data/h_ml.pt`` (and its JSON twin ``h_ml.json``, which the

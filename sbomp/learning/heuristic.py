@@ -98,8 +98,15 @@ INFLATION = {"dp": 0.0, "st": 0.5}
 #: per anchor, the share of cleanup expansions in the incumbent rule's search: once a walk is
 #: known, that share of the expansions take the node of least g + h_A, which raises the lower
 #: bound the rule needs (0: none; CONVENTIONS 20). Chosen on the validation seeds
-#: (benchmarks/h_ml_tuning.py --cleanup): see CONVENTIONS 20 for the figures.
-CLEANUP = {"dp": 0.75, "st": 0.75}
+#: (benchmarks/h_ml_tuning.py --cleanup): see CONVENTIONS 20 and 23 for the figures (h_DP
+#: takes 1 behind the learned rollout's incumbent: every expansion then raises the bound).
+CLEANUP = {"dp": 1.0, "st": 0.75}
+#: per anchor, whether the learned rollout (:mod:`sbomp.learning.rollout`) runs before the
+#: incumbent rule's search (CONVENTIONS 23): with h_DP the lower bound is loose and the search
+#: long, and the rollout's plan (median 1.02 C*) is the incumbent that ends it; with h_ST the
+#: search takes a few milliseconds, about what the rollout costs. Chosen on the validation
+#: seeds (benchmarks/h_ml_tuning.py --toggle-rollout).
+ROLLOUT = {"dp": True, "st": False}
 #: per anchor, the eps from which the deferred nodes of the incumbent rule's search inherit
 #: their parent's key ratio h_ML / h_A (beta = 1 of :func:`sbomp.astar.astar`'s ``inherit``;
 #: below it beta = 0, every deferred entry g + h_A, A*'s exact order): a node that a cleanup
@@ -408,7 +415,7 @@ def mlp_forward(W1, b1, W2, b2, W3, b3, x, h1, h2):  # type: ignore[no-untyped-d
 
 
 @numba.njit(cache=True, inline="always")
-def _plan_put(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
+def record_plan(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
     """Record U_min = u of a state evaluated (the incumbent rule reads it: CONVENTIONS 20)."""
     if V.plan_memo[i, lane, c, j, k] == 0.0:
         V.plan_memo[i, lane, c, j, k] = u + 1.0
@@ -431,11 +438,11 @@ def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     if S.walks:
         u_own = walk_value(L, A, i, lane, c, j, k)
         if certified(h_a, u_own):
-            _plan_put(V, i, lane, c, j, k, u_own)
+            record_plan(V, i, lane, c, j, k, u_own)
             return h_a, False
     h_a, _h_dp, u_min = node_features(S, L, A, i, lane, c, j, k, V.buf)
     if S.walks:
-        _plan_put(V, i, lane, c, j, k, u_min)
+        record_plan(V, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
         return h_a, False
     z, logit = mlp_forward(V.W1, V.b1, V.W2, V.b2, V.W3, V.b3, V.buf, V.h1, V.h2)
@@ -665,6 +672,7 @@ def plan_with_learned_heuristic(
     expect: RepresentationConfig | None = None,
     cleanup: float | None = None,
     inherit: float | None = None,
+    rollout: bool | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
@@ -698,6 +706,13 @@ def plan_with_learned_heuristic(
     ``inherit``: with the incumbent rule, beta in [0, 1] of the deferred nodes' key
     inheritance (:func:`sbomp.astar.astar`; None: :func:`inherit_beta`, 1 from the anchor's
     :data:`INHERIT_FROM` on, else 0; 0: every deferred entry is g + h_A).
+    ``rollout`` (None: the anchor's :data:`ROLLOUT`; with the incumbent rule): before the
+    search, the learned rollout (:mod:`sbomp.learning.rollout`) from the start; its plan of
+    cost U settles the instance when U <= eps LB with the start certificate's LB (status
+    ``bounded``, or ``optimal`` where U <= LB (1 + CERT_TOL)), else it is the search's first
+    incumbent (CONVENTIONS 23). The stats add ``rollout`` (1: the plan is the rollout's)
+    and ``rollout_seconds`` (counted in ``inference_seconds``; its model estimates in
+    ``evaluations``).
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
@@ -741,6 +756,7 @@ def plan_with_learned_heuristic(
         )
     anchor_seconds = inst.heuristic_build_seconds("weighted", anchor)
     walks = anchor_walks(inst, anchor)
+    lower_bound = 0.0  # the start certificate's LB [J] (0: none)
     if certify_start and not dense:
         t1 = time.perf_counter()
         eps_start = float(epsilon) if incumbent else 1.0  # (U <= eps LB is the incumbent rule)
@@ -764,9 +780,12 @@ def plan_with_learned_heuristic(
                 evaluations=0,
                 certified_start=1,
                 incumbent=0,
+                rollout=0,
+                rollout_seconds=0.0,
                 wall_seconds=_wall(inst, t0, built_before),
             )
             return settled
+        lower_bound = float(cert[1])
     h_bound = inst.table(anchor)
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
@@ -798,6 +817,30 @@ def plan_with_learned_heuristic(
         return _with_stats(plan, stats)
     # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
     plans = field.plan_memo if incumbent and sit.walks else None
+    roll: tuple[Any, ...] | None = None
+    roll_s = 0.0
+    if plans is not None and (ROLLOUT[anchor] if rollout is None else rollout):
+        from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout, rollout_plan
+
+        t2 = time.perf_counter()
+        budget = BUDGET_PER_STEP * int(inst.lattice.i_horizon)
+        roll = learned_rollout(field.field, inst.free_cost_to_go(), budget)
+        roll_s = time.perf_counter() - t2
+        if float(roll[0]) <= float(epsilon) * lower_bound:
+            plan = rollout_plan(inst, roll, label, lower_bound, float(epsilon))
+            plan.stats["seconds"] = roll_s
+            plan.stats.update(
+                table_seconds=table_seconds,
+                inference_seconds=roll_s + setup_seconds,
+                search_seconds=0.0,
+                evaluations=field.evaluations + int(roll[6]),
+                certified_start=0,
+                incumbent=0,
+                rollout=1,
+                rollout_seconds=roll_s,
+                wall_seconds=_wall(inst, t0, built_before),
+            )
+            return plan
     res, secs = inst.search(
         field.field,
         h_bound,
@@ -808,8 +851,14 @@ def plan_with_learned_heuristic(
         epsilon=float(epsilon),
         cleanup=share,
         inherit=beta,
+        initial_incumbent=math.inf if roll is None else float(roll[0]),
     )
-    tail = _walk_tail(inst.lattice, walks.ctx, res) if res[9][4] else None
+    from_rollout = bool(res[9][4]) and int(res[1]) == 0  # the start holds the rollout's plan
+    tail: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None
+    if from_rollout and roll is not None:
+        tail = (roll[2], roll[3], float(roll[0]), roll[4])
+    elif res[9][4]:
+        tail = _walk_tail(inst.lattice, walks.ctx, res)
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
     wall = _wall(inst, t0, built_before)
     n_eval = field.evaluations
@@ -823,20 +872,24 @@ def plan_with_learned_heuristic(
     inf_s = min(inf_s, secs)
     stats = {
         "table_seconds": table_seconds,
-        "inference_seconds": inf_s + setup_seconds,
+        "inference_seconds": inf_s + setup_seconds + roll_s,
         "search_seconds": secs - inf_s,
-        "evaluations": n_eval,
+        "evaluations": n_eval + (0 if roll is None else int(roll[6])),
         "certified_start": 0,
         "incumbent": int(res[9][4]),
+        "rollout": int(from_rollout),
+        "rollout_seconds": roll_s,
         "wall_seconds": wall,
     }
     return _with_stats(plan, stats)
 
 
-def _walk_tail(L: Any, ctx: AnchorContext, res: Any) -> tuple[np.ndarray, np.ndarray, float, int]:
+def _walk_tail(
+    L: Any, ctx: AnchorContext, res: Any
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """The walk (of cost U_min) that continues an incumbent's path to the horizon, from the
     state of the kernel's goal node: (states [n, 5], accelerations [m/s^2], cost [J], the lane
-    change its first step starts)."""
+    change each step starts: only the first may)."""
     from sbomp.planner import decode_state
 
     goal, keys = res[1], res[2]
@@ -848,7 +901,9 @@ def _walk_tail(L: Any, ctx: AnchorContext, res: Any) -> tuple[np.ndarray, np.nda
     n, total, first_lc = cheapest_walk(L, ctx, i, lane, c, j, k, states, acc, cost)
     if not total < math.inf:  # the kernel only takes walks of finite cost
         raise RuntimeError("incumbent: every walk from the goal state meets a dead end")
-    return states[:n], acc[:n], float(total), int(first_lc)
+    lcs = np.zeros(n, dtype=np.int64)
+    lcs[:1] = first_lc
+    return states[:n], acc[:n], float(total), lcs
 
 
 @dataclass(frozen=True)

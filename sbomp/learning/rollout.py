@@ -1,0 +1,280 @@
+"""The learned rollout: a first plan from the start, followed from h_ML's own estimates.
+
+Before the h_ML search runs, :func:`learned_rollout` walks from the start, at every step to the
+feasible successor of least step cost + h_hat, where h_hat is the model's *unclamped* estimate
+of the cost-to-go capped by the anchor walks' U_min (the band's clamp would make the estimates
+of the successors nearly equal at small eps). Where the best successor's estimate is its walk
+(h_hat = U_min), the rollout ends with that walk, a feasible plan; where a state has no
+successor with a finite estimate (or every one leads to such states), it backtracks, depth
+first, the states found dead remembered, within a budget of expanded states. The successors
+are the search's own (:func:`sbomp.kernels.action_step`, ``lane_transitions``,
+``step_feasible``, ``terminal_cost``), so the plan is a path of the lattice and its cost is
+exact.
+
+The plan's cost U is an upper bound of C*: the search takes it as its first incumbent
+(:func:`sbomp.astar.astar`'s ``inc_init``, CONVENTIONS 20) and, with the start certificate's
+lower bound LB, the plan settles the instance at once when U <= eps LB.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+from numba.core import types
+from numba.typed import Dict
+
+from sbomp.astar import lookup
+from sbomp.kernels import (
+    action_step,
+    lane_transitions,
+    node_motion,
+    start_safe,
+    state_key,
+    step_feasible,
+    terminal_cost,
+)
+from sbomp.learning.features import anchor_value, certified, cheapest_walk, node_features
+from sbomp.learning.heuristic import mlp_forward, record_plan
+from sbomp.plan import Plan, PlanAction, PlanState
+
+INF = np.inf
+
+#: a successor flagged by the dead-end head (no walk known) is tried after every other one:
+#: its estimate is multiplied by this factor (kept finite: the head may be wrong)
+DEAD_FACTOR = 1e6
+
+#: default budget of the rollout: expanded states per step of the horizon
+BUDGET_PER_STEP = 100
+
+
+@numba.njit(cache=True)
+def rollout_estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """(h_hat [J], it is the walk's U_min) of a non-terminal state: the model's estimate
+    h_A + e_scale max(z, 0), capped by U_min (h_A where a walk certifies h_* = h_A; inf where
+    h_A is inf; DEAD_FACTOR h_A where the dead-end head fires and no walk is known). Records
+    U_min for the incumbent rule as the search's evaluations do."""
+    h_a = anchor_value(V.ctx, i, j, k)
+    if not h_a < INF:
+        return INF, False
+    h_a, _h_dp, u_min = node_features(V.sit, V.lat, V.ctx, i, lane, c, j, k, V.buf)
+    if V.sit.walks:
+        record_plan(V, i, lane, c, j, k, u_min)
+    if certified(h_a, u_min):
+        return u_min, True
+    z, logit = mlp_forward(V.W1, V.b1, V.W2, V.b2, V.W3, V.b3, V.buf, V.h1, V.h2)
+    if logit > V.dead_threshold and not u_min < INF:
+        return DEAD_FACTOR * h_a, False
+    h = h_a + V.ctx.e_scale * max(z, 0.0)
+    if u_min <= h:
+        return u_min, True
+    return h, False
+
+
+@numba.njit(cache=True)
+def learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
+    """The learned rollout from the start of field ``F``'s instance (a :class:`LazyField`;
+    ``vfree`` the terminal cost table), expanding at most ``budget`` states.
+
+    Returns (cost [J], inf when none was found; steps n; states int [n, 5] (i, lane, code,
+    j, k) after each step; accelerations [m/s^2] [n]; the lane change each step starts [n];
+    states expanded; model estimates computed)."""
+    V = lookup(F)
+    L = V.lat
+    A = V.ctx
+    n_i = L.i_horizon
+    if not start_safe(L):
+        return INF, 0, np.zeros((0, 5), dtype=np.int64), np.zeros(0), np.zeros(0, np.int64), 0, 0
+    n_cand = 3 * max(L.m_hi - L.m_lo + 1, L.first_k.shape[0])
+    # per depth d (the state at layer d): its successors sorted by estimate, the next to try
+    c_val = np.empty((n_i, n_cand))
+    c_walk = np.zeros((n_i, n_cand), dtype=np.bool_)
+    c_term = np.empty((n_i, n_cand))
+    c_step = np.empty((n_i, n_cand))
+    c_acc = np.empty((n_i, n_cand))
+    c_st = np.empty((n_i, n_cand, 5), dtype=np.int64)  # lane, code, j, k, started change
+    n_c = np.zeros(n_i, dtype=np.int64)
+    nxt = np.zeros(n_i, dtype=np.int64)
+    states = np.zeros((n_i, 5), dtype=np.int64)
+    acc = np.zeros(n_i)
+    lcs = np.zeros(n_i, dtype=np.int64)
+    step_cost = np.zeros(n_i)
+    walk_acc = np.zeros(n_i)
+    walk_cost = np.zeros(n_i)
+    out_lane = np.zeros(3, dtype=np.int64)
+    out_c = np.zeros(3, dtype=np.int64)
+    out_start = np.zeros(3, dtype=np.int64)
+    dead = Dict.empty(key_type=types.int64, value_type=types.boolean)
+    n_exp = 0
+    n_eval = 0
+    d = 0
+    lane, c, j, k = L.lane0, 0, 0, 0
+    expand = True
+    while True:
+        if expand:
+            # ---- the successors of the state at depth d, sorted by step cost + estimate
+            n_exp += 1
+            s, v, n_act = node_motion(L, d == 0, j, k)
+            n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
+            n = 0
+            for col in range(n_act):
+                j1, k1, a, sc0, ok = action_step(L, d == 0, j, k, col)
+                if not ok:
+                    continue
+                tc = terminal_cost(L, d + 1, j1, k1, vfree)
+                if tc == INF:
+                    continue
+                s1 = L.s_base + j1 * L.ds
+                for q in range(n_tr):
+                    nl, nc, sd = out_lane[q], out_c[q], out_start[q]
+                    if tc < 0.0 and state_key(L, d + 1, nl, nc, j1, k1) in dead:
+                        continue
+                    if not step_feasible(L, d, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                        continue
+                    sc = sc0 + (L.lc_cost if sd != 0 else 0.0)
+                    is_walk = False
+                    if tc >= 0.0:
+                        h = tc
+                    else:
+                        n_eval += 1
+                        h, is_walk = rollout_estimate(V, d + 1, nl, nc, j1, k1)
+                        if not h < INF:
+                            continue
+                    val = sc + h
+                    # insertion into the sorted candidates of depth d
+                    p = n
+                    while p > 0 and c_val[d, p - 1] > val:
+                        c_val[d, p] = c_val[d, p - 1]
+                        c_walk[d, p] = c_walk[d, p - 1]
+                        c_term[d, p] = c_term[d, p - 1]
+                        c_step[d, p] = c_step[d, p - 1]
+                        c_acc[d, p] = c_acc[d, p - 1]
+                        c_st[d, p, :] = c_st[d, p - 1, :]
+                        p -= 1
+                    c_val[d, p] = val
+                    c_walk[d, p] = is_walk
+                    c_term[d, p] = tc
+                    c_step[d, p] = sc
+                    c_acc[d, p] = a
+                    c_st[d, p, 0] = nl
+                    c_st[d, p, 1] = nc
+                    c_st[d, p, 2] = j1
+                    c_st[d, p, 3] = k1
+                    c_st[d, p, 4] = sd
+                    n += 1
+            n_c[d] = n
+            nxt[d] = 0
+            expand = False
+        # ---- take the next successor at depth d, or backtrack
+        if nxt[d] >= n_c[d]:
+            if d == 0:
+                break
+            dead[state_key(L, d, lane, c, j, k)] = True
+            d -= 1
+            if d == 0:
+                lane, c, j, k = L.lane0, 0, 0, 0
+            else:
+                lane, c, j, k = (
+                    states[d - 1, 1],
+                    states[d - 1, 2],
+                    states[d - 1, 3],
+                    states[d - 1, 4],
+                )
+            continue
+        q = nxt[d]
+        nxt[d] += 1
+        nl, nc, j1, k1, sd = (
+            c_st[d, q, 0],
+            c_st[d, q, 1],
+            c_st[d, q, 2],
+            c_st[d, q, 3],
+            c_st[d, q, 4],
+        )
+        states[d, 0] = d + 1
+        states[d, 1] = nl
+        states[d, 2] = nc
+        states[d, 3] = j1
+        states[d, 4] = k1
+        acc[d] = c_acc[d, q]
+        lcs[d] = sd
+        step_cost[d] = c_step[d, q]
+        if c_term[d, q] >= 0.0:  # a terminal state: the plan is complete
+            return (
+                step_cost[: d + 1].sum() + c_term[d, q],
+                d + 1,
+                states[: d + 1],
+                acc[: d + 1],
+                lcs[: d + 1],
+                n_exp,
+                n_eval,
+            )
+        if c_walk[d, q]:  # the estimate is the walk's: finish with the walk
+            m, u, first_lc = cheapest_walk(
+                L, A, d + 1, nl, nc, j1, k1, states[d + 1 :], walk_acc, walk_cost
+            )
+            if u < INF:
+                acc[d + 1 : d + 1 + m] = walk_acc[:m]
+                lcs[d + 1 : d + 1 + m] = 0
+                if m > 0:
+                    lcs[d + 1] = first_lc
+                n = d + 1 + m
+                return step_cost[: d + 1].sum() + u, n, states[:n], acc[:n], lcs[:n], n_exp, n_eval
+        if n_exp >= budget:
+            break
+        d += 1
+        lane, c, j, k = nl, nc, j1, k1
+        expand = True
+    return INF, 0, states[:0], acc[:0], lcs[:0], n_exp, n_eval
+
+
+def rollout_plan(
+    inst: Any, roll: tuple[Any, ...], label: str, lower: float = 0.0, epsilon: float = 1.0
+) -> Plan:
+    """The :class:`~sbomp.plan.Plan` of a rollout (:func:`learned_rollout`'s result) on
+    instance ``inst``: ``infeasible`` when it found none (cost inf: no claim about C*); else
+    ``optimal`` where its cost U <= ``lower`` (1 + CERT_TOL), ``lower`` a lower bound of C*
+    [J], and ``bounded`` with ``epsilon`` otherwise (the caller vouches U <= eps C*). Its
+    ``expanded`` are the rollout's expanded states, ``evaluations`` its model estimates."""
+    from sbomp.learning.features import CERT_TOL
+    from sbomp.planner import plan_state
+
+    L = inst.lattice
+    cost, n, path, acc, lcs, n_exp, n_eval = roll
+    stats = {
+        "expanded": int(n_exp),
+        "generated": int(n),
+        "reopened": 0,
+        "nodes": int(n) + 1,
+        "seconds": 0.0,
+        "evaluations": int(n_eval),
+    }
+    cost = float(cost)
+    if not cost < INF:
+        return Plan("infeasible", INF, min(lower, INF), label, epsilon, (), (), stats)
+    states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
+    states += [plan_state(L, *row) for row in path.tolist()]
+    actions = [
+        PlanAction(float(a), int(lc)) for a, lc in zip(acc.tolist(), lcs.tolist(), strict=True)
+    ]
+    status, eps = ("optimal", 1.0) if cost <= lower * (1.0 + CERT_TOL) else ("bounded", epsilon)
+    return Plan(status, cost, min(lower, cost), label, eps, tuple(states), tuple(actions), stats)
+
+
+def rollout_from_start(
+    inst: Any, anchor: str = "st", checkpoint: str | None = None, budget: int | None = None
+) -> Plan | None:
+    """The learned rollout of instance ``inst`` with the anchor h_``anchor`` and a checkpoint
+    (None: the shipped one) as a plan (:func:`rollout_plan`, heuristic ``rollout-<anchor>``;
+    status ``bounded`` with eps inf: a feasible plan, no bound claimed); None where the
+    instance is outside the model's support. ``budget``: expanded states (default
+    :data:`BUDGET_PER_STEP` per step of the horizon)."""
+    from sbomp.learning.heuristic import load_checkpoint, make_field, support_problem
+
+    ck = load_checkpoint(checkpoint)
+    if support_problem(ck, inst) is not None:
+        return None
+    field = make_field(inst, ck, anchor, 1.0)
+    n = BUDGET_PER_STEP * int(inst.lattice.i_horizon) if budget is None else int(budget)
+    roll = learned_rollout(field.field, inst.free_cost_to_go(), n)
+    return rollout_plan(inst, roll, f"rollout-{anchor}", 0.0, INF)
