@@ -204,7 +204,11 @@ def astar(  # type: ignore[no-untyped-def]
     one that holds LB down, is expanded instead of the top of OPEN, without reading its
     ``h_order``. The other expansions follow ``h_order`` and may find a cheaper incumbent; the
     cleanup ones raise LB towards incumbent / eps. The proof above holds for any expansion
-    order, so the bound is the same; 0 = never.
+    order, so the bound is the same; 0 = never. With a share of 1 every expansion after the
+    first incumbent is a cleanup: the first heap is then no longer filled, and the search
+    stops when incumbent <= eps * LB or OPEN is empty (then nothing cheaper remains). A search
+    stopped by its budget returns the cheapest plan known: the incumbent's where it is cheaper
+    than every terminal node found (``stats[4]`` as above).
 
     ``inc_init`` (with the incumbent rule): the cost [J] of a feasible plan from the start
     known before the search (h_ML's learned rollout; inf: none). It is the first incumbent,
@@ -256,6 +260,9 @@ def astar(  # type: ignore[no-untyped-def]
     inc_node = 0 if inc_cost < INF else -1
     pops = 0  # pops since the first incumbent, and the cleanup expansions among them
     n_cleanup = 0
+    # cleanup share 1 with an incumbent: every expansion is a cleanup, so OPEN's first heap is
+    # no longer read (nor filled) and the second heap alone decides and proves
+    lb_only = False
     out_lane = np.zeros(3, dtype=np.int64)
     out_c = np.zeros(3, dtype=np.int64)
     out_start = np.zeros(3, dtype=np.int64)
@@ -409,18 +416,28 @@ def astar(  # type: ignore[no-untyped-def]
                     else:  # NaN: deferred, h_bound times the inherited ratio for now
                         rho[nid] = rho_parent
                         hval = hbv * rho_parent
-                    size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
+                    if not lb_only:
+                        size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
                     if use_inc:
                         lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
             # ---- pop the next node
             found = False
             if use_inc and cleanup > 0.0 and inc_cost < INF:
                 pops += 1
+                lb_only = cleanup >= 1.0
                 if n_cleanup + 1 <= cleanup * pops:
                     n_cleanup += 1
                     # a cleanup expansion: the node of least g + h_bound, which holds LB down
                     # (expanded without reading h_order: it may still be deferred)
                     lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
+                    if lb_only and (lsize == 0 or inc_cost <= incumbent * lf[0]):
+                        # proven by LB (an empty OPEN: no cheaper plan remains; a terminal
+                        # node on top holds LB = its cost >= the incumbent's)
+                        goal = inc_node
+                        status = STATUS_FOUND
+                        if term[inc_node] < 0.0:
+                            stats[4] = 1
+                        break
                     if lsize > 0 and inc_cost > incumbent * lf[0] and term[ln[0]] < 0.0:
                         node = ln[0]
                         g0 = g[node]
@@ -488,6 +505,12 @@ def astar(  # type: ignore[no-untyped-def]
                 # certified lower bound)
                 status = STATUS_BUDGET
                 goal = best_term
+                if inc_node >= 0 and inc_cost < best_term_cost:
+                    # the cheapest plan known is the incumbent's (a path and its walk, or the
+                    # plan given at the start)
+                    goal = inc_node
+                    if term[inc_node] < 0.0:
+                        stats[4] = 1
                 size = _heap_push(hf, hg, hn, size, f0, g0, node)
                 break
             closed[node] = True
@@ -501,9 +524,12 @@ def astar(  # type: ignore[no-untyped-def]
     if status == STATUS_FOUND and not exhaust:
         lb = g[goal] + term[goal] if stats[4] == 0 else inc_cost
     if not exhaust:
-        for q in range(size):
-            n0 = hn[q]
-            if not closed[n0] and hg[q] == g[n0]:
+        # OPEN: with the incumbent rule its second heap holds every open node (the first may
+        # have stopped being filled: lb_only)
+        n_open = lsize if use_inc else size
+        for q in range(n_open):
+            n0 = ln[q] if use_inc else hn[q]
+            if not closed[n0] and (lg[q] if use_inc else hg[q]) == g[n0]:
                 val = g[n0] + (term[n0] if term[n0] >= 0.0 else hb[n0])
                 if val < lb:
                     lb = val

@@ -785,3 +785,23 @@ def test_learned_rollout_is_a_real_plan_and_seeds_the_search() -> None:
                 settled += plan.stats["incumbent"] == 0
                 seeded += plan.stats["incumbent"] == 1
     assert found >= 10 and settled >= 1 and seeded >= 1, (found, settled, seeded)
+
+
+def test_a_search_stopped_by_its_budget_returns_the_cheapest_known_plan() -> None:
+    """queue_at_light, h_DP, eps 1.05: the rollout's plan (CONVENTIONS 23) is not proven within
+    50 expansions; the search stopped by its budget returns it (status ``budget``, the
+    rollout's cost, lower bound <= C*), and the independent checker accepts it."""
+    from sbomp.learning.rollout import rollout_from_start
+    from sbomp.scenario import scenario_to_dict
+    from verification.checker import check_plan
+
+    inst = PlanningInstance(builtin_scenario("queue_at_light"))
+    c_star = inst.oracle()[1]
+    roll = rollout_from_start(inst, "dp")
+    assert roll is not None and math.isfinite(roll.cost)
+    options = SearchOptions(max_expansions=50)
+    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", options=options)
+    assert plan.status == "budget" and plan.stats["rollout"] == 1
+    assert plan.cost == pytest.approx(roll.cost, rel=1e-12)
+    assert plan.lower_bound <= c_star * (1 + 1e-9)
+    assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok

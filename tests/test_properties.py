@@ -197,6 +197,21 @@ def test_property_budgeted(sc: Scenario, heuristic: str, budget: int, reopen: bo
     _check("test_property_budgeted", sc, res)
 
 
+@scaled(0.5)
+@given(
+    sc=scenarios(),
+    budget=st.integers(1, 300),
+    anchor=st.sampled_from(("dp", "st")),
+    epsilon=st.sampled_from((1.05, 1.25)),
+)
+def test_property_budgeted_learned(sc: Scenario, budget: int, anchor: str, epsilon: float) -> None:
+    """h_ML stopped by its budget returns the cheapest plan it knows (its incumbent: a path
+    and its walk, or the learned rollout's plan, CONVENTIONS 23), which the independent
+    checker accepts, with a lower bound <= C*; finished, it costs <= eps C*."""
+    res = P.budgeted(sc, "ml", budget, epsilon=epsilon, anchor=anchor)
+    _check("test_property_budgeted_learned", sc, res)
+
+
 @scaled(1.5)
 @given(sc=scenarios(), kind=st.sampled_from(P.WANDER_KINDS), seed=seeds, reopen=st.booleans())
 def test_property_wander(sc: Scenario, kind: str, seed: int, reopen: bool) -> None:

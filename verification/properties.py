@@ -480,16 +480,32 @@ def weighted(
 
 
 def budgeted(
-    source: Source, heuristic: str, max_expansions: int, *, reopen: bool = True
+    source: Source,
+    heuristic: str,
+    max_expansions: int,
+    *,
+    reopen: bool = True,
+    epsilon: float = 1.0,
+    anchor: str = "st",
 ) -> PropertyResult:
     """A search stopped by an expansion budget: status ``budget`` with the best plan found so
-    far (or none) or a finished search; every returned plan is valid, the certified lower
-    bound is <= C*, and a finished admissible search returns C*."""
+    far (or none; h_ML's: its incumbent, which may be its learned rollout's plan) or a
+    finished search; every returned plan is valid, the certified lower bound is <= C*, and a
+    finished search returns cost <= ``epsilon`` C* (C* for an admissible one; ``epsilon``
+    and ``anchor`` for the bounded heuristics)."""
     inst = instance(source)
     c_star = inst.oracle()[1]
     options = SearchOptions(reopen=reopen, max_expansions=max_expansions)
-    plan = inst.plan(heuristic, options=options)
-    params = {"heuristic": heuristic, "max_expansions": max_expansions, "reopen": reopen}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # (h_ML outside the model's support: its anchor)
+        plan = inst.plan(heuristic, options=options, epsilon=epsilon, anchor=anchor)
+    params = {
+        "heuristic": heuristic,
+        "max_expansions": max_expansions,
+        "reopen": reopen,
+        "epsilon": epsilon,
+        "anchor": anchor,
+    }
     problems: list[str] = []
     if plan.status == "budget":
         if not _le(plan.lower_bound, c_star):
@@ -512,7 +528,7 @@ def budgeted(
             plan.cost,
             details,
         )
-    return _search_result("budgeted", params, inst, plan, c_star, 1.0)
+    return _search_result("budgeted", params, inst, plan, c_star, epsilon)
 
 
 #: orderings of :func:`wander` (see :func:`wander_table`)
