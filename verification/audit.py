@@ -484,6 +484,11 @@ def _plan_learned(ctx: _Context, spec: RowSpec, options: Any) -> tuple[Any, Any,
         memo = getattr(handles[-1], "memo", None) if handles else None
         if memo is None:
             return plan, None, build, None
+        if not memo.any():
+            # the search read no h_ML value (the learned rollout's plan settled the start, or
+            # every expansion was a cleanup behind its incumbent, CONVENTIONS 23): the plan's
+            # bound rests on the anchor alone
+            return plan, inst.table(spec.anchor), build, None
         memo = memo.copy()  # the field's memo is recycled once the field is gone
         return plan, _Masked(memo, memo != 0.0), build, None
     if cfg.ml_check != "dense" or "dense" not in inspect.signature(fn).parameters:
