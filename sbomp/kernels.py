@@ -56,7 +56,10 @@ def step_target(L, j, k, col):  # type: ignore[no-untyped-def]
     return j1, k1, k1 <= L.kcap_relaxed[j1]
 
 
-@numba.njit(cache=True, inline="always")
+# node_motion and action_step read the lattice's arrays: compiled without reference counting
+# and called (not inline="always", which put the reference counting back into the search
+# loop: weighted A* ran at half speed in an A/B of the kernel, 475.9 against 239.9 ms)
+@numba.njit(**NO_REFCOUNT)
 def node_motion(L, at_start, j, k):  # type: ignore[no-untyped-def]
     """(s [m], v [m/s], number of action columns) of the state expanded: the exact start when
     ``at_start`` (its first-step actions), else lattice station j and speed k."""
@@ -65,7 +68,7 @@ def node_motion(L, at_start, j, k):  # type: ignore[no-untyped-def]
     return L.s_base + j * L.ds, k * L.dv, L.m_hi - L.m_lo + 1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**NO_REFCOUNT)
 def action_step(L, at_start, j, k, col):  # type: ignore[no-untyped-def]
     """(j1, k1, a [m/s^2], step cost [J], ok) of action column ``col`` from the state expanded
     (:func:`node_motion`): from the start its exact first step, else :func:`step_target` and
