@@ -80,7 +80,7 @@ from sbomp.learning.representation import (
     instance_scalars,
 )
 from sbomp.learning.unmanaged import unmanaged
-from sbomp.plan import Plan, PlanAction, PlanState
+from sbomp.plan import Plan
 
 CHECKPOINT_FORMAT = "sbomp.h_ml/1"
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"
@@ -940,22 +940,16 @@ def _settles(cert: tuple[Any, ...], epsilon: float) -> bool:
 
 def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float = 1.0) -> Plan:
     """The plan of a start certificate (:func:`start_certificate`'s result): ``optimal`` when
-    it certifies U <= LB (1 + CERT_TOL), else ``bounded`` (U <= eps LB)."""
-    L = inst.lattice
-    ok, lower, cost, first, path, acc, _step_cost, _tail = cert
-    from sbomp.planner import plan_state
+    it certifies U <= LB (1 + CERT_TOL), else ``bounded`` (U <= eps LB); built as a rollout's
+    plan (:func:`sbomp.learning.rollout.rollout_plan`: the same rule on the same LB), its
+    ``expanded`` the walk's steps and only its first step a lane change."""
+    from sbomp.learning.rollout import rollout_plan
 
-    states = [PlanState(L.t0, L.s0, L.v0, L.lane0, L.lane0)]
-    states += [plan_state(L, *row) for row in path.tolist()]
-    a = acc.tolist()
-    actions = [PlanAction(a[0], int(first[3]))] + [PlanAction(x, 0) for x in a[1:]]
-    n = len(actions)
-    stats = {"expanded": n, "generated": n, "reopened": 0, "nodes": n + 1, "seconds": 0.0}
-    cost = float(cost)
-    status, eps = ("optimal", 1.0) if ok else ("bounded", float(epsilon))
-    return Plan(
-        status, cost, min(float(lower), cost), label, eps, tuple(states), tuple(actions), stats
-    )
+    _ok, lower, cost, first, path, acc, _step_cost, _tail = cert
+    n = int(acc.shape[0])
+    lcs = np.zeros(n, dtype=np.int64)
+    lcs[:1] = int(first[3])
+    return rollout_plan(inst, (cost, n, path, acc, lcs, n, 0), label, float(lower), epsilon)
 
 
 def _wall(inst: Any, t0: float, built_before: float) -> float:
