@@ -570,6 +570,22 @@ def test_memo_pool_hands_back_zeroed_memory() -> None:
     assert smaller.base is base and not smaller.array.any()
     pool.give_back(smaller)
     assert pool.take((1, 1, 1, 1, 2)).base is not base  # far too large a buffer is not used
+    # reserve: the memos it holds (every page written once) are the next ones taken, zeroed
+    pool.reserve(shape, 3)
+    held = {id(b) for b, _ in pool._free}  # noqa: SLF001
+    taken = [pool.take(shape) for _ in range(3)]
+    assert {id(m.base) for m in taken} <= held and not any(m.array.any() for m in taken)
+
+
+def test_warm_state_index_is_the_zeroed_index_the_next_search_takes() -> None:
+    inst = PlanningInstance(builtin_scenario("overtake_2_lanes"))
+    inst.warm_state_index()
+    index = inst._index  # noqa: SLF001
+    assert index is not None and not index.any()
+    before = inst.plan("dp")
+    assert inst._index is index and not index.any()  # noqa: SLF001 - returned, zeroed
+    inst.warm_state_index()
+    assert inst._index is index and inst.plan("dp").cost == before.cost  # noqa: SLF001
 
 
 def test_recycled_memos_do_not_leak_between_plans() -> None:
@@ -785,6 +801,31 @@ def test_learned_rollout_is_a_real_plan_and_seeds_the_search() -> None:
                 settled += plan.stats["incumbent"] == 0
                 seeded += plan.stats["incumbent"] == 1
     assert found >= 10 and settled >= 1 and seeded >= 1, (found, settled, seeded)
+
+
+def test_a_search_seeded_by_the_rollout_at_cleanup_share_1_never_reads_the_model() -> None:
+    """With the rollout's plan as the incumbent from the start and cleanup share 1, every
+    expansion is a cleanup (g + h_A order): the lazy field is never read, and the search with
+    the anchor's table as its ordering table is the same search."""
+    from sbomp.learning.heuristic import anchor_walks, load_checkpoint, make_field
+    from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout
+
+    inst = PlanningInstance(builtin_scenario("queue_at_light"))
+    ck = load_checkpoint(None)
+    h = inst.table("dp")
+    field = make_field(inst, ck, "dp", 1.05, walks=anchor_walks(inst, "dp"))
+    budget = BUDGET_PER_STEP * int(inst.lattice.i_horizon)
+    roll = learned_rollout(field.field, inst.free_cost_to_go(), budget)
+    assert math.isfinite(roll[0])
+    before = field.evaluations
+    kw = {"defer": True, "plan_memo": field.plan_memo, "epsilon": 1.05, "cleanup": 1.0}
+    lazy, _s = inst.search(field.field, h, 1.0, SearchOptions(), initial_incumbent=roll[0], **kw)
+    assert field.evaluations == before
+    table, _s = inst.search(h, h, 1.0, SearchOptions(), initial_incumbent=roll[0], **kw)
+    assert lazy[1] == table[1] and lazy[10] == table[10]
+    assert np.array_equal(lazy[9], table[9]) and np.array_equal(lazy[2], table[2])
+    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp")
+    assert plan.stats["evaluations"] == int(roll[6]) and plan.stats["expanded"] == table[9][0]
 
 
 def test_a_search_stopped_by_its_budget_returns_the_cheapest_known_plan() -> None:

@@ -41,7 +41,7 @@ import time
 import warnings
 import weakref
 from collections import namedtuple
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -270,7 +270,16 @@ def _load_cached(path: str, _mtime: float) -> Checkpoint:
 
 
 def support_problem(ck: Checkpoint, inst: Any) -> str | None:
-    """Why an instance is outside what a checkpoint supports, or None."""
+    """Why an instance is outside what a checkpoint supports, or None (decided once per
+    instance and checkpoint file: every h_ML plan asks)."""
+    seen = inst.__dict__.setdefault("_support_of", {})
+    hit = seen.get(ck.path)
+    if hit is None or hit[0] is not ck:  # (a rewritten file is another Checkpoint)
+        hit = seen[ck.path] = (ck, _support_problem(ck, inst))
+    return hit[1]  # type: ignore[no-any-return]
+
+
+def _support_problem(ck: Checkpoint, inst: Any) -> str | None:
     sc = inst.scenario
     p = sc.planning
     have = {
@@ -959,7 +968,10 @@ def _wall(inst: Any, t0: float, built_before: float) -> float:
 
 
 def _with_stats(plan: Any, extra: dict[str, float]) -> Any:
-    return replace(plan, stats={**plan.stats, **extra})
+    """The plan with ``extra`` added to its stats (in place: every caller's plan is fresh,
+    its stats dict its own)."""
+    plan.stats.update(extra)
+    return plan
 
 
 def warm_up(
