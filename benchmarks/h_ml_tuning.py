@@ -37,7 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.heuristics import EPSILONS, prepare  # noqa: E402
+from benchmarks.heuristics import EPSILONS, hold_warm_memos, prepare  # noqa: E402
 from sbomp.learning.heuristic import (  # noqa: E402
     ROLLOUT,
     load_checkpoint,
@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--inherit: must lie in [0, 1]")
     ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
+    hold_warm_memos()
     rep = load_checkpoint(ckpts[0]).representation
     warm = PlanningInstance(builtin_scenarios()[4])
     prepare(warm, rep)

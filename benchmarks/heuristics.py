@@ -25,11 +25,14 @@ oracle's (which sweeps a whole 5-D table), and pays for reloading its own code.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import sys
 import time
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sbomp.learning.features import MEMO_POOL  # noqa: E402
 from sbomp.learning.heuristic import (  # noqa: E402
     build_situation_tables,
     load_checkpoint,
@@ -73,6 +77,34 @@ def run_one(
     charged in ``build``; ``search`` is the rest of the call's wall time (kernel and Python
     bookkeeping alike), less h_ML's model evaluations, which are ``inference``."""
     b = inst.build_seconds
+    with gc_paused():
+        return _run_one(inst, kind, anchor, eps, ckpt, c_star, b)
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off for one timed plan, as ``timeit`` times: a full
+    collection, which any allocation may trigger, costs several milliseconds in this process
+    (numba's objects) and would be charged to whichever plan set it off (one built-in h_ML
+    plan of 0.2 ms measured 7.6 ms). :func:`bench` collects between chunks instead."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _run_one(
+    inst: PlanningInstance,
+    kind: str,
+    anchor: str,
+    eps: float,
+    ckpt: str | None,
+    c_star: float,
+    b: dict[str, float],
+) -> dict[str, float]:
     if kind == "ml":
         plan = plan_with_learned_heuristic(inst, checkpoint=ckpt, epsilon=eps, anchor=anchor)
         build = plan.stats["table_seconds"]
@@ -128,13 +160,33 @@ def held_out(n: int) -> list[Any]:
 
 
 def prepare(inst: PlanningInstance, rep: RepresentationConfig) -> None:
-    """Build every table of the instance once (each plan is charged the ones it uses) and run
-    one search (the instance's reusable state index is allocated then)."""
+    """Build every table of the instance once (each plan is charged the ones it uses), map
+    every page of the reusable memory the plans use (the instance's state index, which every
+    search reads, and the three memos an h_ML plan takes from ``MEMO_POOL``), and run one
+    search. Without the mapping, the first search of each kind on an instance pays page
+    faults for the pages it touches first, a few microseconds each (up to 2 ms for an h_ML
+    plan on a built-in scenario, 470 faults; weighted A* on the index likewise), charged to
+    whichever method happens to run first: plans are timed warm."""
     inst.free_cost_to_go()
     inst.model_based()
     inst.spatiotemporal()
     situation_of(inst, rep)
+    inst.warm_state_index()
+    MEMO_POOL.reserve(inst.shape, 3)
     inst.plan("st")
+
+
+#: what MEMO_POOL may hold during a benchmark [bytes]: the memos of every shape a chunk needs
+BENCH_POOL_BYTES = 4 << 30
+
+
+def hold_warm_memos() -> None:
+    """Let MEMO_POOL hold the memos of a whole chunk of instances (:data:`BENCH_POOL_BYTES`
+    instead of the planner's 256 MiB). Instances of a few sizes take turns here, where a
+    planner replanning one scene meets one size: with the planner's bound a plan that needs a
+    memo of a size just evicted maps a fresh one, and handing it back evicts another, whose
+    unmapping (10 ms for a written 85 MB memo) falls inside that plan's time."""
+    MEMO_POOL.max_bytes = max(MEMO_POOL.max_bytes, BENCH_POOL_BYTES)
 
 
 def warm_situation_seconds(inst: PlanningInstance, rep: RepresentationConfig) -> float:
@@ -168,6 +220,7 @@ def bench(
             sit["cold"].append(inst.build_seconds[situation_key(rep)])
             sit["warm"].append(warm_situation_seconds(inst, rep))
             insts.append((inst, inst.oracle()[1]))
+        gc.collect()  # (the plans run with the collector paused: gc_paused)
         for m_label, kind, anchor, eps in ms:
             for inst, c_star in insts:
                 r = run_one(inst, kind, anchor, eps, ckpt, c_star)
@@ -276,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.chunk < 1:
         p.error("--chunk: must be >= 1")
     epsilons = tuple(float(x) for x in args.epsilons.split(","))
+    hold_warm_memos()
     ck = load_checkpoint(args.checkpoint)
     ms = methods(epsilons)
     warnings.simplefilter("ignore")

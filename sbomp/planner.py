@@ -74,6 +74,13 @@ class PlanningInstance:
             idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
         return idx
 
+    def warm_state_index(self) -> None:
+        """Map every page of the state index now (allocating it if needed), so that no search
+        pays page faults for it (benchmarks time searches warm)."""
+        index = self.take_state_index()
+        index[:] = 0
+        self._index = index
+
     def return_state_index(self, index: np.ndarray, keys: np.ndarray) -> None:
         """Give back the index of a finished search; ``keys`` are the state keys it stored."""
         index[keys[keys >= 0]] = 0

@@ -151,6 +151,17 @@ class MemoPool:
             log = np.empty(log_cap, dtype=np.int64)
         return Memo(base[:n].reshape(shape), log, np.zeros(1, dtype=np.int64), base)
 
+    def reserve(self, shape: tuple[int, ...], count: int = 3) -> None:
+        """Hold ``count`` memos that fit ``shape`` with every page mapped (written once), so
+        that the plans which take them pay no page faults (a few microseconds per 4 KiB page
+        touched first; an h_ML plan takes three: walks, field, plans). For benchmarks, which
+        time plans warm; what stays mapped is counted in ``max_bytes`` as any memo held."""
+        memos = [self.take(shape) for _ in range(count)]
+        for m in memos:
+            m.base[:] = 0.0
+        for m in memos:
+            self.give_back(m)
+
     def give_back(self, memo: Memo) -> None:
         n_written = int(memo.count[0])
         if n_written <= memo.log.shape[0]:
