@@ -447,13 +447,18 @@ def test_start_certificate_plans_are_optimal_and_memoise_the_own_walks() -> None
 
 
 def test_start_certificate_settles_an_infeasible_start() -> None:
-    """No plan exists (C* = inf): LB = inf, and h_ML says ``infeasible`` without its field."""
+    """No plan exists (C* = inf): LB = inf, and h_ML says ``infeasible`` without its field and
+    without a search, with the plan the anchor's A* reports (it expands the start only)."""
     inst = PlanningInstance(builtin_scenario("no_collision_free_plan"))
     assert math.isinf(inst.oracle()[1])
     for anchor in ("dp", "st"):
         plan = plan_with_learned_heuristic(inst, epsilon=1.1, anchor=anchor)
         assert plan.status == "infeasible" and plan.stats["certified_start"] == 1
         assert plan.stats["evaluations"] == 0 and plan.heuristic == f"ml-{anchor}"
+        ref = inst.plan(anchor)
+        assert (ref.status, ref.cost, ref.lower_bound) == (plan.status, plan.cost, plan.lower_bound)
+        for key in ("expanded", "generated", "reopened", "nodes"):
+            assert plan.stats[key] == ref.stats[key], key
     assert not any(k.startswith("situation-") for k in inst.build_seconds)
 
 

@@ -775,11 +775,11 @@ def plan_with_learned_heuristic(
             settled = _certified_plan(inst, label, cert, float(epsilon))
             settled.stats["seconds"] = secs = time.perf_counter() - t1
         elif not cert[1] < math.inf:
-            # no first step with a finite anchor value (or an unsafe start): C* = inf, which
-            # the anchor's A* reports at once (it expands the start only)
-            h_bound = inst.table(anchor)
-            res, secs = inst.search(h_bound, h_bound, 1.0, options)
-            settled = inst._to_plan(res, label, 1.0, True, secs)  # noqa: SLF001
+            # no first step with a finite anchor value (or an unsafe start): C* = inf, the plan
+            # the anchor's A* would report after expanding the start (which generates nothing:
+            # the certificate's first steps are that expansion's successors)
+            settled = _infeasible_plan(inst, label)
+            settled.stats["seconds"] = secs = time.perf_counter() - t1
         if settled is not None:
             _give_back(walks.memo)
             settled.stats.update(  # (the plan's own fresh dict)
@@ -959,6 +959,15 @@ def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float
     lcs = np.zeros(n, dtype=np.int64)
     lcs[:1] = int(first[3])
     return rollout_plan(inst, (cost, n, path, acc, lcs, n, 0), label, float(lower), epsilon)
+
+
+def _infeasible_plan(inst: Any, label: str) -> Plan:
+    """The plan of an instance whose start certificate has no first step (LB = inf): status
+    ``infeasible`` with the stats of the A* that expands the start (none when the start is
+    unsafe: the kernel then expands nothing) and generates nothing."""
+    expanded = 1 if inst.start_is_safe() else 0
+    stats = {"expanded": expanded, "generated": 0, "reopened": 0, "nodes": 1, "seconds": 0.0}
+    return Plan("infeasible", math.inf, math.inf, label, 1.0, (), (), stats)
 
 
 def _wall(inst: Any, t0: float, built_before: float) -> float:
