@@ -698,9 +698,9 @@ def plan_with_learned_heuristic(
     (:mod:`sbomp.learning.certificate`, CONVENTIONS 19): where the anchor's own walk from a
     best first step costs no more than the anchor's lower bound, that walk is the plan
     (optimal, status ``optimal``; its ``expanded`` are the walk's steps) and neither the model
-    nor a search is needed; where no first step has a finite anchor value, the anchor's A*
-    reports ``infeasible`` at once. Otherwise the learned search runs, reading back the walks
-    the certificate memoised.
+    nor a search is needed; where no first step has a finite anchor value, the plan is
+    ``infeasible`` at once (the plan the anchor's A* would report after expanding the start).
+    Otherwise the learned search runs, reading back the walks the certificate memoised.
 
     ``incumbent=True`` (default; CONVENTIONS 20) adds the incumbent rule: the walks are real
     plans, and one proven within the bound ends the planning. At the start, a walk of cost
