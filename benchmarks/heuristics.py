@@ -76,17 +76,16 @@ def run_one(
     """One plan. Every table it needs was built before (``prepare``) and its build time is
     charged in ``build``; ``search`` is the rest of the call's wall time (kernel and Python
     bookkeeping alike), less h_ML's model evaluations, which are ``inference``."""
-    b = inst.build_seconds
     with gc_paused():
-        return _run_one(inst, kind, anchor, eps, ckpt, c_star, b)
+        return _run_one(inst, kind, anchor, eps, ckpt, c_star)
 
 
 @contextmanager
 def gc_paused() -> Iterator[None]:
     """Python's cyclic garbage collector off for one timed plan, as ``timeit`` times: a full
-    collection, which any allocation may trigger, costs several milliseconds in this process
-    (numba's objects) and would be charged to whichever plan set it off (one built-in h_ML
-    plan of 0.2 ms measured 7.6 ms). :func:`bench` collects between chunks instead."""
+    collection, which an allocation may set off, takes 56-61 ms in this process after the
+    warm-up and a prepared chunk (116 019 objects tracked, most of them numba's) and would be
+    charged to whichever plan set it off. :func:`bench` collects between chunks instead."""
     was = gc.isenabled()
     gc.disable()
     try:
@@ -103,8 +102,8 @@ def _run_one(
     eps: float,
     ckpt: str | None,
     c_star: float,
-    b: dict[str, float],
 ) -> dict[str, float]:
+    b = inst.build_seconds
     if kind == "ml":
         plan = plan_with_learned_heuristic(inst, checkpoint=ckpt, epsilon=eps, anchor=anchor)
         build = plan.stats["table_seconds"]
@@ -160,10 +159,10 @@ def held_out(n: int) -> list[Any]:
 
 
 def prepare(inst: PlanningInstance, rep: RepresentationConfig) -> None:
-    """Build every table of the instance once (each plan is charged the ones it uses), map
-    every page of the reusable memory the plans use (the instance's state index, which every
-    search reads, and the three memos an h_ML plan takes from ``MEMO_POOL``), and run one
-    search. Without the mapping, the first search of each kind on an instance pays page
+    """Build every table of the instance once (each plan is charged the ones it uses) and map
+    every page of the reusable memory the plans use (the instance's state index, allocated
+    here, which every search reads, and the three memos an h_ML plan takes from
+    ``MEMO_POOL``). Without the mapping, the first search of each kind on an instance pays page
     faults for the pages it touches first, a few microseconds each (up to 2 ms for an h_ML
     plan on a built-in scenario, 470 faults; weighted A* on the index likewise), charged to
     whichever method happens to run first: plans are timed warm."""
@@ -173,7 +172,6 @@ def prepare(inst: PlanningInstance, rep: RepresentationConfig) -> None:
     situation_of(inst, rep)
     inst.warm_state_index()
     MEMO_POOL.reserve(inst.shape, 3)
-    inst.plan("st")
 
 
 #: what MEMO_POOL may hold during a benchmark [bytes]: the memos of every shape a chunk needs
