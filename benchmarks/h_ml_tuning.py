@@ -16,6 +16,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inherit 0 --inherit 1 --oracle
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --prelude 0 --prelude 32
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -111,6 +112,14 @@ def main(argv: list[str] | None = None) -> int:
         "by side; default the anchor's INHERIT_FROM rule; 0 none)",
     )
     p.add_argument(
+        "--prelude",
+        type=int,
+        action="append",
+        default=None,
+        help="expansion budget of the model-free prelude, >= 0 (repeatable: rows side by "
+        "side; default the anchor's PRELUDE; 0 none)",
+    )
+    p.add_argument(
         "--oracle",
         action="store_true",
         help="also run the anchor alone and the clamped oracle, and print each h_ML row's "
@@ -123,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--cleanup: must lie in [0, 1]")
     if any(not 0.0 <= b <= 1.0 for b in args.inherit or []):
         p.error("--inherit: must lie in [0, 1]")
+    if any(k < 0 for k in args.prelude or []):
+        p.error("--prelude: must be >= 0")
     ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
     hold_warm_memos()
@@ -137,30 +148,43 @@ def main(argv: list[str] | None = None) -> int:
     lams: list[float | None] = list(args.inflation or [None])
     cls: list[float | None] = list(args.cleanup or [None])
     ihs: list[float | None] = list(args.inherit or [None])
+    pres: list[int | None] = list(args.prelude or [None])
     runs = [
         (
             f"h_ML {s}"
             + (f" lam {lam:g}" if lam is not None else "")
             + (f" cl {cl:g}" if cl is not None else "")
-            + (f" in {ih:g}" if ih is not None else ""),
+            + (f" in {ih:g}" if ih is not None else "")
+            + (f" pre {pr}" if pr is not None else ""),
             ck,
             True,
             lam,
             cl,
             ih,
             None,
+            pr,
         )
         for s, ck in zip(short, ckpts, strict=True)
         for lam in lams
         for cl in cls
         for ih in ihs
+        for pr in pres
     ]
     if args.toggle_rollout:
         on = not ROLLOUT[args.anchor]
         tag = "+roll" if on else "-roll"
-        runs += [(f"{n} {tag}", ck, inc, lam, cl, ih, on) for n, ck, inc, lam, cl, ih, _ in runs]
+        runs += [
+            (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr) for n, ck, inc, lam, cl, ih, _, pr in runs
+        ]
     if args.no_incumbent_too:
-        runs += [(f"{n} -inc", ck, False, lam, cl, ih, ro) for n, ck, _, lam, cl, ih, ro in runs]
+        runs += [
+            (f"{n} -inc", ck, False, lam, cl, ih, ro, pr) for n, ck, _, lam, cl, ih, ro, pr in runs
+        ]
+    seen: dict[str, int] = {}
+    for q, r in enumerate(runs):  # (a row asked for twice is run twice, under its own name)
+        seen[r[0]] = seen.get(r[0], 0) + 1
+        if seen[r[0]] > 1:
+            runs[q] = (f"{r[0]} #{seen[r[0]]}",) + r[1:]
     names = ["weighted"] + [r[0] for r in runs]
     worst = {n: 0.0 for n in names}  # the largest cost / C*
     n_rep = args.repeat
@@ -190,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.oracle:
                 o = inst.plan("clamped-oracle", epsilon=e, anchor=args.anchor)
                 oracle_exp[e] += int(o.stats["expanded"])
-            for name, ck, inc, lam, cl, ih, ro in runs:
+            for name, ck, inc, lam, cl, ih, ro, pr in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
@@ -203,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                         cleanup=cl,
                         inherit=ih,
                         rollout=ro,
+                        prelude=pr,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)

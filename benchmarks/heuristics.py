@@ -139,6 +139,7 @@ def _run_one(
         "certified": float(plan.stats.get("certified_start", 0)),
         "incumbent": float(plan.stats.get("incumbent", 0)),
         "rollout": float(plan.stats.get("rollout", 0)),
+        "prelude": float(plan.stats.get("prelude", 0)),
     }
 
 
@@ -246,17 +247,21 @@ def situation_line(sit: dict[str, list[float]]) -> str:
 def certificate_line(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
     """Per anchor and epsilon, how many h_ML plans the start certificate settled (no field, no
     search; CONVENTIONS 19 and, where U <= eps LB, 20), how many searches ended with the
-    incumbent rule (CONVENTIONS 20) and how many plans are the learned rollout's (settled at
-    the start or proven by the search; CONVENTIONS 23)."""
+    incumbent rule (CONVENTIONS 20), how many plans the model-free prelude ended (CONVENTIONS
+    24: no situation tables, no model; most of them by the incumbent rule) and how many plans
+    are the learned rollout's (settled at the start or proven by the search; CONVENTIONS
+    23)."""
     parts = []
     for a in ("ST", "DP"):
         cert = [int(sum(res[f"h_ML[{a}] {e:g}"]["certified"])) for e in epsilons]
         inc = [int(sum(res[f"h_ML[{a}] {e:g}"]["incumbent"])) for e in epsilons]
         roll = [int(sum(res[f"h_ML[{a}] {e:g}"]["rollout"])) for e in epsilons]
+        pre = [int(sum(res[f"h_ML[{a}] {e:g}"]["prelude"])) for e in epsilons]
         n = len(res[f"h_ML[{a}] {epsilons[0]:g}"]["certified"])
         parts.append(
             f"{a}: start certificate {'/'.join(map(str, cert))}, incumbent rule "
-            f"{'/'.join(map(str, inc))}, rollout {'/'.join(map(str, roll))} of {n}"
+            f"{'/'.join(map(str, inc))} (prelude {'/'.join(map(str, pre))}), rollout "
+            f"{'/'.join(map(str, roll))} of {n}"
         )
     eps = "/".join(f"{e:g}" for e in epsilons)
     return f"h_ML plans settled (eps {eps}): " + "; ".join(parts)

@@ -65,6 +65,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         certify_start=not args.no_certificate,
         incumbent=not args.no_incumbent,
         rollout={"default": None, "on": True, "off": False}[args.rollout],
+        prelude=args.prelude,
     )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
@@ -195,6 +196,14 @@ def build_parser() -> argparse.ArgumentParser:
         default="default",
         help="ml: the learned rollout before the search (CONVENTIONS 23; default: the "
         "anchor's choice, on for dp, off for st)",
+    )
+    pp.add_argument(
+        "--prelude",
+        type=int,
+        default=None,
+        metavar="N",
+        help="ml: expansion budget of the model-free search before the learned one "
+        "(CONVENTIONS 24; default: the anchor's choice, 128 for st, 0 = none for dp)",
     )
     pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)

@@ -151,6 +151,7 @@ class PlanningInstance:
         certify_start: bool = True,
         incumbent: bool = True,
         rollout: bool | None = None,
+        prelude: int | None = None,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
 
@@ -158,7 +159,8 @@ class PlanningInstance:
         the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19;
         ``incumbent``: end with a walk as soon as one is proven within the bound, CONVENTIONS
         20; ``rollout``: the learned rollout first, None the anchor's choice, CONVENTIONS
-        23), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        23; ``prelude``: the model-free search's expansion budget, None the anchor's
+        choice, CONVENTIONS 24), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
         if heuristic == "ml" and order_table is None:
@@ -173,6 +175,7 @@ class PlanningInstance:
                 certify_start=certify_start,
                 incumbent=incumbent,
                 rollout=rollout,
+                prelude=prelude,
             )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")

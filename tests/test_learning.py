@@ -851,3 +851,65 @@ def test_a_search_stopped_by_its_budget_returns_the_cheapest_known_plan() -> Non
     assert plan.cost == pytest.approx(roll.cost, rel=1e-12)
     assert plan.lower_bound <= c_star * (1 + 1e-9)
     assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
+
+
+def test_the_prelude_settles_a_short_search_without_the_model() -> None:
+    """Random scenario 17, h_ST, eps 1.05: the start certificate does not settle it, the
+    model-free prelude (CONVENTIONS 24) does within its budget: no situation tables built, no
+    model evaluation, a plan within eps C* that the independent checker accepts."""
+    from sbomp.learning.heuristic import PRELUDE
+    from sbomp.scenario import scenario_to_dict
+    from verification.checker import check_plan
+
+    inst = PlanningInstance(random_scenario(17, small=False))
+    c_star = inst.oracle()[1]
+    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st")
+    assert plan.stats["certified_start"] == 0 and plan.stats["prelude"] == 1
+    assert plan.stats["evaluations"] == 0
+    assert plan.stats["expanded"] == plan.stats["prelude_expanded"] <= PRELUDE["st"]
+    assert not any(k.startswith("situation") for k in inst.build_seconds)
+    assert plan.status == "bounded" and plan.cost <= 1.05 * c_star * (1 + 1e-9)
+    assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
+
+
+def test_the_prelude_proves_an_infeasible_instance_without_the_model() -> None:
+    """Random scenario 7 (C* = inf with a safe start and a first step): the prelude empties
+    OPEN within its budget, and the plan is ``infeasible`` as the anchor's own A* says."""
+    inst = PlanningInstance(random_scenario(7, small=False))
+    assert inst.oracle()[1] == math.inf
+    plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor="st")
+    assert plan.status == "infeasible" and plan.stats["prelude"] == 1
+    assert plan.stats["evaluations"] == 0 and plan.stats["certified_start"] == 0
+    assert inst.plan("st").status == "infeasible"
+
+
+def test_a_prelude_that_does_not_settle_hands_over_to_the_same_learned_search() -> None:
+    """Random scenario 14, h_ST, eps 1.05: 128 prelude expansions do not end it; the learned
+    search that follows is the search without a prelude (the same plan, its expansions counted
+    with the prelude's), and the two share the caller's expansion budget."""
+    inst = PlanningInstance(random_scenario(14, small=False))
+    with_pre = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=128)
+    without = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=0)
+    assert with_pre.stats["prelude"] == 0 and with_pre.stats["prelude_expanded"] == 128
+    assert with_pre.stats["expanded"] == without.stats["expanded"] + 128
+    assert with_pre.stats["evaluations"] == without.stats["evaluations"] > 0
+    assert with_pre.states == without.states and with_pre.cost == without.cost
+    for budget in (10, 140):  # below the prelude's own budget, and above it
+        opts = SearchOptions(max_expansions=budget)
+        capped = plan_with_learned_heuristic(
+            inst, epsilon=1.05, anchor="st", prelude=128, options=opts
+        )
+        assert capped.stats["expanded"] <= budget
+        assert capped.stats["prelude"] == (1 if budget <= 128 else 0)
+
+
+def test_the_prelude_field_holds_a_situation_of_the_built_type() -> None:
+    """The prelude's placeholder situation has the numba type of a built one (so the field
+    type, and the A* kernel's compiled specialisation, are the learned search's own)."""
+    import numba
+
+    from sbomp.learning.heuristic import no_situation, situation_of
+
+    inst = PlanningInstance(builtin_scenario("dense_3_lane"))
+    sit = situation_of(inst, load_checkpoint(None).representation)
+    assert numba.typeof(no_situation()) == numba.typeof(sit)

@@ -401,6 +401,14 @@ def walk_value(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     return own_walk(L, A, i, lane, c, j, k)
 
 
+@numba.njit(cache=True, inline="always")
+def walk_bounds(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """(U_own, U_left, U_right) of a non-terminal state [J]: the costs of its anchor walks
+    (own lane; a lane change to the left / right first), inf where there is none."""
+    u_own = walk_value(L, A, i, lane, c, j, k)
+    return u_own, _change_walk(L, A, i, lane, c, j, k, 1), _change_walk(L, A, i, lane, c, j, k, -1)
+
+
 @numba.njit(cache=True)
 def cheapest_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no-untyped-def]
     """The cheapest of the walks from a non-terminal state (own, left, right: the plan of cost
@@ -454,9 +462,7 @@ def node_features(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-de
     if not S.walks:
         return h_a, h_dp, INF
     q = out.shape[0] - 6
-    u_own = walk_value(L, A, i, lane, c, j, k)
-    u_left = _change_walk(L, A, i, lane, c, j, k, 1)
-    u_right = _change_walk(L, A, i, lane, c, j, k, -1)
+    u_own, u_left, u_right = walk_bounds(L, A, i, lane, c, j, k)
     u_min = min(u_own, min(u_left, u_right))
     for u in (u_own, u_left, u_right):
         if u < INF:

@@ -33,6 +33,7 @@ recompiles it instead of running stale cached code.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import operator
@@ -67,6 +68,7 @@ from sbomp.learning.features import (
     log_write,
     node_features,
     state_ok,
+    walk_bounds,
     walk_value,
 )
 from sbomp.learning.representation import (
@@ -117,6 +119,13 @@ ROLLOUT = {"dp": True, "st": False}
 #: since the searches lost their reference-count overhead its wall-time win at 1.25 is gone
 #: (weighted A* gained more); so h_DP takes beta = 1 at 1.5 only (measured there, not between).
 INHERIT_FROM = {"dp": 1.5, "st": 1.0}
+#: per anchor, the expansion budget of the prelude (CONVENTIONS 24; 0: none): where the start
+#: certificate does not settle an instance, the incumbent rule's search first runs model-free,
+#: ordered by g + h_A with every node's walks recorded as plans, for at most this many
+#: expansions; only where that does not end the planning are the situation tables built and
+#: the learned search run. Chosen on the validation seeds (benchmarks/h_ml_tuning.py
+#: --prelude): see CONVENTIONS 24 for the figures.
+PRELUDE = {"dp": 0, "st": 128}
 
 
 def inherit_beta(anchor: str, epsilon: float) -> float:
@@ -354,6 +363,7 @@ FIELD_NAMES = (
     "eps",
     "weight",
     "dead_threshold",
+    "model",
     "buf",
     "h1",
     "h2",
@@ -441,6 +451,10 @@ def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     if not h_a < np.inf:
         return np.inf, False
     if not state_ok(L, i, lane, c, j, k):  # never entered: any value in the band will do
+        return h_a, False
+    if not V.model:  # the prelude (PRELUDE): the anchor's value, the walks' plans recorded
+        u_own, u_left, u_right = walk_bounds(L, A, i, lane, c, j, k)
+        record_plan(V, i, lane, c, j, k, min(u_own, min(u_left, u_right)))
         return h_a, False
     # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
     # so node_features reads it back for free when it does not)
@@ -596,15 +610,21 @@ def make_field(
     log_size: int = 2048,
     walks: AnchorWalks | None = None,
     inflation: float = 0.0,
+    model: bool = True,
+    owns_walks: bool = True,
 ) -> FieldHandle:
     """The lazy clamped field of an instance (anchor tables are built if needed). ``walks``:
-    the anchor context to use, with the walks already memoised in it (it then belongs to the
-    field); default a fresh one. ``inflation`` lambda: the model's estimate is multiplied by
-    1 + lambda (eps - 1) before the cap and the clamp (:data:`INFLATION`)."""
+    the anchor context to use, with the walks already memoised in it (with ``owns_walks`` it
+    then belongs to the field: its memo goes back to the pool with the field's); default a
+    fresh one. ``inflation`` lambda: the model's estimate is multiplied by 1 + lambda (eps - 1)
+    before the cap and the clamp (:data:`INFLATION`). ``model=False``: the prelude's field
+    (:data:`PRELUDE`): every value is h_A, the walks' plans are recorded, the model and the
+    situation are never read (``sit`` default :func:`no_situation`)."""
     walks = walks if walks is not None else anchor_walks(inst, anchor)
     field_memo = MEMO_POOL.take(inst.shape)
     plan_memo = MEMO_POOL.take(inst.shape)
-    sit = sit if sit is not None else situation_of(inst, ck.representation)
+    if sit is None:
+        sit = situation_of(inst, ck.representation) if model else no_situation()
     W1, b1, W2, b2, W3, b3 = ck.weights[anchor]
     counter = np.zeros(1, dtype=np.int64)
     log = np.zeros((log_size, 5), dtype=np.int64)
@@ -627,6 +647,7 @@ def make_field(
         float(epsilon),
         1.0 + float(inflation) * (float(epsilon) - 1.0),
         float(ck.dead_threshold),
+        bool(model),
         np.zeros(W1.shape[1]),
         np.zeros(W1.shape[0]),
         np.zeros(W2.shape[0]),
@@ -634,9 +655,49 @@ def make_field(
         log,
     )
     field = _new_field(values)
-    # both memos go back to the pool (zeroed) once the field is gone
-    weakref.finalize(field, _give_back, walks.memo, field_memo, plan_memo)
+    # the memos go back to the pool (zeroed) once the field is gone
+    owned = (walks.memo, field_memo, plan_memo) if owns_walks else (field_memo, plan_memo)
+    weakref.finalize(field, _give_back, *owned)
     return FieldHandle(field, walks.ctx, counter, log, field_memo.array, plan_memo.array, values)
+
+
+@lru_cache(maxsize=1)
+def no_situation() -> Situation:
+    """A situation of no cells, of the numba type of every built one (so the prelude's field
+    shares the kernel's compiled specialisation); only the prelude's field holds it, and it
+    never reads it."""
+    f32 = np.float32
+    return Situation(
+        dist_ahead=np.zeros((0, 0, 0), f32),
+        dist_behind=np.zeros((0, 0, 0), f32),
+        light_next=np.zeros(0, f32),
+        wait_green=np.zeros((0, 0), f32),
+        ban_len=np.zeros((0, 0), f32),
+        ban_next=np.zeros((0, 0), f32),
+        vlim=np.zeros((0, 0), f32),
+        vlim_ahead=np.zeros((0, 0), f32),
+        lookahead=np.zeros(0),
+        lookbehind=np.zeros(0),
+        origin_s=0.0,
+        origin_t=0.0,
+        cell_s=1.0,
+        cell_t=1.0,
+        gap_cap=0.0,
+        n_lanes=0,
+        walks=True,
+        t0=0.0,
+        dt=1.0,
+        s_base=0.0,
+        ds=1.0,
+        dv=1.0,
+        s_goal=0.0,
+        t_end=0.0,
+        lc_steps=0,
+        lc_cost=0.0,
+        headway=0.0,
+        brake=1.0,
+        e_ref=1.0,
+    )
 
 
 def _give_back(*memos: Memo) -> None:
@@ -682,6 +743,7 @@ def plan_with_learned_heuristic(
     cleanup: float | None = None,
     inherit: float | None = None,
     rollout: bool | None = None,
+    prelude: int | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
@@ -722,6 +784,11 @@ def plan_with_learned_heuristic(
     incumbent (CONVENTIONS 23). The stats add ``rollout`` (1: the plan is the rollout's)
     and ``rollout_seconds`` (counted in ``inference_seconds``; its model estimates in
     ``evaluations``).
+    ``prelude`` (None: the anchor's :data:`PRELUDE`; with the incumbent rule): the expansion
+    budget of the model-free search that runs before the situation tables and the learned
+    search (CONVENTIONS 24); where it ends the planning, the stats' ``prelude`` is 1 (and
+    ``evaluations`` 0), else its expansions are counted in the plan's and in
+    ``prelude_expanded``.
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
@@ -743,6 +810,9 @@ def plan_with_learned_heuristic(
     beta = inherit_beta(anchor, float(epsilon)) if inherit is None else float(inherit)
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"inherit: must lie in [0, 1], got {inherit}")
+    n_pre = PRELUDE[anchor] if prelude is None else int(prelude)
+    if n_pre < 0:
+        raise ValueError(f"prelude: must be >= 0, got {prelude}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -791,11 +861,30 @@ def plan_with_learned_heuristic(
                 incumbent=0,
                 rollout=0,
                 rollout_seconds=0.0,
+                prelude=0,
                 wall_seconds=_wall(inst, t0, built_before),
             )
             return settled
         lower_bound = float(cert[1])
     h_bound = inst.table(anchor)
+    pre: dict[str, float] | None = None  # the prelude's stats, where it did not end the plan
+    if n_pre > 0 and incumbent and not dense and ck.representation.walks:
+        got = _run_prelude(inst, ck, anchor, float(epsilon), walks, h_bound, options, n_pre)
+        if isinstance(got, Plan):
+            _give_back(walks.memo)
+            got.stats.update(
+                table_seconds=anchor_seconds,
+                inference_seconds=0.0,
+                search_seconds=got.stats["seconds"],
+                evaluations=0,
+                certified_start=0,
+                rollout=0,
+                rollout_seconds=0.0,
+                prelude=1,
+                wall_seconds=_wall(inst, t0, built_before),
+            )
+            return got
+        pre, options = got
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
     t1 = time.perf_counter()
@@ -838,7 +927,12 @@ def plan_with_learned_heuristic(
         if float(roll[0]) <= float(epsilon) * lower_bound:
             plan = rollout_plan(inst, roll, label, lower_bound, float(epsilon))
             plan.stats["seconds"] = roll_s
+            if pre is not None:  # (its expansions are the plan's)
+                for key in ("expanded", "generated", "reopened"):
+                    plan.stats[key] += pre[key]
             plan.stats.update(
+                prelude=0,
+                prelude_expanded=0 if pre is None else int(pre["expanded"]),
                 table_seconds=table_seconds,
                 inference_seconds=roll_s + setup_seconds,
                 search_seconds=0.0,
@@ -862,6 +956,8 @@ def plan_with_learned_heuristic(
         inherit=beta,
         initial_incumbent=math.inf if roll is None else float(roll[0]),
     )
+    if pre is not None:
+        secs += pre["seconds"]
     from_rollout = bool(res[9][4]) and int(res[1]) == 0  # the start holds the rollout's plan
     tail: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None
     if from_rollout and roll is not None:
@@ -870,6 +966,10 @@ def plan_with_learned_heuristic(
         tail = _walk_tail(inst.lattice, walks.ctx, res)
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
     wall = _wall(inst, t0, built_before)
+    if pre is not None:  # (the two searches' counts together)
+        for key in ("expanded", "generated", "reopened"):
+            plan.stats[key] += pre[key]
+        plan.stats["nodes"] = max(plan.stats["nodes"], pre["nodes"])
     n_eval = field.evaluations
     n_log = min(n_eval, field.log.shape[0])
     if n_log:
@@ -888,9 +988,58 @@ def plan_with_learned_heuristic(
         "incumbent": int(res[9][4]),
         "rollout": int(from_rollout),
         "rollout_seconds": roll_s,
+        "prelude": 0,
+        "prelude_expanded": 0 if pre is None else int(pre["expanded"]),
         "wall_seconds": wall,
     }
     return _with_stats(plan, stats)
+
+
+def _run_prelude(
+    inst: Any,
+    ck: Checkpoint,
+    anchor: str,
+    epsilon: float,
+    walks: AnchorWalks,
+    h_bound: np.ndarray,
+    options: Any,
+    budget: int,
+) -> Plan | tuple[dict[str, float], Any]:
+    """The prelude (CONVENTIONS 24): the incumbent rule's search ordered by g + h_A, the walks
+    of every node it evaluates recorded as plans, for at most ``budget`` expansions (sharing
+    the plan's walk memo ``walks``). Its plan where it ends the planning (proven within eps,
+    infeasible, or stopped by the caller's own budget), else its stats and the caller's
+    options less what it spent."""
+    from sbomp.astar import STATUS_BUDGET
+
+    capped = budget < options.max_expansions
+    opts = dataclasses.replace(options, max_expansions=budget) if capped else options
+    field = make_field(inst, ck, anchor, epsilon, walks=walks, model=False, owns_walks=False)
+    res, secs = inst.search(
+        field.field, h_bound, 1.0, opts, defer=True, plan_memo=field.plan_memo, epsilon=epsilon
+    )
+    stats = res[9]
+    expanded = int(stats[0])
+    if not (capped and res[0] == STATUS_BUDGET and expanded >= budget) or (
+        secs >= options.max_seconds
+    ):
+        tail = _walk_tail(inst.lattice, walks.ctx, res) if stats[4] else None
+        plan = inst._to_plan(res, f"ml-{anchor}", epsilon, False, secs, tail)  # noqa: SLF001
+        plan.stats.update(incumbent=int(stats[4]), prelude_expanded=expanded)
+        return plan
+    left = dataclasses.replace(
+        options,
+        max_expansions=options.max_expansions - expanded,
+        max_seconds=options.max_seconds - secs,
+    )
+    pre = {
+        "expanded": expanded,
+        "generated": int(stats[1]),
+        "reopened": int(stats[2]),
+        "nodes": int(stats[3]),
+        "seconds": secs,
+    }
+    return pre, left
 
 
 def _walk_tail(
