@@ -843,28 +843,17 @@ def plan_with_learned_heuristic(
         settled = None
         if _settles(cert, eps_start):
             settled = _certified_plan(inst, label, cert, float(epsilon))
-            settled.stats["seconds"] = secs = time.perf_counter() - t1
+            settled.stats["seconds"] = time.perf_counter() - t1
         elif not cert[1] < math.inf:
             # no first step with a finite anchor value (or an unsafe start): C* = inf, the plan
             # the anchor's A* would report after expanding the start (which generates nothing:
             # the certificate's first steps are that expansion's successors)
             settled = _infeasible_plan(inst, label)
-            settled.stats["seconds"] = secs = time.perf_counter() - t1
+            settled.stats["seconds"] = time.perf_counter() - t1
         if settled is not None:
             _give_back(walks.memo)
-            settled.stats.update(  # (the plan's own fresh dict)
-                table_seconds=anchor_seconds,
-                inference_seconds=0.0,
-                search_seconds=secs,
-                evaluations=0,
-                certified_start=1,
-                incumbent=0,
-                rollout=0,
-                rollout_seconds=0.0,
-                prelude=0,
-                wall_seconds=_wall(inst, t0, built_before),
-            )
-            return settled
+            settled.stats["incumbent"] = 0
+            return _model_free(settled, anchor_seconds, 1, 0, _wall(inst, t0, built_before))
         lower_bound = float(cert[1])
     h_bound = inst.table(anchor)
     pre: dict[str, float] | None = None  # the prelude's stats, where it did not end the plan
@@ -872,18 +861,7 @@ def plan_with_learned_heuristic(
         got = _run_prelude(inst, ck, anchor, float(epsilon), walks, h_bound, options, n_pre)
         if isinstance(got, Plan):
             _give_back(walks.memo)
-            got.stats.update(
-                table_seconds=anchor_seconds,
-                inference_seconds=0.0,
-                search_seconds=got.stats["seconds"],
-                evaluations=0,
-                certified_start=0,
-                rollout=0,
-                rollout_seconds=0.0,
-                prelude=1,
-                wall_seconds=_wall(inst, t0, built_before),
-            )
-            return got
+            return _model_free(got, anchor_seconds, 0, 1, _wall(inst, t0, built_before))
         pre, options = got
     sit = situation_of(inst, ck.representation)
     table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
@@ -995,6 +973,25 @@ def plan_with_learned_heuristic(
     return _with_stats(plan, stats)
 
 
+def _model_free(
+    plan: Plan, table_seconds: float, certified_start: int, prelude: int, wall: float
+) -> Plan:
+    """A plan that neither the model nor the situation tables gave (the start certificate's,
+    or the prelude's), with h_ML's stats (in place: the plan's own fresh dict)."""
+    plan.stats.update(
+        table_seconds=table_seconds,
+        inference_seconds=0.0,
+        search_seconds=plan.stats["seconds"],
+        evaluations=0,
+        certified_start=certified_start,
+        rollout=0,
+        rollout_seconds=0.0,
+        prelude=prelude,
+        wall_seconds=wall,
+    )
+    return plan
+
+
 def _run_prelude(
     inst: Any,
     ck: Checkpoint,
@@ -1014,7 +1011,9 @@ def _run_prelude(
 
     capped = budget < options.max_expansions
     opts = dataclasses.replace(options, max_expansions=budget) if capped else options
-    field = make_field(inst, ck, anchor, epsilon, walks=walks, model=False, owns_walks=False)
+    field = make_field(  # (no model evaluation to log)
+        inst, ck, anchor, epsilon, walks=walks, log_size=1, model=False, owns_walks=False
+    )
     res, secs = inst.search(
         field.field, h_bound, 1.0, opts, defer=True, plan_memo=field.plan_memo, epsilon=epsilon
     )
