@@ -73,8 +73,11 @@ from sbomp.learning.features import (
 )
 from sbomp.learning.representation import (
     FEATURE_VERSION,
+    N_CHANNELS,
+    SCALAR_FIELDS,
     RepresentationConfig,
     Situation,
+    SituationGrid,
     build_grid,
     build_situation,
     config_difference,
@@ -663,41 +666,11 @@ def make_field(
 
 @lru_cache(maxsize=1)
 def no_situation() -> Situation:
-    """A situation of no cells, of the numba type of every built one (so the prelude's field
-    shares the kernel's compiled specialisation); only the prelude's field holds it, and it
-    never reads it."""
-    f32 = np.float32
-    return Situation(
-        dist_ahead=np.zeros((0, 0, 0), f32),
-        dist_behind=np.zeros((0, 0, 0), f32),
-        light_next=np.zeros(0, f32),
-        wait_green=np.zeros((0, 0), f32),
-        ban_len=np.zeros((0, 0), f32),
-        ban_next=np.zeros((0, 0), f32),
-        vlim=np.zeros((0, 0), f32),
-        vlim_ahead=np.zeros((0, 0), f32),
-        lookahead=np.zeros(0),
-        lookbehind=np.zeros(0),
-        origin_s=0.0,
-        origin_t=0.0,
-        cell_s=1.0,
-        cell_t=1.0,
-        gap_cap=0.0,
-        n_lanes=0,
-        walks=True,
-        t0=0.0,
-        dt=1.0,
-        s_base=0.0,
-        ds=1.0,
-        dv=1.0,
-        s_goal=0.0,
-        t_end=0.0,
-        lc_steps=0,
-        lc_cost=0.0,
-        headway=0.0,
-        brake=1.0,
-        e_ref=1.0,
-    )
+    """A situation of no cells, of the numba type of every built one (built by the same
+    :func:`build_situation` from an empty grid, so the prelude's field shares the kernel's
+    compiled specialisation); only the prelude's field holds it, and it never reads it."""
+    empty = SituationGrid(np.zeros((N_CHANNELS, 0, 0, 0), np.uint8), 0.0, 0.0, 1.0, 1.0)
+    return build_situation(empty, dict.fromkeys(SCALAR_FIELDS, 0.0), RepresentationConfig())
 
 
 def _give_back(*memos: Memo) -> None:
@@ -905,9 +878,7 @@ def plan_with_learned_heuristic(
         if float(roll[0]) <= float(epsilon) * lower_bound:
             plan = rollout_plan(inst, roll, label, lower_bound, float(epsilon))
             plan.stats["seconds"] = roll_s
-            if pre is not None:  # (its expansions are the plan's)
-                for key in ("expanded", "generated", "reopened"):
-                    plan.stats[key] += pre[key]
+            _add_prelude(plan, pre)
             plan.stats.update(
                 prelude=0,
                 prelude_expanded=0 if pre is None else int(pre["expanded"]),
@@ -944,10 +915,7 @@ def plan_with_learned_heuristic(
         tail = _walk_tail(inst.lattice, walks.ctx, res)
     plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
     wall = _wall(inst, t0, built_before)
-    if pre is not None:  # (the two searches' counts together)
-        for key in ("expanded", "generated", "reopened"):
-            plan.stats[key] += pre[key]
-        plan.stats["nodes"] = max(plan.stats["nodes"], pre["nodes"])
+    _add_prelude(plan, pre)
     n_eval = field.evaluations
     n_log = min(n_eval, field.log.shape[0])
     if n_log:
@@ -992,6 +960,14 @@ def _model_free(
     return plan
 
 
+def _add_prelude(plan: Plan, pre: dict[str, float] | None) -> None:
+    """Count a prelude's search (``pre``: its stats; None: none ran) in the plan's stats."""
+    if pre is not None:
+        for key in ("expanded", "generated", "reopened"):
+            plan.stats[key] += pre[key]
+        plan.stats["nodes"] = max(plan.stats.get("nodes", 0), pre["nodes"])
+
+
 def _run_prelude(
     inst: Any,
     ck: Checkpoint,
@@ -1019,9 +995,9 @@ def _run_prelude(
     )
     stats = res[9]
     expanded = int(stats[0])
-    if not (capped and res[0] == STATUS_BUDGET and expanded >= budget) or (
-        secs >= options.max_seconds
-    ):
+    # only its own budget stopped it: the learned search takes over
+    hand_over = capped and res[0] == STATUS_BUDGET and expanded >= budget
+    if not hand_over or secs >= options.max_seconds:
         tail = _walk_tail(inst.lattice, walks.ctx, res) if stats[4] else None
         plan = inst._to_plan(res, f"ml-{anchor}", epsilon, False, secs, tail)  # noqa: SLF001
         plan.stats.update(incumbent=int(stats[4]), prelude_expanded=expanded)
