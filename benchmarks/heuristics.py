@@ -14,12 +14,24 @@ weighs on its wall time (code and data caches). ``method-major`` (default) prepa
 of ``--chunk`` instances (every table built, as charged), then runs each method over the
 whole chunk before the next method, as a planner that uses one heuristic does: its code stays
 warm, every instance's data is cold. ``interleaved`` runs all methods on one instance before
-the next (chunk of 1): every plan then runs after another method's, mostly after the clamped
-oracle's (which sweeps a whole 5-D table), and pays for reloading its own code.
+the next (chunk of 1), in the order listed: every plan then runs after another method's, and
+that predecessor is always the same one. That is a bias: weighted A* always follows the clamped
+oracle of the previous epsilon, which runs the same kernel specialisation and the same Python
+path (``plan``, ``search``, ``_to_plan``), so its code is warm, while h_ML always follows weighted
+A* and reloads its own. ``shuffled`` runs all methods per instance too, in an order drawn afresh
+for each instance (seeded: ``--order-seed``), so that no method has a fixed predecessor; but 19
+of the 27 methods run the array-table A* kernel and its Python path, so a method of that family
+still mostly follows its own code, and h_ML (7 of 27) mostly does not. ``flushed`` is the fair
+cold order: all methods per instance in the listed order, and before every plan the caches are
+flushed (``--flush-mib`` MiB read and written, twice this machine's 32 MiB last-level cache), so
+that every plan starts with none of its code or data cached, as a planner in a vehicle does when
+the rest of the stack ran between two planning cycles.
 
     .venv/bin/python benchmarks/heuristics.py                  # 200 random + built-in suite
     .venv/bin/python benchmarks/heuristics.py --scenarios 20   # quick look
     .venv/bin/python benchmarks/heuristics.py --order interleaved
+    .venv/bin/python benchmarks/heuristics.py --order shuffled
+    .venv/bin/python benchmarks/heuristics.py --order flushed
 """
 
 from __future__ import annotations
@@ -143,6 +155,17 @@ def _run_one(
     }
 
 
+class CacheFlush:
+    """Evicts the CPU caches (code and data alike: the last-level cache is unified) by reading
+    and writing ``mib`` MiB, outside any timed region (the ``flushed`` order)."""
+
+    def __init__(self, mib: int) -> None:
+        self.buffer = np.zeros(mib << 17)  # float64: 128 Ki per MiB
+
+    def __call__(self) -> None:
+        np.add(self.buffer, 1.0, out=self.buffer)  # (a read-modify-write of every line)
+
+
 def held_out(n: int) -> list[Any]:
     """The first n seeds from SEED_BASE whose scenario has traffic and a plan."""
     out: list[Any] = []
@@ -203,13 +226,18 @@ def bench(
     label: str,
     order: str = "method-major",
     chunk: int = 10,
+    order_seed: int = 0,
+    flush_mib: int = 64,
 ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[float]]]:
     """Per method, per scenario numbers (in the scenarios' order); and the situation tables'
     build time as charged (``cold``: built in ``prepare`` right after the h_ST tables) and
-    rebuilt warm. ``order``: see the module docstring."""
+    rebuilt warm. ``order``: see the module docstring (``order_seed``: the shuffled order's,
+    ``flush_mib``: the flushed order's flush)."""
     res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
     sit: dict[str, list[float]] = {"cold": [], "warm": []}
-    step = 1 if order == "interleaved" else max(chunk, 1)
+    step = 1 if order in ("interleaved", "shuffled", "flushed") else max(chunk, 1)
+    rng = np.random.default_rng(order_seed)
+    flush = CacheFlush(flush_mib) if order == "flushed" else None
     t0 = time.perf_counter()
     for start in range(0, len(scenarios), step):
         insts = []
@@ -220,8 +248,11 @@ def bench(
             sit["warm"].append(warm_situation_seconds(inst, rep))
             insts.append((inst, inst.oracle()[1]))
         gc.collect()  # (the plans run with the collector paused: gc_paused)
-        for m_label, kind, anchor, eps in ms:
+        run_order = [ms[q] for q in rng.permutation(len(ms))] if order == "shuffled" else ms
+        for m_label, kind, anchor, eps in run_order:
             for inst, c_star in insts:
+                if flush is not None:
+                    flush()
                 r = run_one(inst, kind, anchor, eps, ckpt, c_star)
                 for k, v in r.items():
                     res[m_label].setdefault(k, []).append(v)
@@ -323,14 +354,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="write all per-scenario numbers here")
     p.add_argument(
         "--order",
-        choices=("method-major", "interleaved"),
+        choices=("method-major", "interleaved", "shuffled", "flushed"),
         default="method-major",
-        help="run each method over a chunk of instances (default), or all methods per instance",
+        help="run each method over a chunk of instances (default), or all methods per "
+        "instance: in the listed order, in one drawn per instance, or with the caches "
+        "flushed before every plan",
     )
+    p.add_argument("--order-seed", type=int, default=0, help="seed of the shuffled order")
+    p.add_argument("--flush-mib", type=int, default=64, help="MiB the flushed order touches")
     p.add_argument("--chunk", type=int, default=10, help="instances per chunk (method-major)")
     args = p.parse_args(argv)
     if args.chunk < 1:
         p.error("--chunk: must be >= 1")
+    if args.flush_mib < 1:
+        p.error("--flush-mib: must be >= 1")
     epsilons = tuple(float(x) for x in args.epsilons.split(","))
     hold_warm_memos()
     ck = load_checkpoint(args.checkpoint)
@@ -346,6 +383,10 @@ def main(argv: list[str] | None = None) -> int:
     warm_up(warm, args.checkpoint)  # h_ML's search path too (the certificate settles `warm`)
     print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
     chunk_note = f", chunks of {args.chunk} instances" if args.order == "method-major" else ""
+    if args.order == "shuffled":
+        chunk_note = f", drawn per instance (seed {args.order_seed})"
+    if args.order == "flushed":
+        chunk_note = f", {args.flush_mib} MiB read and written before every plan"
     print(f"order of the runs: {args.order}{chunk_note}")
     scen = held_out(args.scenarios)
     groups = {
@@ -363,6 +404,8 @@ def main(argv: list[str] | None = None) -> int:
             title.split(" (")[0],
             order=args.order,
             chunk=args.chunk,
+            order_seed=args.order_seed,
+            flush_mib=args.flush_mib,
         )
         out[title] = {**res, "situation tables": sit}
         print()
