@@ -298,6 +298,28 @@ def certificate_line(res: dict[str, dict[str, list[float]]], epsilons: tuple[flo
     return f"h_ML plans settled (eps {eps}): " + "; ".join(parts)
 
 
+def difference_table(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
+    """Where h_ML's total wall time differs from weighted A*'s (same anchor and epsilon): the
+    sum over instances of h_ML's total minus weighted A*'s [ms], split by how the h_ML plan
+    ended (the start certificate, the model-free prelude, or a search: the learned search or
+    the rollout), with the number of instances of each kind."""
+    lines = [
+        "h_ML minus weighted A*, total wall time [ms] (instances), by how the h_ML plan ended:",
+        f"{'anchor':6s} {'eps':>5s} {'certificate':>17s} {'prelude':>15s} {'search':>17s}",
+    ]
+    for a in ("dp", "st"):
+        for e in epsilons:
+            ml, w = res[f"h_ML[{a.upper()}] {e:g}"], res[f"w{e:g}*h_{a.upper()}"]
+            diff = (np.asarray(ml["total"]) - np.asarray(w["total"])) * 1e3
+            cert = np.asarray(ml["certified"]) == 1
+            pre = np.asarray(ml["prelude"]) == 1
+            cells = [
+                f"{diff[g].sum():+10.2f} ({int(g.sum()):3d})" for g in (cert, pre, ~(cert | pre))
+            ]
+            lines.append(f"{a:6s} {e:5g} {cells[0]:>17s} {cells[1]:>15s} {cells[2]:>17s}")
+    return "\n".join(lines)
+
+
 def table(res: dict[str, dict[str, list[float]]], title: str) -> str:
     lines = [
         title,
@@ -412,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
         print(table(res, title))
         print(situation_line(sit))
         print(certificate_line(res, epsilons))
+        print(difference_table(res, epsilons))
         print()
         print(targets(res, epsilons))
     print(f"\nbenchmark wall time {time.perf_counter() - t0:.0f} s")
