@@ -20,8 +20,9 @@ oracle of the previous epsilon, which runs the same kernel specialisation and th
 path (``plan``, ``search``, ``_to_plan``), so its code is warm, while h_ML always follows weighted
 A* and reloads its own. ``shuffled`` runs all methods per instance too, in an order drawn afresh
 for each instance (seeded: ``--order-seed``), so that no method has a fixed predecessor; but 19
-of the 27 methods run the array-table A* kernel and its Python path, so a method of that family
-still mostly follows its own code, and h_ML (7 of 27) mostly does not. ``flushed`` is the fair
+of the 27 methods run the array-table A* kernel and its Python path, so a plan of that family
+follows one of its own family with odds 18 in 26, and an h_ML plan (8 of the 27) another h_ML
+plan with odds 7 in 26. ``flushed`` is the fair
 cold order: all methods per instance in the listed order, and before every plan the caches are
 flushed (``--flush-mib`` MiB read and written, twice this machine's 32 MiB last-level cache), so
 that every plan starts with none of its code or data cached, as a planner in a vehicle does when
