@@ -236,7 +236,7 @@ def bench(
     ``flush_mib``: the flushed order's flush)."""
     res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
     sit: dict[str, list[float]] = {"cold": [], "warm": []}
-    step = 1 if order in ("interleaved", "shuffled", "flushed") else max(chunk, 1)
+    step = max(chunk, 1) if order == "method-major" else 1
     rng = np.random.default_rng(order_seed)
     flush = CacheFlush(flush_mib) if order == "flushed" else None
     t0 = time.perf_counter()
@@ -405,12 +405,12 @@ def main(argv: list[str] | None = None) -> int:
         run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
     warm_up(warm, args.checkpoint)  # h_ML's search path too (the certificate settles `warm`)
     print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
-    chunk_note = f", chunks of {args.chunk} instances" if args.order == "method-major" else ""
-    if args.order == "shuffled":
-        chunk_note = f", drawn per instance (seed {args.order_seed})"
-    if args.order == "flushed":
-        chunk_note = f", {args.flush_mib} MiB read and written before every plan"
-    print(f"order of the runs: {args.order}{chunk_note}")
+    order_note = {
+        "method-major": f", chunks of {args.chunk} instances",
+        "shuffled": f", drawn per instance (seed {args.order_seed})",
+        "flushed": f", {args.flush_mib} MiB read and written before every plan",
+    }.get(args.order, "")
+    print(f"order of the runs: {args.order}{order_note}")
     scen = held_out(args.scenarios)
     groups = {
         f"held-out random scenarios with traffic (n={len(scen)}, seeds from {SEED_BASE})": scen
