@@ -17,6 +17,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inherit 0 --inherit 1 --oracle
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --prelude 0 --prelude 32
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --stall 0:0 --stall 16:1.15
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -49,6 +50,18 @@ from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
 VALIDATION_SEED_BASE = 700_000_000
+
+
+def _stall(text: str) -> tuple[int, float]:
+    """``--stall N:R``: (N >= 0 expansions, ratio R >= 1; N = 0: none)."""
+    try:
+        n_text, r_text = text.split(":")
+        n, r = int(n_text), float(r_text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N:R, got {text!r}") from None
+    if n < 0 or (n > 0 and not r >= 1.0):
+        raise argparse.ArgumentTypeError(f"N >= 0 and R >= 1 required, got {text!r}")
+    return n, r
 
 
 def validation_scenarios(n: int, seed_base: int) -> list[Any]:
@@ -120,6 +133,14 @@ def main(argv: list[str] | None = None) -> int:
         "side; default the anchor's PRELUDE; 0 none)",
     )
     p.add_argument(
+        "--stall",
+        type=_stall,
+        action="append",
+        default=None,
+        help="the prelude's early hand-over N:R, after N expansions with an incumbent above "
+        "R eps LB (repeatable: rows side by side; default PRELUDE_STALL; 0:0 none)",
+    )
+    p.add_argument(
         "--oracle",
         action="store_true",
         help="also run the anchor alone and the clamped oracle, and print each h_ML row's "
@@ -149,13 +170,15 @@ def main(argv: list[str] | None = None) -> int:
     cls: list[float | None] = list(args.cleanup or [None])
     ihs: list[float | None] = list(args.inherit or [None])
     pres: list[int | None] = list(args.prelude or [None])
+    stalls: list[tuple[int, float] | None] = list(args.stall or [None])
     runs = [
         (
             f"h_ML {s}"
             + (f" lam {lam:g}" if lam is not None else "")
             + (f" cl {cl:g}" if cl is not None else "")
             + (f" in {ih:g}" if ih is not None else "")
-            + (f" pre {pr}" if pr is not None else ""),
+            + (f" pre {pr}" if pr is not None else "")
+            + (f" stall {st[0]}:{st[1]:g}" if st is not None else ""),
             ck,
             True,
             lam,
@@ -163,22 +186,26 @@ def main(argv: list[str] | None = None) -> int:
             ih,
             None,
             pr,
+            st,
         )
         for s, ck in zip(short, ckpts, strict=True)
         for lam in lams
         for cl in cls
         for ih in ihs
         for pr in pres
+        for st in stalls
     ]
     if args.toggle_rollout:
         on = not ROLLOUT[args.anchor]
         tag = "+roll" if on else "-roll"
         runs += [
-            (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr) for n, ck, inc, lam, cl, ih, _, pr in runs
+            (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr, st)
+            for n, ck, inc, lam, cl, ih, _, pr, st in runs
         ]
     if args.no_incumbent_too:
         runs += [
-            (f"{n} -inc", ck, False, lam, cl, ih, ro, pr) for n, ck, _, lam, cl, ih, ro, pr in runs
+            (f"{n} -inc", ck, False, lam, cl, ih, ro, pr, st)
+            for n, ck, _, lam, cl, ih, ro, pr, st in runs
         ]
     seen: dict[str, int] = {}
     for q, r in enumerate(runs):  # (a row asked for twice is run twice, under its own name)
@@ -214,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.oracle:
                 o = inst.plan("clamped-oracle", epsilon=e, anchor=args.anchor)
                 oracle_exp[e] += int(o.stats["expanded"])
-            for name, ck, inc, lam, cl, ih, ro, pr in runs:
+            for name, ck, inc, lam, cl, ih, ro, pr, st in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
@@ -228,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
                         inherit=ih,
                         rollout=ro,
                         prelude=pr,
+                        stall=st,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)

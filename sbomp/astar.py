@@ -150,6 +150,8 @@ def astar(  # type: ignore[no-untyped-def]
     cleanup,
     inherit,
     inc_init,
+    stall_after,
+    stall_ratio,
 ):
     """Search the lattice from the exact start state.
 
@@ -158,8 +160,9 @@ def astar(  # type: ignore[no-untyped-def]
     path cost ``g`` [J], ``parent``, first-step-exact acceleration ``acc`` [m/s^2], ``lcs``
     the lane change a step starts, ``term`` the terminal cost (-1: not terminal), ``order``
     the expansion rank of every node (-1: never expanded) and ``stats`` = [expanded,
-    generated, reopened, nodes]. With ``exhaust`` the search runs until OPEN is empty (the
-    paper's dataset Algorithm 1); ``goal`` is then the cheapest terminal found.
+    generated, reopened, nodes, incumbent's walk (below), stalled (below)]. With ``exhaust``
+    the search runs until OPEN is empty (the paper's dataset Algorithm 1); ``goal`` is then
+    the cheapest terminal found.
 
     ``index`` is a zeroed int32 array with one cell per lattice state (node id + 1, 0 = not
     generated): see :func:`state_index_size`. It is passed in so that NumPy's lazily zeroed
@@ -214,6 +217,12 @@ def astar(  # type: ignore[no-untyped-def]
     known before the search (h_ML's learned rollout; inf: none). It is the first incumbent,
     held by the start node: when it is the one returned, ``goal`` is 0 with ``stats[4]`` = 1
     and the caller continues the plan with that plan's steps.
+
+    ``stall_after`` > 0 (with the incumbent rule): the search also counts its budget as spent
+    (status budget, ``stats[5]`` = 1) as soon as it has expanded at least ``stall_after``
+    nodes while its incumbent costs more than ``stall_ratio`` * eps * LB: h_ML's prelude hands
+    over to the learned search when its own progress shows it will not prove its incumbent
+    soon (CONVENTIONS 24). 0 = never.
     """
     t_start = _now()
     cap = 1 << 10
@@ -247,7 +256,7 @@ def astar(  # type: ignore[no-untyped-def]
     closed[0] = True
     order[0] = 0
     ho[0] = 0.0
-    stats = np.zeros(5, dtype=np.int64)
+    stats = np.zeros(6, dtype=np.int64)
     h_look = lookup(h_order)
     use_inc = incumbent > 0.0 and reopen and defer and not exhaust
     # the second heap: OPEN by g + h_bound, for the lower bound of the incumbent rule
@@ -498,8 +507,19 @@ def astar(  # type: ignore[no-untyped-def]
                     goal = best_term
                     status = STATUS_FOUND
                 break
-            if expanded >= max_expansions or (
-                (expanded & 4095) == 0 and _now() - t_start > max_seconds
+            stalled = (
+                use_inc
+                and 0 < stall_after <= expanded
+                and inc_cost < INF
+                and lsize > 0
+                and inc_cost > stall_ratio * incumbent * lf[0]
+            )
+            if stalled:
+                stats[5] = 1
+            if (
+                stalled
+                or expanded >= max_expansions
+                or ((expanded & 4095) == 0 and _now() - t_start > max_seconds)
             ):
                 # budget spent: the popped node was not expanded, so it stays in OPEN (and in the
                 # certified lower bound)

@@ -222,6 +222,7 @@ class PlanningInstance:
         cleanup: float = 0.0,
         inherit: float = 0.0,
         initial_incumbent: float = np.inf,
+        stall: tuple[int, float] = (0, 0.0),
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
@@ -234,10 +235,15 @@ class PlanningInstance:
         :func:`sbomp.astar.astar`); ``inherit`` in [0, 1] is beta of the deferred nodes' key
         inheritance (the same function); ``initial_incumbent`` [J] the cost of a feasible
         plan from the start known beforehand (the kernel's ``inc_init``: returned as goal 0
-        with ``stats[4]`` = 1 when the search proves it; inf: none)."""
+        with ``stats[4]`` = 1 when the search proves it; inf: none); ``stall`` = (n, r): with
+        ``plan_memo``, the search stops as if its budget were spent once it has expanded n
+        nodes while its incumbent costs more than r * epsilon * LB (``stats[5]`` = 1; the
+        kernel's ``stall_after``, ``stall_ratio``; n = 0: never)."""
         for name, value in (("cleanup", cleanup), ("inherit", inherit)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}: must lie in [0, 1], got {value}")
+        if stall[0] < 0 or (stall[0] > 0 and not stall[1] >= 1.0):
+            raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {stall}")
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -257,6 +263,8 @@ class PlanningInstance:
             float(cleanup),
             float(inherit),
             float(initial_incumbent),
+            int(stall[0]),
+            float(stall[1]),
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)

@@ -888,7 +888,9 @@ def test_a_prelude_that_does_not_settle_hands_over_to_the_same_learned_search() 
     search that follows is the search without a prelude (the same plan, its expansions counted
     with the prelude's), and the two share the caller's expansion budget."""
     inst = PlanningInstance(random_scenario(14, small=False))
-    with_pre = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=128)
+    with_pre = plan_with_learned_heuristic(
+        inst, epsilon=1.05, anchor="st", prelude=128, stall=(0, 0.0)
+    )
     without = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=0)
     assert with_pre.stats["prelude"] == 0 and with_pre.stats["prelude_expanded"] == 128
     assert with_pre.stats["expanded"] == without.stats["expanded"] + 128
@@ -897,10 +899,45 @@ def test_a_prelude_that_does_not_settle_hands_over_to_the_same_learned_search() 
     for budget in (10, 140):  # below the prelude's own budget, and above it
         opts = SearchOptions(max_expansions=budget)
         capped = plan_with_learned_heuristic(
-            inst, epsilon=1.05, anchor="st", prelude=128, options=opts
+            inst, epsilon=1.05, anchor="st", prelude=128, options=opts, stall=(0, 0.0)
         )
         assert capped.stats["expanded"] <= budget
         assert capped.stats["prelude"] == (1 if budget <= 128 else 0)
+
+
+def test_a_stalled_prelude_hands_over_early_to_the_same_learned_search() -> None:
+    """Random scenario 20, h_ST, eps 1.05, the stall rule (16, 1): the prelude hands over as
+    soon as it has expanded 16 nodes and holds an incumbent it has not proven (the kernel's
+    stall flag set, status budget); the learned search that follows is the one without a
+    prelude, and a stall ratio no incumbent reaches never hands over early."""
+    from sbomp.learning.heuristic import _give_back, _run_prelude, anchor_walks
+    from sbomp.plan import Plan
+
+    inst = PlanningInstance(random_scenario(20, small=False))
+    early = plan_with_learned_heuristic(
+        inst, epsilon=1.05, anchor="st", prelude=128, stall=(16, 1.0)
+    )
+    without = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=0)
+    n_pre = early.stats["prelude_expanded"]
+    assert early.stats["prelude"] == 0 and 16 <= n_pre < 128
+    assert early.stats["expanded"] == without.stats["expanded"] + n_pre
+    assert early.states == without.states and early.cost == without.cost
+    assert inst.last_search is not None
+    ck = load_checkpoint(None)
+    walks = anchor_walks(inst, "st")
+    got = _run_prelude(
+        inst, ck, "st", 1.05, walks, inst.table("st"), SearchOptions(), 128, (16, 1.0)
+    )
+    _give_back(walks.memo)
+    assert not isinstance(got, Plan) and got[0]["expanded"] == n_pre
+    pre_res = inst.last_search
+    assert pre_res[0] == 2 and pre_res[9][5] == 1  # STATUS_BUDGET, stalled
+    never = plan_with_learned_heuristic(
+        inst, epsilon=1.05, anchor="st", prelude=128, stall=(16, 1e9)
+    )
+    assert never.stats["prelude_expanded"] == 128
+    with pytest.raises(ValueError, match="stall"):
+        plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", stall=(16, 0.5))
 
 
 def test_the_prelude_field_holds_a_situation_of_the_built_type() -> None:

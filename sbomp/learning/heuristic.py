@@ -129,6 +129,13 @@ INHERIT_FROM = {"dp": 1.5, "st": 1.0}
 #: the learned search run. Chosen on the validation seeds (benchmarks/h_ml_tuning.py
 #: --prelude): see CONVENTIONS 24 for the figures.
 PRELUDE = {"dp": 0, "st": 128}
+#: the prelude's early hand-over (n, r) (CONVENTIONS 24; n = 0: none): after n expansions the
+#: prelude hands over to the learned search as soon as its incumbent costs more than
+#: r * eps * LB (LB = min over OPEN of g + h_A). On the validation seeds the ratio
+#: incumbent / (eps LB) hardly moves in a prelude that does not end the planning, and where it
+#: does the ratio is inf (no walk yet) or close to 1 before the end. Chosen there
+#: (benchmarks/h_ml_tuning.py --stall): see CONVENTIONS 24.
+PRELUDE_STALL = (32, 1.2)
 
 
 def inherit_beta(anchor: str, epsilon: float) -> float:
@@ -717,6 +724,7 @@ def plan_with_learned_heuristic(
     inherit: float | None = None,
     rollout: bool | None = None,
     prelude: int | None = None,
+    stall: tuple[int, float] | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
@@ -761,7 +769,9 @@ def plan_with_learned_heuristic(
     budget of the model-free search that runs before the situation tables and the learned
     search (CONVENTIONS 24); where it ends the planning, the stats' ``prelude`` is 1 (and
     ``evaluations`` 0), else its expansions are counted in the plan's and in
-    ``prelude_expanded``.
+    ``prelude_expanded``. ``stall`` = (n, r) (None: :data:`PRELUDE_STALL`; n = 0: none): the
+    prelude hands over early once it has expanded n nodes while its incumbent costs more than
+    r eps LB.
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
@@ -786,6 +796,9 @@ def plan_with_learned_heuristic(
     n_pre = PRELUDE[anchor] if prelude is None else int(prelude)
     if n_pre < 0:
         raise ValueError(f"prelude: must be >= 0, got {prelude}")
+    stall_rule = PRELUDE_STALL if stall is None else (int(stall[0]), float(stall[1]))
+    if stall_rule[0] < 0 or (stall_rule[0] > 0 and not stall_rule[1] >= 1.0):
+        raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {stall}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -831,7 +844,9 @@ def plan_with_learned_heuristic(
     h_bound = inst.table(anchor)
     pre: dict[str, float] | None = None  # the prelude's stats, where it did not end the plan
     if n_pre > 0 and incumbent and not dense and ck.representation.walks:
-        got = _run_prelude(inst, ck, anchor, float(epsilon), walks, h_bound, options, n_pre)
+        got = _run_prelude(
+            inst, ck, anchor, float(epsilon), walks, h_bound, options, n_pre, stall_rule
+        )
         if isinstance(got, Plan):
             _give_back(walks.memo)
             return _model_free(got, anchor_seconds, 0, 1, _wall(inst, t0, built_before))
@@ -977,10 +992,12 @@ def _run_prelude(
     h_bound: np.ndarray,
     options: Any,
     budget: int,
+    stall: tuple[int, float] = (0, 0.0),
 ) -> Plan | tuple[dict[str, float], Any]:
     """The prelude (CONVENTIONS 24): the incumbent rule's search ordered by g + h_A, the walks
     of every node it evaluates recorded as plans, for at most ``budget`` expansions (sharing
-    the plan's walk memo ``walks``). Its plan where it ends the planning (proven within eps,
+    the plan's walk memo ``walks``), or until ``stall`` = (n, r) stops it (after n expansions,
+    an incumbent above r eps LB). Its plan where it ends the planning (proven within eps,
     infeasible, or stopped by the caller's own budget), else its stats and the caller's
     options less what it spent."""
     from sbomp.astar import STATUS_BUDGET
@@ -991,12 +1008,19 @@ def _run_prelude(
         inst, ck, anchor, epsilon, walks=walks, log_size=1, model=False, owns_walks=False
     )
     res, secs = inst.search(
-        field.field, h_bound, 1.0, opts, defer=True, plan_memo=field.plan_memo, epsilon=epsilon
+        field.field,
+        h_bound,
+        1.0,
+        opts,
+        defer=True,
+        plan_memo=field.plan_memo,
+        epsilon=epsilon,
+        stall=stall if stall[0] < budget else (0, 0.0),
     )
     stats = res[9]
     expanded = int(stats[0])
-    # only its own budget stopped it: the learned search takes over
-    hand_over = capped and res[0] == STATUS_BUDGET and expanded >= budget
+    # only its own budget or its stall rule stopped it: the learned search takes over
+    hand_over = capped and res[0] == STATUS_BUDGET and (expanded >= budget or bool(stats[5]))
     if not hand_over or secs >= options.max_seconds:
         tail = _walk_tail(inst.lattice, walks.ctx, res) if stats[4] else None
         plan = inst._to_plan(res, f"ml-{anchor}", epsilon, False, secs, tail)  # noqa: SLF001
@@ -1112,8 +1136,11 @@ def warm_up(
 ) -> None:
     """Compile (or load from the numba cache) the kernels h_ML uses: one plan per anchor with
     the start certificate and one without (it settles the default instance, overtake_2_lanes,
-    so the search path would otherwise first load inside a timed plan). No-op when the
-    default checkpoint is asked for and not there."""
+    so the search path would otherwise first load inside a timed plan), and the kernels that
+    only some plans call from Python: the start's safety check of an infeasible start
+    certificate (:func:`_infeasible_plan`) and, per anchor, the re-timing of the model's
+    evaluations (:func:`_retime`, typed by the field). No-op when the default checkpoint is
+    asked for and not there."""
     if checkpoint is None and not DEFAULT_CHECKPOINT.exists():
         return
     if inst is None:
@@ -1126,6 +1153,9 @@ def warm_up(
             plan_with_learned_heuristic(
                 inst, checkpoint=checkpoint, epsilon=1.1, anchor=anchor, certify_start=certify
             )
+        field = make_field(inst, load_checkpoint(checkpoint), anchor, 1.1)
+        _retime(field.field, field.log, 0)
+    inst.start_is_safe()
 
 
 __all__ = [
