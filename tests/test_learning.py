@@ -950,3 +950,58 @@ def test_the_prelude_field_holds_a_situation_of_the_built_type() -> None:
     inst = PlanningInstance(builtin_scenario("dense_3_lane"))
     sit = situation_of(inst, load_checkpoint(None).representation)
     assert numba.typeof(no_situation()) == numba.typeof(sit)
+
+
+_WARM_UP_CHECK = """
+import importlib, pkgutil, warnings
+from numba.core.registry import CPUDispatcher
+import sbomp, sbomp.learning
+from sbomp.learning.heuristic import plan_with_learned_heuristic, warm_up
+from sbomp.planner import PlanningInstance
+from sbomp.suite import builtin_scenario
+warnings.simplefilter("ignore")
+mods = [
+    importlib.import_module(f"{p.__name__}.{m.name}")
+    for p in (sbomp, sbomp.learning)
+    for m in pkgutil.iter_modules(p.__path__)
+]
+def compiled():
+    return {
+        f"{v.py_func.__module__}.{v.py_func.__name__}": len(v.overloads)
+        for m in mods
+        for v in vars(m).values()
+        if isinstance(v, CPUDispatcher)
+    }
+warm_up()
+before = compiled()
+for name, anchor in (
+    ("no_collision_free_plan", "dp"),
+    ("no_collision_free_plan", "st"),
+    ("lane_change_ban", "st"),
+    ("queue_at_light", "dp"),
+):
+    inst = PlanningInstance(builtin_scenario(name))
+    plan_with_learned_heuristic(inst, epsilon=1.05, anchor=anchor)
+after = compiled()
+print(sorted(k for k in after if after[k] != before.get(k)))
+"""
+
+
+def test_warm_up_loads_every_kernel_an_h_ml_plan_calls() -> None:
+    """In a fresh interpreter, after :func:`warm_up` no h_ML plan compiles or loads a kernel
+    (a kernel loaded inside a timed plan costs milliseconds: an infeasible start certificate's
+    ``start_safe``, the learned search's ``_retime``): plans that end by the certificate
+    (infeasible), the h_ST learned search with model evaluations, and the h_DP rollout."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", _WARM_UP_CHECK],
+        check=True,
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
