@@ -46,7 +46,7 @@ from sbomp.learning.heuristic import (  # noqa: E402
     plan_with_learned_heuristic,
     warm_up,
 )
-from sbomp.planner import PlanningInstance  # noqa: E402
+from sbomp.planner import PlanningInstance, checked_stall  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
 VALIDATION_SEED_BASE = 700_000_000
@@ -56,12 +56,9 @@ def _stall(text: str) -> tuple[int, float]:
     """``--stall N:R``: (N >= 0 expansions, ratio R >= 1; N = 0: none)."""
     try:
         n_text, r_text = text.split(":")
-        n, r = int(n_text), float(r_text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N:R, got {text!r}") from None
-    if n < 0 or (n > 0 and not r >= 1.0):
-        raise argparse.ArgumentTypeError(f"N >= 0 and R >= 1 required, got {text!r}")
-    return n, r
+        return checked_stall((int(n_text), float(r_text)))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected N:R, N >= 0, R >= 1, got {text!r}") from e
 
 
 def validation_scenarios(n: int, seed_base: int) -> list[Any]:

@@ -242,8 +242,7 @@ class PlanningInstance:
         for name, value in (("cleanup", cleanup), ("inherit", inherit)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}: must lie in [0, 1], got {value}")
-        if stall[0] < 0 or (stall[0] > 0 and not stall[1] >= 1.0):
-            raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {stall}")
+        stall_after, stall_ratio = checked_stall(stall)
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -263,8 +262,8 @@ class PlanningInstance:
             float(cleanup),
             float(inherit),
             float(initial_incumbent),
-            int(stall[0]),
-            float(stall[1]),
+            stall_after,
+            stall_ratio,
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
@@ -345,6 +344,15 @@ class PlanningInstance:
 
     def start_is_safe(self) -> bool:
         return bool(start_safe(self.lattice))
+
+
+def checked_stall(stall: tuple[int, float]) -> tuple[int, float]:
+    """A stall rule (n, r) of :meth:`PlanningInstance.search` as (int, float): n >= 0
+    expansions (0: none) and, where n > 0, a ratio r >= 1; else a ValueError."""
+    n, r = int(stall[0]), float(stall[1])
+    if n < 0 or (n > 0 and not r >= 1.0):
+        raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {stall}")
+    return n, r
 
 
 def plan_state(L: Lattice, i: int, lane: int, c: int, j: int, k: int) -> PlanState:

@@ -778,7 +778,7 @@ def plan_with_learned_heuristic(
     for tests and the benchmark). Outside the model's support the anchor's own A* is run,
     with a warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
     """
-    from sbomp.planner import ANCHORS, SearchOptions
+    from sbomp.planner import ANCHORS, SearchOptions, checked_stall
 
     if anchor not in ANCHORS:
         raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
@@ -796,9 +796,7 @@ def plan_with_learned_heuristic(
     n_pre = PRELUDE[anchor] if prelude is None else int(prelude)
     if n_pre < 0:
         raise ValueError(f"prelude: must be >= 0, got {prelude}")
-    stall_rule = PRELUDE_STALL if stall is None else (int(stall[0]), float(stall[1]))
-    if stall_rule[0] < 0 or (stall_rule[0] > 0 and not stall_rule[1] >= 1.0):
-        raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {stall}")
+    stall_rule = checked_stall(PRELUDE_STALL if stall is None else stall)
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -1015,7 +1013,7 @@ def _run_prelude(
         defer=True,
         plan_memo=field.plan_memo,
         epsilon=epsilon,
-        stall=stall if stall[0] < budget else (0, 0.0),
+        stall=stall,
     )
     stats = res[9]
     expanded = int(stats[0])
