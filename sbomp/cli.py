@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("default", "on", "off"),
         default="default",
         help="ml: the learned rollout before the search (CONVENTIONS 23; default: the "
-        "anchor's choice, on for dp, off for st)",
+        "anchor's choice: on)",
     )
     pp.add_argument(
         "--prelude",

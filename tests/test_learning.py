@@ -485,7 +485,7 @@ def test_cleanup_expansions_raise_the_lower_bound_the_incumbent_rule_needs() -> 
         assert plans[0.5].stats["expanded"] < plans[0.0].stats["expanded"], (anchor, eps)
         assert plans[0.5].stats["evaluations"] < plans[0.0].stats["evaluations"], (anchor, eps)
         if (anchor, eps) == ("st", 1.1):  # the default share
-            default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor)
+            default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, rollout=False)
             assert default.stats["expanded"] == plans[0.75].stats["expanded"]
     for bad in (-0.5, 1.5, math.nan):
         with pytest.raises(ValueError, match="cleanup: must lie in"):

@@ -372,7 +372,7 @@ def walk_steps(L, A, i, lane, c, j, k, stop_at_memo, states, acc, cost):  # type
     return n, tail, u
 
 
-@numba.njit(**NO_REFCOUNT)
+@numba.njit(cache=True, inline="always")
 def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """U_own of a non-terminal state [J] (memoised; inf: the walk meets a dead end)."""
     return walk_steps(L, A, i, lane, c, j, k, True, A.path, A.accs, A.costs)[2]
@@ -491,6 +491,14 @@ def certified(h_a, u_min):  # type: ignore[no-untyped-def]
     return u_min <= h_a * (1.0 + CERT_TOL)
 
 
+@numba.njit(**NO_REFCOUNT)
+def _node_features_call(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-def]
+    """:func:`node_features` as a function of its own, compiled without reference counting
+    (inlined into :func:`batch_features`, which allocates, every read of a tuple's array would
+    update a reference count)."""
+    return node_features(S, L, A, i, lane, c, j, k, out)
+
+
 @numba.njit(cache=True)
 def batch_features(S, L, A, idx, n_features):  # type: ignore[no-untyped-def]
     """Features of many states: idx int [n, 5] -> (X float32 [n, F], h_A, h_DP, U_min)."""
@@ -501,7 +509,7 @@ def batch_features(S, L, A, idx, n_features):  # type: ignore[no-untyped-def]
     u_min = np.empty(n)
     buf = np.zeros(n_features)
     for r in range(n):
-        ha, hd, um = node_features(
+        ha, hd, um = _node_features_call(
             S, L, A, idx[r, 0], idx[r, 1], idx[r, 2], idx[r, 3], idx[r, 4], buf
         )
         h_a[r] = ha

@@ -109,9 +109,10 @@ CLEANUP = {"dp": 1.0, "st": 0.75}
 #: per anchor, whether the learned rollout (:mod:`sbomp.learning.rollout`) runs before the
 #: incumbent rule's search (CONVENTIONS 23): with h_DP the lower bound is loose and the search
 #: long, and the rollout's plan (median 1.02 C*) is the incumbent that ends it; with h_ST the
-#: search takes a few milliseconds, about what the rollout costs. Chosen on the validation
-#: seeds (benchmarks/h_ml_tuning.py --toggle-rollout).
-ROLLOUT = {"dp": True, "st": False}
+#: searches are short, and it pays since the field's evaluations are inlined (its estimate
+#: half as costly: fewer expansions and 3-10 % less wall time at every eps on two validation
+#: sets). Chosen on the validation seeds (benchmarks/h_ml_tuning.py --toggle-rollout).
+ROLLOUT = {"dp": True, "st": True}
 #: per anchor, the eps from which the deferred nodes of the incumbent rule's search inherit
 #: their parent's key ratio h_ML / h_A (beta = 1 of :func:`sbomp.astar.astar`'s ``inherit``;
 #: below it beta = 0, every deferred entry g + h_A, A*'s exact order): a node that a cleanup
@@ -451,8 +452,13 @@ def record_plan(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
         log_write(V.plan_memo, V.plan_log, V.plan_count, i, lane, c, j, k)
 
 
-@numba.njit(**NO_REFCOUNT)
-def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+# The field's value is one function body: the value, the model's estimate and the memo are
+# inlined into the function the search calls (the getitem below), compiled without reference
+# counting. Each call of a function that takes the view passes its ~550 words (every array's
+# pointer, shape and strides) as arguments: three such calls per evaluation cost more than a
+# model-free evaluation itself (1.1 us against 0.36 us inlined, lane_change_ban's states).
+@numba.njit(cache=True, inline="always")
+def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """(clamped value, model evaluated?) of one state; ``V`` the field's :class:`FieldView`."""
     S = V.sit
     L = V.lat
@@ -487,13 +493,20 @@ def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(**NO_REFCOUNT)
-def field_value(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+def _estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """:func:`_estimate_of` as a function of its own (the re-timing calls it: one call per
+    state, as the search's one call of :func:`_field_value_of` per state)."""
+    return _estimate_of(V, i, lane, c, j, k)
+
+
+@numba.njit(cache=True, inline="always")
+def _field_value_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """The clamped value of one state, memoised (inf where the anchor is inf); ``V`` the
     field's :class:`FieldView`."""
     m = V.memo[i, lane, c, j, k]
     if m != 0.0:
         return m
-    h, used_model = _estimate(V, i, lane, c, j, k)
+    h, used_model = _estimate_of(V, i, lane, c, j, k)
     if h < np.inf:
         V.memo[i, lane, c, j, k] = h
         log_write(V.memo, V.memo_log, V.memo_count, i, lane, c, j, k)
@@ -507,6 +520,13 @@ def field_value(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
             V.log[n, 4] = k
         V.counter[0] = n + 1
     return h
+
+
+@numba.njit(**NO_REFCOUNT)
+def field_value(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """The clamped value of one state, memoised (inf where the anchor is inf); ``V`` the
+    field's :class:`FieldView`."""
+    return _field_value_of(V, i, lane, c, j, k)
 
 
 def _view_of_impl(table):  # type: ignore[no-untyped-def]
@@ -533,7 +553,7 @@ def _view_getitem(obj, idx):  # type: ignore[no-untyped-def]
     if isinstance(obj, types.BaseNamedTuple) and obj.instance_class is FieldView:
 
         def impl(obj, idx):  # type: ignore[no-untyped-def]
-            return field_value(obj, idx[0], idx[1], idx[2], idx[3], idx[4])
+            return _field_value_of(obj, idx[0], idx[1], idx[2], idx[3], idx[4])
 
         return impl
     return None

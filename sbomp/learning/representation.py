@@ -37,7 +37,6 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
-from sbomp.kernels import NO_REFCOUNT
 from sbomp.lattice import Lattice
 
 #: bump when the meaning of a feature changes (part of the config hash)
@@ -438,7 +437,9 @@ def _scell(S, s):  # type: ignore[no-untyped-def]
     return c, (x - c) * S.cell_s
 
 
-@numba.njit(**NO_REFCOUNT)
+# inlined into the field's value function (see sbomp.learning.heuristic: a call that takes a
+# named tuple of arrays passes every array's words as arguments)
+@numba.njit(cache=True, inline="always")
 def situation_features(S, i, lane, c, j, k, h_anchor, h_dp, out):  # type: ignore[no-untyped-def]
     """Write the situation features of lattice state (i, lane, c, j, k) into ``out[0:]``.
 

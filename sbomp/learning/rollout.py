@@ -27,6 +27,7 @@ from numba.typed import Dict
 
 from sbomp.astar import lookup
 from sbomp.kernels import (
+    NO_REFCOUNT,
     action_step,
     lane_transitions,
     node_motion,
@@ -49,7 +50,7 @@ DEAD_FACTOR = 1e6
 BUDGET_PER_STEP = 100
 
 
-@numba.njit(cache=True)
+@numba.njit(**NO_REFCOUNT)
 def rollout_estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """(h_hat [J], it is the walk's U_min) of a non-terminal state: the model's estimate
     h_A + e_scale max(z, 0), capped by U_min (h_A where a walk certifies h_* = h_A; inf where
