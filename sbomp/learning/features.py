@@ -493,9 +493,9 @@ def certified(h_a, u_min):  # type: ignore[no-untyped-def]
 
 @numba.njit(**NO_REFCOUNT)
 def _node_features_call(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-def]
-    """:func:`node_features` as a function of its own, compiled without reference counting
-    (inlined into :func:`batch_features`, which allocates, every read of a tuple's array would
-    update a reference count)."""
+    """:func:`node_features` as a function of its own, compiled without reference counting:
+    :func:`batch_features` allocates, so it counts references, and inlined there every read
+    of a named tuple's array would update one."""
     return node_features(S, L, A, i, lane, c, j, k, out)
 
 

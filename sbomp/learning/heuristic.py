@@ -456,7 +456,8 @@ def record_plan(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
 # inlined into the function the search calls (the getitem below), compiled without reference
 # counting. Each call of a function that takes the view passes its ~550 words (every array's
 # pointer, shape and strides) as arguments: three such calls per evaluation cost more than a
-# model-free evaluation itself (1.1 us against 0.36 us inlined, lane_change_ban's states).
+# model-free evaluation itself (1.13-1.18 us against 0.34-0.35 us inlined, lane_change_ban's
+# states; README, Development).
 @numba.njit(cache=True, inline="always")
 def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """(clamped value, model evaluated?) of one state; ``V`` the field's :class:`FieldView`."""
@@ -524,8 +525,8 @@ def _field_value_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
 
 @numba.njit(**NO_REFCOUNT)
 def field_value(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """The clamped value of one state, memoised (inf where the anchor is inf); ``V`` the
-    field's :class:`FieldView`."""
+    """:func:`_field_value_of` as a function of its own (for :func:`dense_field`, which
+    counts references: inlined there, every read of the view's arrays would update one)."""
     return _field_value_of(V, i, lane, c, j, k)
 
 
