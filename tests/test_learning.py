@@ -47,6 +47,7 @@ from sbomp.learning.representation import (
     build_situation,
     instance_scalars,
     plot_situation,
+    situation_of_lattice,
 )
 from sbomp.model import min_energy_per_metre
 from sbomp.plan import load_plan
@@ -126,6 +127,45 @@ def test_representation_is_physical() -> None:
         X, *_ = batch_features(S, L, A, np.array([[2, 0, 0, j, k]]), len(feature_names(cfg)))
         feats.append(X[0, 13:40])  # gaps, lights, bans, limits
     np.testing.assert_allclose(feats[0], feats[1], atol=1e-6)
+
+
+def test_planner_tables_are_the_grid_tables() -> None:
+    """The planner's look-up tables, computed from the lattice without a grid, are those of
+    the grid (the dataset's and the plots' representation), array by array; a lane-change
+    scenario with lights and bans, three lanes of traffic, and random scenarios."""
+    cfg = RepresentationConfig()
+    scenarios = [builtin_scenario(n) for n in ("queue_at_light", "lane_change_ban", "dense_3_lane")]
+    scenarios += [random_scenario(seed, small=False) for seed in range(700_000_000, 700_000_006)]
+    for sc in scenarios:
+        L = PlanningInstance(sc).lattice
+        scalars = instance_scalars(L, min_energy_per_metre(sc.vehicle))
+        direct = situation_of_lattice(L, scalars, cfg)
+        from_grid = build_situation(build_grid(L, cfg), scalars, cfg)
+        for name, a, b in zip(direct._fields, direct, from_grid, strict=True):
+            if isinstance(a, np.ndarray):
+                assert a.dtype == b.dtype and a.shape == b.shape, (sc.name, name)
+                np.testing.assert_array_equal(a, b, err_msg=f"{sc.name}: {name}")
+            else:
+                assert a == b, (sc.name, name)
+        # the rows the features can read are those of t0 + i dt + tau, the others none
+        read = np.flatnonzero(direct.row_of < direct.dist_ahead.shape[1] - 1)
+        assert 0 < read.size < direct.row_of.size
+        assert np.array_equal(direct.row_of[read], np.arange(read.size))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "rule"),
+    [
+        ("cell_s", 0.0, "cell_s must be finite and > 0"),
+        ("cell_t", math.nan, "cell_t must be finite and > 0"),
+        ("behind", -1.0, "behind must be finite and >= 0"),
+        ("lookahead", (0.0, -1.0), "lookahead must hold times >= 0"),
+        ("gap_cap", 1e6, "gap_cap / cell_s must be <= 65000"),
+    ],
+)
+def test_representation_config_names_the_bad_field(field: str, value: Any, rule: str) -> None:
+    with pytest.raises(ValueError, match=rule.replace("(", r"\(")):
+        RepresentationConfig(**{field: value})
 
 
 # ----------------------------------------------------------------------------- datasets

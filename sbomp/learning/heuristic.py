@@ -78,11 +78,11 @@ from sbomp.learning.representation import (
     RepresentationConfig,
     Situation,
     SituationGrid,
-    build_grid,
     build_situation,
     config_difference,
     grid_shape,
     instance_scalars,
+    situation_of_lattice,
 )
 from sbomp.learning.unmanaged import unmanaged
 from sbomp.plan import Plan
@@ -595,9 +595,8 @@ def build_situation_tables(inst: Any, rep: RepresentationConfig) -> Situation:
     from sbomp.model import min_energy_per_metre
 
     L = inst.lattice
-    grid = build_grid(L, rep)
     e_ref = min_energy_per_metre(inst.scenario.vehicle)
-    return build_situation(grid, instance_scalars(L, e_ref), rep)
+    return situation_of_lattice(L, instance_scalars(L, e_ref), rep)
 
 
 def situation_of(inst: Any, rep: RepresentationConfig) -> Situation:

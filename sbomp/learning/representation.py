@@ -45,6 +45,8 @@ FEATURE_VERSION = 2
 VEHICLE, RED, BAN, SPEED = 0, 1, 2, 3
 N_CHANNELS = 4
 SPEED_UNIT = 0.5  # m/s per unit of the SPEED channel
+#: the largest gap_cap / cell_s (the distance tables' free-cell counts are uint16)
+MAX_CAP_CELLS = 65_000
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,26 @@ class RepresentationConfig:
     speed_window: float = 50.0
     walks: bool = True
     version: int = FEATURE_VERSION
+
+    def __post_init__(self) -> None:
+        def finite(x: Any, low: float, strict: bool) -> bool:
+            ok = isinstance(x, int | float) and math.isfinite(x)
+            return ok and (x > low if strict else x >= low)
+
+        for name in ("cell_s", "cell_t", "gap_cap", "speed_window", "behind", "ahead"):
+            value, strict = getattr(self, name), name not in ("behind", "ahead")
+            if not finite(value, 0.0, strict):
+                rule = "> 0" if strict else ">= 0"
+                raise ValueError(f"representation: {name} must be finite and {rule}, got {value!r}")
+        for name in ("lookahead", "lookbehind"):
+            taus = getattr(self, name)
+            if not all(finite(x, 0.0, False) for x in taus):
+                raise ValueError(f"representation: {name} must hold times >= 0 [s], got {taus!r}")
+        if self.gap_cap / self.cell_s > MAX_CAP_CELLS:
+            raise ValueError(
+                f"representation: gap_cap / cell_s must be <= {MAX_CAP_CELLS} (the distance "
+                f"tables count free cells in 16 bits), got {self.gap_cap} / {self.cell_s}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -158,57 +180,65 @@ def grid_shape(L: Lattice, cfg: RepresentationConfig) -> tuple[int, int, int, in
     return (N_CHANNELS, L.n_lanes, n_t, max(n_s, 1))
 
 
-@numba.njit(cache=True)
-def _fill_grid(L, out, origin_s, cell_s, cell_t):  # type: ignore[no-untyped-def]
-    _, n_lanes, n_t, n_s = out.shape
+# The cells of each channel are decided by the functions below, which both the grid
+# (:func:`build_grid`: plots, datasets) and the planner's direct look-up tables
+# (:func:`situation_of_lattice`, no grid) call, so that the two cannot differ.
+
+
+@numba.njit(cache=True, inline="always")
+def _mark_vehicles(L, t_rel, origin_s, cell_s, occ):  # type: ignore[no-untyped-def]
+    """Set occ[lane, c] = 1 on the VEHICLE cells at t0 + t_rel [s] (occ: [lanes, n_s])."""
+    n_lanes, n_s = occ.shape
     n_inst = L.obs_s.shape[0]
-    n_obs = L.obs_len.shape[0]
     q_dt = L.dt / L.substeps
-    for n in range(n_t):
-        t_rel = n * cell_t
-        # other vehicles: interpolate the lattice's check instants, extrapolate linearly after
-        x = t_rel / q_dt
-        a = int(math.floor(x))
-        if a >= n_inst - 1:
-            a = max(n_inst - 2, 0)
-        b = min(a + 1, n_inst - 1)
-        w = x - a
-        near = a if w < 0.5 else b
-        for o in range(n_obs):
-            if n_inst == 1:
-                so = L.obs_s[0, o]
-            else:
-                so = L.obs_s[a, o] + w * (L.obs_s[b, o] - L.obs_s[a, o])
-            mask = L.obs_mask[min(near, n_inst - 1), o]
-            lo = so - L.obs_len[o] - L.gap_min
-            hi = so + L.ego_length + L.gap_min
-            c_lo = int(math.floor((lo - origin_s) / cell_s))
-            c_hi = int(math.floor((hi - origin_s) / cell_s))
-            if c_hi < 0 or c_lo >= n_s:
-                continue
-            c_lo = max(c_lo, 0)
-            c_hi = min(c_hi, n_s - 1)
-            for lane in range(n_lanes):
-                if mask & (np.int64(1) << lane):
-                    for c in range(c_lo, c_hi + 1):
-                        out[0, lane, n, c] = 1
-        # traffic lights: the stop-line cell while the light may not be crossed
-        t_abs = L.t0 + t_rel
-        for m in range(L.light_s.shape[0]):
-            red = False
-            if L.light_cycle[m] > 0.0:
-                phase = (t_abs + L.light_offset[m]) % L.light_cycle[m]
-                if not phase < L.light_green[m]:
-                    red = True
-            for r in range(L.light_ptr[m], L.light_ptr[m + 1]):
-                if L.closed_lo[r] <= t_abs <= L.closed_hi[r]:
-                    red = True
-            c = int(math.floor((L.light_s[m] - origin_s) / cell_s))
-            if red and 0 <= c < n_s:
-                for lane in range(n_lanes):
-                    out[1, lane, n, c] = 1
-    # lane-change bans (row l: between l and l + 1) and speed limits; time-invariant: the
-    # first time row is computed, then copied to the others (row by row, in memory order)
+    # other vehicles: interpolate the lattice's check instants, extrapolate linearly after
+    x = t_rel / q_dt
+    a = int(math.floor(x))
+    if a >= n_inst - 1:
+        a = max(n_inst - 2, 0)
+    b = min(a + 1, n_inst - 1)
+    w = x - a
+    near = a if w < 0.5 else b
+    for o in range(L.obs_len.shape[0]):
+        if n_inst == 1:
+            so = L.obs_s[0, o]
+        else:
+            so = L.obs_s[a, o] + w * (L.obs_s[b, o] - L.obs_s[a, o])
+        mask = L.obs_mask[min(near, n_inst - 1), o]
+        lo = so - L.obs_len[o] - L.gap_min
+        hi = so + L.ego_length + L.gap_min
+        c_lo = int(math.floor((lo - origin_s) / cell_s))
+        c_hi = int(math.floor((hi - origin_s) / cell_s))
+        if c_hi < 0 or c_lo >= n_s:
+            continue
+        c_lo = max(c_lo, 0)
+        c_hi = min(c_hi, n_s - 1)
+        for lane in range(n_lanes):
+            if mask & (np.int64(1) << lane):
+                for c in range(c_lo, c_hi + 1):
+                    occ[lane, c] = 1
+
+
+@numba.njit(cache=True, inline="always")
+def _red_cell(L, m, t_abs, origin_s, cell_s, n_s):  # type: ignore[no-untyped-def]
+    """The RED cell of light m at time t_abs [s], or -1 (crossable, or off the grid)."""
+    red = False
+    if L.light_cycle[m] > 0.0:
+        phase = (t_abs + L.light_offset[m]) % L.light_cycle[m]
+        if not phase < L.light_green[m]:
+            red = True
+    for r in range(L.light_ptr[m], L.light_ptr[m + 1]):
+        if L.closed_lo[r] <= t_abs <= L.closed_hi[r]:
+            red = True
+    c = int(math.floor((L.light_s[m] - origin_s) / cell_s))
+    return c if red and 0 <= c < n_s else -1
+
+
+@numba.njit(cache=True, inline="always")
+def _mark_lanes(L, origin_s, cell_s, ban, speed):  # type: ignore[no-untyped-def]
+    """The time-invariant channels' row: ban[l, c] = 1 where a lane change between l and l + 1
+    is banned, speed[l, c] the limit in SPEED_UNIT (ban, speed: zeroed [lanes, n_s])."""
+    n_lanes, n_s = speed.shape
     for c in range(n_s):
         s_lo = origin_s + c * cell_s
         s_hi = s_lo + cell_s
@@ -220,12 +250,30 @@ def _fill_grid(L, out, origin_s, cell_s, cell_t):  # type: ignore[no-untyped-def
                 if (L.ban_mask[z] & pair) == pair and s_lo < L.ban_hi[z] and s_hi > L.ban_lo[z]:
                     banned = True
             if banned:
-                out[2, lane, 0, c] = 1
+                ban[lane, c] = 1
         j = int(round((s_mid - L.s_base) / L.ds))
         j = min(max(j, 0), L.n_j - 1)
         for lane in range(n_lanes):
-            out[3, lane, 0, c] = min(int(math.floor(L.kcap[lane, j] * L.dv / 0.5 + 1e-9)), 255)
-    for ch in range(2, 4):
+            speed[lane, c] = min(int(math.floor(L.kcap[lane, j] * L.dv / SPEED_UNIT + 1e-9)), 255)
+
+
+@numba.njit(cache=True)
+def _fill_grid(L, out, origin_s, cell_s, cell_t):  # type: ignore[no-untyped-def]
+    _, n_lanes, n_t, n_s = out.shape
+    for n in range(n_t):
+        t_rel = n * cell_t
+        _mark_vehicles(L, t_rel, origin_s, cell_s, out[VEHICLE, :, n, :])
+        # traffic lights: the stop-line cell while the light may not be crossed
+        for m in range(L.light_s.shape[0]):
+            c = _red_cell(L, m, L.t0 + t_rel, origin_s, cell_s, n_s)
+            if c >= 0:
+                for lane in range(n_lanes):
+                    out[RED, lane, n, c] = 1
+    # lane-change bans (row l: between l and l + 1) and speed limits; time-invariant: the
+    # first time row is computed, then copied to the others (row by row, in memory order)
+    if n_t > 0:
+        _mark_lanes(L, origin_s, cell_s, out[BAN, :, 0, :], out[SPEED, :, 0, :])
+    for ch in range(BAN, SPEED + 1):
         for lane in range(n_lanes):
             for n in range(1, n_t):
                 for c in range(n_s):
@@ -246,8 +294,13 @@ def build_grid(L: Lattice, cfg: RepresentationConfig) -> SituationGrid:
 class Situation(NamedTuple):
     """What :func:`situation_features` reads: grid look-up tables and the instance scalars."""
 
-    dist_ahead: np.ndarray  # float32 [lanes, n_t, n_s]: free distance from the cell start [m]
-    dist_behind: np.ndarray  # float32 [lanes, n_t, n_s]: free distance behind the cell end [m]
+    # free cells from the cell on (ahead) and back from it (behind), uint16 [lanes, rows,
+    # n_s], counted up to free_cells_cap (a lane free beyond gap_cap), at the time rows that
+    # can be read (row_of[n]: the row of time row n; every other maps to the last row, that
+    # of an empty lane); in metres by _metres
+    dist_ahead: np.ndarray
+    dist_behind: np.ndarray
+    row_of: np.ndarray  # int64 [n_t]
     light_next: np.ndarray  # float32 [n_s]: distance to the next stop line from the cell start
     wait_green: np.ndarray  # float32 [n_t, n_s]: time until the stop line is crossable [s]
     ban_len: np.ndarray  # float32 [lanes, n_s]: banned distance left from the cell start [m]
@@ -313,29 +366,60 @@ def instance_scalars(L: Lattice, e_ref: float) -> dict[str, float]:
     }
 
 
+@numba.njit(cache=True, inline="always")
+def _time_cell(origin_t, cell_t, n_t, t):  # type: ignore[no-untyped-def]
+    """The grid's time row of time t [s] (clamped to the grid)."""
+    n = int(round((t - origin_t) / cell_t))
+    return min(max(n, 0), n_t - 1)
+
+
 @numba.njit(cache=True)
-def _tables(ch, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def]
-    _, n_lanes, n_t, n_s = ch.shape
-    ahead = np.empty((n_lanes, n_t, n_s), dtype=np.float32)
-    behind = np.empty((n_lanes, n_t, n_s), dtype=np.float32)
-    far = np.int64(1) << 40  # "no vehicle cell yet": the distance is gap_cap
-    for lane in range(n_lanes):
-        for n in range(n_t):
-            # free cells counted as integers (the distance is not a loop-carried float sum:
-            # 2.5x faster, and the same numbers)
-            row = ch[0, lane, n]
-            free = far
-            for c in range(n_s - 1, -1, -1):
-                free = 0 if row[c] else free + 1
-                ahead[lane, n, c] = min(free * cell_s, gap_cap)
-            free = far
-            for c in range(n_s):
-                free = 0 if row[c] else free + 1
-                behind[lane, n, c] = min(free * cell_s, gap_cap)
+def _read_rows(origin_t, cell_t, n_t, t0, dt, n_i, taus):  # type: ignore[no-untyped-def]
+    """row_of[n] for the time rows n situation_features can read the distance tables at (the
+    time cells of t0 + i dt + tau, i = 0 .. n_i, tau in the lookahead and lookbehind times,
+    computed by the same expressions as there): their rows 0, 1, ... in time order; every
+    other row maps to the last row, which holds the free distance of an empty lane. Returns
+    (row_of int64 [n_t], number of rows read)."""
+    read = np.zeros(n_t, dtype=np.bool_)
+    for i in range(n_i + 1 if n_t > 0 else 0):
+        t = t0 + i * dt
+        for tau in taus:
+            read[_time_cell(origin_t, cell_t, n_t, t + tau)] = True
+    n_read = 0
+    for n in range(n_t):
+        n_read += read[n]
+    row_of = np.full(n_t, n_read, dtype=np.int64)
+    r = 0
+    for n in range(n_t):
+        if read[n]:
+            row_of[n] = r
+            r += 1
+    return row_of, n_read
+
+
+@numba.njit(cache=True, inline="always")
+def _free_cells(occ, cap_cells, ahead, behind):  # type: ignore[no-untyped-def]
+    """Free cells from each cell on (ahead) and back from it (behind) along one lane's row
+    (occ [n_s] nonzero: VEHICLE), counted as integers up to cap_cells."""
+    n_s = occ.shape[0]
+    free = cap_cells
+    for c in range(n_s - 1, -1, -1):
+        free = 0 if occ[c] else min(free + 1, cap_cells)
+        ahead[c] = free
+    free = cap_cells
+    for c in range(n_s):
+        free = 0 if occ[c] else min(free + 1, cap_cells)
+        behind[c] = free
+
+
+@numba.njit(cache=True, inline="always")
+def _light_tables(red, cell_s, cell_t, gap_cap):  # type: ignore[no-untyped-def]
+    """light_next [n_s] and wait_green [n_t, n_s] from red [n_t, n_s] (nonzero: RED)."""
+    n_t, n_s = red.shape
     line = np.zeros(n_s, dtype=np.bool_)
     for n in range(n_t):
         for c in range(n_s):
-            if ch[1, 0, n, c]:
+            if red[n, c]:
                 line[c] = True
     light_next = np.empty(n_s, dtype=np.float32)
     d = gap_cap
@@ -348,8 +432,16 @@ def _tables(ch, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def
             continue
         w = 0.0
         for n in range(n_t - 1, -1, -1):
-            w = w + cell_t if ch[1, 0, n, c] else 0.0
+            w = w + cell_t if red[n, c] else 0.0
             wait[n, c] = w
+    return light_next, wait
+
+
+@numba.njit(cache=True, inline="always")
+def _lane_tables(ban, speed, cell_s, gap_cap, window):  # type: ignore[no-untyped-def]
+    """ban_len, ban_next, vlim, vlim_ahead [lanes, n_s] from the BAN and SPEED row [lanes,
+    n_s] (the channels are time-invariant)."""
+    n_lanes, n_s = speed.shape
     ban_len = np.zeros((n_lanes, n_s), dtype=np.float32)
     ban_next = np.zeros((n_lanes, n_s), dtype=np.float32)
     vlim = np.empty((n_lanes, n_s), dtype=np.float32)
@@ -359,7 +451,7 @@ def _tables(ch, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def
         run = 0.0
         nxt = gap_cap
         for c in range(n_s - 1, -1, -1):
-            if lane < n_lanes - 1 and ch[2, lane, 0, c]:
+            if lane < n_lanes - 1 and ban[lane, c]:
                 run = min(run + cell_s, gap_cap)
                 nxt = 0.0
             else:
@@ -368,28 +460,105 @@ def _tables(ch, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def
             ban_len[lane, c] = run
             ban_next[lane, c] = nxt
         for c in range(n_s):
-            vlim[lane, c] = ch[3, lane, 0, c] * 0.5
+            vlim[lane, c] = speed[lane, c] * SPEED_UNIT
         for c in range(n_s):
             m = vlim[lane, c]
             for e in range(c, min(c + w_cells, n_s)):
                 if vlim[lane, e] < m:
                     m = vlim[lane, e]
             vlim_ahead[lane, c] = m
-    return ahead, behind, light_next, wait, ban_len, ban_next, vlim, vlim_ahead
+    return ban_len, ban_next, vlim, vlim_ahead
 
 
-def build_situation(
-    grid: SituationGrid, scalars: dict[str, float], cfg: RepresentationConfig
+def free_cells_cap(gap_cap: float, cell_s: float) -> int:
+    """The free-cell count [cells] at which a lane counts as free (gap_cap [m] reached with
+    cells of cell_s [m]; see :class:`Situation`): one more than gap_cap / cell_s, so that
+    the count times cell_s exceeds gap_cap."""
+    cells = int(math.ceil(gap_cap / cell_s)) + 1
+    if cells > np.iinfo(np.uint16).max:
+        raise ValueError(f"representation: gap_cap / cell_s must be <= {MAX_CAP_CELLS}")
+    return cells
+
+
+@numba.njit(cache=True)
+def _tables(ch, origin_t, t0, dt, n_i, taus, cap_cells, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def]
+    """The look-up tables of a grid (channels ch [4, lanes, n_t, n_s]), row_of first."""
+    _, n_lanes, n_t, n_s = ch.shape
+    row_of, n_read = _read_rows(origin_t, cell_t, n_t, t0, dt, n_i, taus)
+    ahead = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
+    behind = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
+    ahead[:, n_read, :] = cap_cells
+    behind[:, n_read, :] = cap_cells
+    for n in range(n_t):
+        r = row_of[n]
+        if r < n_read:
+            for lane in range(n_lanes):
+                _free_cells(ch[VEHICLE, lane, n], cap_cells, ahead[lane, r], behind[lane, r])
+    red = np.zeros((n_t, n_s), dtype=np.uint8)  # (RED marks every lane alike)
+    ban = np.zeros((n_lanes, n_s), dtype=np.uint8)
+    speed = np.zeros((n_lanes, n_s), dtype=np.uint8)
+    if n_lanes > 0 and n_t > 0:  # (not the empty grid of no cells)
+        red[:] = ch[RED, 0]
+        ban[:] = ch[BAN, :, 0, :]
+        speed[:] = ch[SPEED, :, 0, :]
+    light_next, wait = _light_tables(red, cell_s, cell_t, gap_cap)
+    lanes = _lane_tables(ban, speed, cell_s, gap_cap, window)
+    return (row_of, ahead, behind, light_next, wait) + lanes
+
+
+@numba.njit(cache=True)
+def _tables_of_lattice(  # type: ignore[no-untyped-def]
+    L, origin_s, n_t, n_s, taus, cap_cells, cell_s, cell_t, gap_cap, window
+):
+    """The look-up tables of the grid of a lattice, row_of first, computed without the grid
+    (the same cells: the same marking functions as :func:`_fill_grid`)."""
+    n_lanes = L.n_lanes
+    row_of, n_read = _read_rows(L.t0, cell_t, n_t, L.t0, L.dt, L.i_horizon, taus)
+    ahead = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
+    behind = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
+    ahead[:, n_read, :] = cap_cells
+    behind[:, n_read, :] = cap_cells
+    occ = np.zeros((n_lanes, n_s), dtype=np.uint8)
+    red = np.zeros((n_t, n_s), dtype=np.uint8)
+    for n in range(n_t):
+        t_rel = n * cell_t
+        r = row_of[n]
+        if r < n_read:
+            occ[:] = 0
+            _mark_vehicles(L, t_rel, origin_s, cell_s, occ)
+            for lane in range(n_lanes):
+                _free_cells(occ[lane], cap_cells, ahead[lane, r], behind[lane, r])
+        for m in range(L.light_s.shape[0]):
+            c = _red_cell(L, m, L.t0 + t_rel, origin_s, cell_s, n_s)
+            if c >= 0:
+                red[n, c] = 1
+    light_next, wait = _light_tables(red, cell_s, cell_t, gap_cap)
+    ban = np.zeros((n_lanes, n_s), dtype=np.uint8)
+    speed = np.zeros((n_lanes, n_s), dtype=np.uint8)
+    _mark_lanes(L, origin_s, cell_s, ban, speed)
+    lanes = _lane_tables(ban, speed, cell_s, gap_cap, window)
+    return (row_of, ahead, behind, light_next, wait) + lanes
+
+
+def _taus(cfg: RepresentationConfig) -> np.ndarray:
+    return np.asarray(tuple(cfg.lookahead) + tuple(cfg.lookbehind), dtype=np.float64)
+
+
+def _situation(
+    tabs: tuple[np.ndarray, ...],
+    origin_s: float,
+    origin_t: float,
+    cell_s: float,
+    cell_t: float,
+    n_lanes: int,
+    scalars: dict[str, float],
+    cfg: RepresentationConfig,
 ) -> Situation:
-    """The look-up tables of a grid, with the instance's scalars (see :data:`SCALAR_FIELDS`)."""
-    ch = np.ascontiguousarray(grid.channels, dtype=np.uint8)
-    tabs = _tables(
-        ch, float(grid.cell_s), float(grid.cell_t), float(cfg.gap_cap), float(cfg.speed_window)
-    )
-    ahead, behind, light_next, wait_green, ban_len, ban_next, vlim, vlim_ahead = tabs
+    row_of, ahead, behind, light_next, wait_green, ban_len, ban_next, vlim, vlim_ahead = tabs
     return Situation(
         dist_ahead=ahead,
         dist_behind=behind,
+        row_of=row_of,
         light_next=light_next,
         wait_green=wait_green,
         ban_len=ban_len,
@@ -398,12 +567,12 @@ def build_situation(
         vlim_ahead=vlim_ahead,
         lookahead=np.asarray(cfg.lookahead, dtype=np.float64),
         lookbehind=np.asarray(cfg.lookbehind, dtype=np.float64),
-        origin_s=float(grid.origin_s),
-        origin_t=float(grid.origin_t),
-        cell_s=float(grid.cell_s),
-        cell_t=float(grid.cell_t),
+        origin_s=float(origin_s),
+        origin_t=float(origin_t),
+        cell_s=float(cell_s),
+        cell_t=float(cell_t),
         gap_cap=float(cfg.gap_cap),
-        n_lanes=int(ch.shape[1]),
+        n_lanes=int(n_lanes),
         walks=bool(cfg.walks),
         t0=float(scalars["t0"]),
         dt=float(scalars["dt"]),
@@ -420,10 +589,67 @@ def build_situation(
     )
 
 
+def _layers(scalars: dict[str, float]) -> int:
+    """The lattice's last layer index i_horizon, from the scalars (0 for an empty grid's)."""
+    t0, dt = float(scalars["t0"]), float(scalars["dt"])
+    return int(round((float(scalars["t_end"]) - t0) / dt)) if dt > 0.0 else 0
+
+
+def build_situation(
+    grid: SituationGrid, scalars: dict[str, float], cfg: RepresentationConfig
+) -> Situation:
+    """The look-up tables of a grid, with the instance's scalars (see :data:`SCALAR_FIELDS`)."""
+    ch = np.ascontiguousarray(grid.channels, dtype=np.uint8)
+    cell_s, cell_t = float(grid.cell_s), float(grid.cell_t)
+    tabs = _tables(
+        ch,
+        float(grid.origin_t),
+        float(scalars["t0"]),
+        float(scalars["dt"]),
+        _layers(scalars),
+        _taus(cfg),
+        free_cells_cap(cfg.gap_cap, cell_s),
+        cell_s,
+        cell_t,
+        float(cfg.gap_cap),
+        float(cfg.speed_window),
+    )
+    return _situation(tabs, grid.origin_s, grid.origin_t, cell_s, cell_t, ch.shape[1], scalars, cfg)
+
+
+def situation_of_lattice(
+    L: Lattice, scalars: dict[str, float], cfg: RepresentationConfig
+) -> Situation:
+    """The look-up tables of a lattice's grid, computed without building the grid (the
+    planner's; the same tables as :func:`build_situation` of :func:`build_grid`, in a third of
+    the time: only the time rows that can be read, and no grid written and read back)."""
+    _, n_lanes, n_t, n_s = grid_shape(L, cfg)
+    origin_s = L.s0 - cfg.behind
+    tabs = _tables_of_lattice(
+        L,
+        float(origin_s),
+        n_t,
+        n_s,
+        _taus(cfg),
+        free_cells_cap(cfg.gap_cap, cfg.cell_s),
+        float(cfg.cell_s),
+        float(cfg.cell_t),
+        float(cfg.gap_cap),
+        float(cfg.speed_window),
+    )
+    return _situation(tabs, origin_s, L.t0, cfg.cell_s, cfg.cell_t, n_lanes, scalars, cfg)
+
+
 @numba.njit(cache=True, inline="always")
 def _tcell(S, t):  # type: ignore[no-untyped-def]
-    n = int(round((t - S.origin_t) / S.cell_t))
-    return min(max(n, 0), S.dist_ahead.shape[1] - 1)
+    return _time_cell(S.origin_t, S.cell_t, S.row_of.shape[0], t)
+
+
+@numba.njit(cache=True, inline="always")
+def _metres(S, cells):  # type: ignore[no-untyped-def]
+    """A free-cell count of the distance tables in metres, capped at gap_cap (float32, as the
+    features were trained on)."""
+    return np.float64(np.float32(min(cells * S.cell_s, S.gap_cap)))
 
 
 @numba.njit(cache=True, inline="always")
@@ -488,7 +714,7 @@ def situation_features(S, i, lane, c, j, k, h_anchor, h_dp, out):  # type: ignor
             else:
                 tc = _tcell(S, t + tau)
                 sc, off = _scell(S, s + v * tau)
-                g = S.dist_ahead[ln, tc, sc]
+                g = _metres(S, S.dist_ahead[ln, S.row_of[tc], sc])
                 if g > 0.0:
                     g = g - off
                 out[q] = (min(g, cap) - hw) / cap
@@ -503,7 +729,7 @@ def situation_features(S, i, lane, c, j, k, h_anchor, h_dp, out):  # type: ignor
             else:
                 tc = _tcell(S, t + tau)
                 sc, off = _scell(S, s + v * tau)
-                g = S.dist_behind[ln, tc, sc]
+                g = _metres(S, S.dist_behind[ln, S.row_of[tc], sc])
                 if g > 0.0:
                     g = g - (S.cell_s - off)
                 out[q] = min(max(g, 0.0), cap) / cap
