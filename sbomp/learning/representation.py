@@ -20,8 +20,10 @@ node's own lane and its neighbours, at the look-ahead times of :class:`Represent
 giving dimensionless numbers (:func:`situation_feature_names`). Nothing depends on the
 lattice's indices: a scenario on another lattice gets the same features for the same physical
 situation. :func:`build_situation` derives the O(1) look-up tables (free distance ahead and
-behind, time to green, ban extents, speed limits ahead) from a grid, so that features are
-computed the same way from a stored grid (training) and from a live instance (planning).
+behind, time to green, ban extents, speed limits ahead) from a stored grid (training);
+:func:`situation_of_lattice` computes the same tables for a live instance (planning) without
+writing the grid, deciding every cell with the same functions (CONVENTIONS 25), so that
+features are computed the same way in both.
 """
 
 from __future__ import annotations
@@ -621,8 +623,8 @@ def situation_of_lattice(
     L: Lattice, scalars: dict[str, float], cfg: RepresentationConfig
 ) -> Situation:
     """The look-up tables of a lattice's grid, computed without building the grid (the
-    planner's; the same tables as :func:`build_situation` of :func:`build_grid`, in a third of
-    the time: only the time rows that can be read, and no grid written and read back)."""
+    planner's; the same tables as :func:`build_situation` of :func:`build_grid`, in less
+    time: no grid written and read back, CONVENTIONS 25)."""
     _, n_lanes, n_t, n_s = grid_shape(L, cfg)
     origin_s = L.s0 - cfg.behind
     tabs = _tables_of_lattice(
