@@ -476,10 +476,20 @@ def free_cells_cap(gap_cap: float, cell_s: float) -> int:
     """The free-cell count [cells] at which a lane counts as free (gap_cap [m] reached with
     cells of cell_s [m]; see :class:`Situation`): one more than gap_cap / cell_s, so that
     the count times cell_s exceeds gap_cap."""
-    cells = int(math.ceil(gap_cap / cell_s)) + 1
-    if cells > np.iinfo(np.uint16).max:
+    if gap_cap / cell_s > MAX_CAP_CELLS:  # (as RepresentationConfig checks its own cells)
         raise ValueError(f"representation: gap_cap / cell_s must be <= {MAX_CAP_CELLS}")
-    return cells
+    return int(math.ceil(gap_cap / cell_s)) + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _distance_tables(n_lanes, n_read, n_s, cap_cells):  # type: ignore[no-untyped-def]
+    """The distance tables ahead and behind [lanes, n_read + 1, n_s], their last row that of
+    an empty lane (the row every unread time row maps to)."""
+    ahead = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
+    behind = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
+    ahead[:, n_read, :] = cap_cells
+    behind[:, n_read, :] = cap_cells
+    return ahead, behind
 
 
 @numba.njit(cache=True)
@@ -487,10 +497,7 @@ def _tables(ch, origin_t, t0, dt, n_i, taus, cap_cells, cell_s, cell_t, gap_cap,
     """The look-up tables of a grid (channels ch [4, lanes, n_t, n_s]), row_of first."""
     _, n_lanes, n_t, n_s = ch.shape
     row_of, n_read = _read_rows(origin_t, cell_t, n_t, t0, dt, n_i, taus)
-    ahead = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
-    behind = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
-    ahead[:, n_read, :] = cap_cells
-    behind[:, n_read, :] = cap_cells
+    ahead, behind = _distance_tables(n_lanes, n_read, n_s, cap_cells)
     for n in range(n_t):
         r = row_of[n]
         if r < n_read:
@@ -516,10 +523,7 @@ def _tables_of_lattice(  # type: ignore[no-untyped-def]
     (the same cells: the same marking functions as :func:`_fill_grid`)."""
     n_lanes = L.n_lanes
     row_of, n_read = _read_rows(L.t0, cell_t, n_t, L.t0, L.dt, L.i_horizon, taus)
-    ahead = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
-    behind = np.empty((n_lanes, n_read + 1, n_s), dtype=np.uint16)
-    ahead[:, n_read, :] = cap_cells
-    behind[:, n_read, :] = cap_cells
+    ahead, behind = _distance_tables(n_lanes, n_read, n_s, cap_cells)
     occ = np.zeros((n_lanes, n_s), dtype=np.uint8)
     red = np.zeros((n_t, n_s), dtype=np.uint8)
     for n in range(n_t):
