@@ -18,6 +18,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inherit 0 --inherit 1 --oracle
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --prelude 0 --prelude 32
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --stall 0:0 --stall 16:1.15
+    .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --probe 0 --probe 64
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
 largest scenarios and on how many scenarios h_ML expands fewer / more nodes than weighted A*:
@@ -138,6 +139,14 @@ def main(argv: list[str] | None = None) -> int:
         "R eps LB (repeatable: rows side by side; default PRELUDE_STALL; 0:0 none)",
     )
     p.add_argument(
+        "--probe",
+        type=int,
+        action="append",
+        default=None,
+        help="m of the walk probes, every m-th cleanup expansion, >= 0 (repeatable: rows side "
+        "by side; default the anchor's PROBE; 0 none)",
+    )
+    p.add_argument(
         "--oracle",
         action="store_true",
         help="also run the anchor alone and the clamped oracle, and print each h_ML row's "
@@ -152,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--inherit: must lie in [0, 1]")
     if any(k < 0 for k in args.prelude or []):
         p.error("--prelude: must be >= 0")
+    if any(m < 0 for m in args.probe or []):
+        p.error("--probe: must be >= 0")
     ckpts: list[str | None] = list(args.checkpoint or [None])
     warnings.simplefilter("ignore")
     hold_warm_memos()
@@ -168,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     ihs: list[float | None] = list(args.inherit or [None])
     pres: list[int | None] = list(args.prelude or [None])
     stalls: list[tuple[int, float] | None] = list(args.stall or [None])
+    probes: list[int | None] = list(args.probe or [None])
     runs = [
         (
             f"h_ML {s}"
@@ -175,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
             + (f" cl {cl:g}" if cl is not None else "")
             + (f" in {ih:g}" if ih is not None else "")
             + (f" pre {pr}" if pr is not None else "")
-            + (f" stall {st[0]}:{st[1]:g}" if st is not None else ""),
+            + (f" stall {st[0]}:{st[1]:g}" if st is not None else "")
+            + (f" probe {pb}" if pb is not None else ""),
             ck,
             True,
             lam,
@@ -184,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             None,
             pr,
             st,
+            pb,
         )
         for s, ck in zip(short, ckpts, strict=True)
         for lam in lams
@@ -191,18 +205,19 @@ def main(argv: list[str] | None = None) -> int:
         for ih in ihs
         for pr in pres
         for st in stalls
+        for pb in probes
     ]
     if args.toggle_rollout:
         on = not ROLLOUT[args.anchor]
         tag = "+roll" if on else "-roll"
         runs += [
-            (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr, st)
-            for n, ck, inc, lam, cl, ih, _, pr, st in runs
+            (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr, st, pb)
+            for n, ck, inc, lam, cl, ih, _, pr, st, pb in runs
         ]
     if args.no_incumbent_too:
         runs += [
-            (f"{n} -inc", ck, False, lam, cl, ih, ro, pr, st)
-            for n, ck, _, lam, cl, ih, ro, pr, st in runs
+            (f"{n} -inc", ck, False, lam, cl, ih, ro, pr, st, pb)
+            for n, ck, _, lam, cl, ih, ro, pr, st, pb in runs
         ]
     seen: dict[str, int] = {}
     for q, r in enumerate(runs):  # (a row asked for twice is run twice, under its own name)
@@ -238,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.oracle:
                 o = inst.plan("clamped-oracle", epsilon=e, anchor=args.anchor)
                 oracle_exp[e] += int(o.stats["expanded"])
-            for name, ck, inc, lam, cl, ih, ro, pr, st in runs:
+            for name, ck, inc, lam, cl, ih, ro, pr, st, pb in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
@@ -253,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
                         rollout=ro,
                         prelude=pr,
                         stall=st,
+                        probe_every=pb,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)

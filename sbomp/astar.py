@@ -63,6 +63,20 @@ def _lookup_array(table):  # type: ignore[no-untyped-def]
     return None
 
 
+def probe(table, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """Let a heuristic table record the plans it knows from a state (numba only), without
+    reading its value: the kernel's walk probes (``probe_every`` of :func:`astar`), after
+    which it reads ``plan_memo`` there. An array records nothing; another table type gives
+    its own by an overload of this function (h_ML's lazy field: its anchor walks, no model)."""
+
+
+@overload(probe, inline="always")
+def _probe_array(table, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    if isinstance(table, types.Array):
+        return lambda table, i, lane, c, j, k: None
+    return None
+
+
 @numba.njit(cache=True)
 def _grow_f(a):  # type: ignore[no-untyped-def]
     b = np.empty(a.shape[0] * 2, dtype=a.dtype)
@@ -152,6 +166,7 @@ def astar(  # type: ignore[no-untyped-def]
     inc_init,
     stall_after,
     stall_ratio,
+    probe_every,
 ):
     """Search the lattice from the exact start state.
 
@@ -223,6 +238,14 @@ def astar(  # type: ignore[no-untyped-def]
     nodes while its incumbent costs more than ``stall_ratio`` * eps * LB: h_ML's prelude hands
     over to the learned search when its own progress shows it will not prove its incumbent
     soon (CONVENTIONS 24). 0 = never.
+
+    ``probe_every`` = m > 0 (with the incumbent rule and ``cleanup``): every m-th cleanup
+    expansion first probes its node, :func:`probe` on ``h_order`` (h_ML: the anchor walks,
+    recorded in ``plan_memo``), and takes g + U as the incumbent where it is cheaper. A
+    cleanup expansion reads no ``h_order`` value, so where every expansion is one (share 1)
+    the search would otherwise find plans only at terminal nodes; the probes find them on
+    the way, and a plan close to C* ends the search once LB reaches it / eps (CONVENTIONS
+    26). Any expansion may be probed without changing the bound. 0 = never.
     """
     t_start = _now()
     cap = 1 << 10
@@ -452,6 +475,14 @@ def astar(  # type: ignore[no-untyped-def]
                         g0 = g[node]
                         f0 = lf[0]
                         found = True
+                        if probe_every > 0 and n_cleanup % probe_every == 0:
+                            # a walk probe (the incumbent is checked at the next pop)
+                            pi, pl, pc, pj, pk = decode_key(L, keys[node])
+                            probe(h_look, pi, pl, pc, pj, pk)
+                            wm = plan_memo[pi, pl, pc, pj, pk]
+                            if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
+                                inc_cost = g0 + wm - 1.0
+                                inc_node = node
             while size > 0 and not found:
                 f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
                 if closed[n0] or g0 != g[n0]:

@@ -66,6 +66,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         incumbent=not args.no_incumbent,
         rollout={"default": None, "on": True, "off": False}[args.rollout],
         prelude=args.prelude,
+        probe_every=args.probe,
     )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
@@ -204,6 +205,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="ml: expansion budget of the model-free search before the learned one "
         "(CONVENTIONS 24; default: the anchor's choice, 128 for st, 0 = none for dp)",
+    )
+    pp.add_argument(
+        "--probe",
+        type=int,
+        default=None,
+        metavar="M",
+        help="ml: every M-th cleanup expansion probes its node's anchor walks for a cheaper "
+        "incumbent (CONVENTIONS 26; default: the anchor's choice, 64 for dp, 0 = none for st)",
     )
     pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)

@@ -152,6 +152,7 @@ class PlanningInstance:
         incumbent: bool = True,
         rollout: bool | None = None,
         prelude: int | None = None,
+        probe_every: int | None = None,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
 
@@ -160,7 +161,8 @@ class PlanningInstance:
         ``incumbent``: end with a walk as soon as one is proven within the bound, CONVENTIONS
         20; ``rollout``: the learned rollout first, None the anchor's choice, CONVENTIONS
         23; ``prelude``: the model-free search's expansion budget, None the anchor's
-        choice, CONVENTIONS 24), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        choice, CONVENTIONS 24; ``probe_every``: the walk probes' m, None the anchor's choice,
+        CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
         if heuristic == "ml" and order_table is None:
@@ -176,6 +178,7 @@ class PlanningInstance:
                 incumbent=incumbent,
                 rollout=rollout,
                 prelude=prelude,
+                probe_every=probe_every,
             )
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
@@ -223,6 +226,7 @@ class PlanningInstance:
         inherit: float = 0.0,
         initial_incumbent: float = np.inf,
         stall: tuple[int, float] = (0, 0.0),
+        probe_every: int = 0,
     ) -> tuple[Any, float]:
         """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
         ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
@@ -238,11 +242,15 @@ class PlanningInstance:
         with ``stats[4]`` = 1 when the search proves it; inf: none); ``stall`` = (n, r): with
         ``plan_memo``, the search stops as if its budget were spent once it has expanded n
         nodes while its incumbent costs more than r * epsilon * LB (``stats[5]`` = 1; the
-        kernel's ``stall_after``, ``stall_ratio``; n = 0: never)."""
+        kernel's ``stall_after``, ``stall_ratio``; n = 0: never); ``probe_every`` = m: with
+        ``plan_memo`` and ``cleanup``, every m-th cleanup expansion probes its node's walks
+        for a cheaper incumbent (the kernel's ``probe_every``; 0: never)."""
         for name, value in (("cleanup", cleanup), ("inherit", inherit)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}: must lie in [0, 1], got {value}")
         stall_after, stall_ratio = checked_stall(stall)
+        if probe_every < 0:
+            raise ValueError(f"probe_every: must be >= 0, got {probe_every}")
         index = self.take_state_index()
         t = time.perf_counter()
         res = astar(
@@ -264,6 +272,7 @@ class PlanningInstance:
             float(initial_incumbent),
             stall_after,
             stall_ratio,
+            int(probe_every),
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)

@@ -684,6 +684,29 @@ def test_cli_incumbent_rule(tmp_path: Path) -> None:
     assert stats[False]["expanded"] < stats[True]["expanded"]
 
 
+def test_cli_walk_probes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`plan --heuristic ml --anchor dp`: the walk probes (CONVENTIONS 26, on by default for
+    h_DP) end queue_at_light's search earlier than `--probe 0`, both plans within eps C*;
+    `--probe -1` is refused, naming the option's field, with a non-zero exit."""
+    from sbomp.cli import main
+
+    inst = PlanningInstance(builtin_scenario("queue_at_light"))
+    c_star = inst.oracle()[1]
+    args = ["plan", "builtin:queue_at_light", "--heuristic", "ml", "--anchor", "dp"]
+    args += ["--epsilon", "1.05"]
+    expanded = {}
+    for flag in ([], ["--probe", "0"]):
+        out = tmp_path / f"p{len(flag)}.json"
+        assert main(args + flag + ["--json", str(out)]) == 0
+        plan = load_plan(out)
+        assert plan.cost <= 1.05 * c_star * (1 + 1e-9)
+        assert not _problems(inst, plan, c_star)
+        expanded[bool(flag)] = plan.stats["expanded"]
+    assert expanded[False] < expanded[True]
+    assert main(args + ["--probe", "-1"]) != 0
+    assert "probe_every" in capsys.readouterr().err
+
+
 def test_cli_plan_and_dataset(tmp_path: Path) -> None:
     from sbomp.cli import main
 
@@ -869,8 +892,59 @@ def test_a_search_seeded_by_the_rollout_at_cleanup_share_1_never_reads_the_model
     table, _s = inst.search(h, h, 1.0, SearchOptions(), initial_incumbent=roll[0], **kw)
     assert lazy[1] == table[1] and lazy[10] == table[10]
     assert np.array_equal(lazy[9], table[9]) and np.array_equal(lazy[2], table[2])
-    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp")
+    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", probe_every=0)
     assert plan.stats["evaluations"] == int(roll[6]) and plan.stats["expanded"] == table[9][0]
+
+
+def test_walk_probes_find_incumbents_without_the_model() -> None:
+    """The walk probes (CONVENTIONS 26): queue_at_light, h_DP, eps 1.05, behind the rollout's
+    incumbent at cleanup share 1. Without probes the search finds plans only at terminal
+    nodes and runs until LB reaches the cheapest; every 64th cleanup expansion probing its
+    node's anchor walks finds a cheaper incumbent on the way, still without one model
+    evaluation, and ends the search with that walk (``stats[4]`` = 1) after fewer expansions.
+    The bound holds (LB <= C*, cost <= eps C*) and the plan passes the independent checker.
+    A table that is an array records nothing: probing it is the search without probes."""
+    from sbomp.learning.heuristic import anchor_walks, load_checkpoint, make_field
+    from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout
+    from sbomp.scenario import scenario_to_dict
+    from verification.checker import check_plan
+
+    inst = PlanningInstance(builtin_scenario("queue_at_light"))
+    c_star = inst.oracle()[1]
+    h = inst.table("dp")
+    kw = {"defer": True, "epsilon": 1.05, "cleanup": 1.0}
+    searches = {}
+    for m in (0, 64):
+        field = make_field(inst, load_checkpoint(None), "dp", 1.05, walks=anchor_walks(inst, "dp"))
+        budget = BUDGET_PER_STEP * int(inst.lattice.i_horizon)
+        roll = learned_rollout(field.field, inst.free_cost_to_go(), budget)
+        assert math.isfinite(roll[0]) and roll[0] > 1.05 * c_star  # not proven by itself
+        before = field.evaluations
+        res, _s = inst.search(
+            field.field, h, 1.0, SearchOptions(), plan_memo=field.plan_memo,
+            initial_incumbent=roll[0], probe_every=m, **kw,
+        )  # fmt: skip
+        assert field.evaluations == before
+        assert res[0] == 0 and res[10] <= c_star * (1 + 1e-9)
+        searches[m] = res
+    plain, probed = searches[0], searches[64]
+    assert plain[9][4] == 0 and probed[9][4] == 1
+    assert probed[9][0] < 0.9 * plain[9][0]
+    memo = np.zeros(inst.shape)
+    for m in (0, 64):
+        table, _s = inst.search(
+            h, h, 1.0, SearchOptions(), plan_memo=memo, initial_incumbent=roll[0],
+            probe_every=m, **kw,
+        )  # fmt: skip
+        assert np.array_equal(table[9], plain[9]) and table[1] == plain[1]
+    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", probe_every=64)
+    assert plan.stats["incumbent"] == 1 and plan.stats["expanded"] == probed[9][0]
+    assert plan.cost <= 1.05 * c_star * (1 + 1e-9)
+    assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
+    with pytest.raises(ValueError, match="probe_every"):
+        plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", probe_every=-1)
+    with pytest.raises(ValueError, match="probe_every"):
+        inst.search(h, h, 1.0, SearchOptions(), probe_every=-1)
 
 
 def test_a_search_stopped_by_its_budget_returns_the_cheapest_known_plan() -> None:

@@ -53,7 +53,7 @@ from numba.core import types
 from numba.experimental import structref
 from numba.extending import overload
 
-from sbomp.astar import lookup
+from sbomp.astar import lookup, probe
 from sbomp.kernels import NO_REFCOUNT
 from sbomp.learning.certificate import start_certificate
 from sbomp.learning.features import (
@@ -137,6 +137,13 @@ PRELUDE = {"dp": 0, "st": 128}
 #: does the ratio is inf (no walk yet) or close to 1 before the end. Chosen there
 #: (benchmarks/h_ml_tuning.py --stall): see CONVENTIONS 24.
 PRELUDE_STALL = (32, 1.2)
+#: per anchor, m of the incumbent rule's walk probes (CONVENTIONS 26; 0: none): every m-th
+#: cleanup expansion records its node's anchor walks as a plan (:func:`sbomp.astar.astar`'s
+#: ``probe_every``). With h_DP every expansion behind the rollout is a cleanup (CLEANUP 1), so
+#: without probes the search finds no plan but at terminal nodes and ends only where LB
+#: reaches the cheapest of them. Chosen on the validation seeds (benchmarks/h_ml_tuning.py
+#: --probe): see CONVENTIONS 26.
+PROBE = {"dp": 64, "st": 0}
 
 
 def inherit_beta(anchor: str, epsilon: float) -> float:
@@ -560,6 +567,30 @@ def _view_getitem(obj, idx):  # type: ignore[no-untyped-def]
     return None
 
 
+@numba.njit(cache=True, inline="always")
+def _probe_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """Record the anchor walks' U_min of one state as a plan (no model, no value: the
+    search's walk probe, :func:`sbomp.astar.probe`); ``V`` the field's :class:`FieldView`."""
+    if V.plan_memo[i, lane, c, j, k] != 0.0:
+        return  # evaluated or probed before
+    if not anchor_value(V.ctx, i, j, k) < np.inf or not state_ok(V.lat, i, lane, c, j, k):
+        return
+    u_own, u_left, u_right = walk_bounds(V.lat, V.ctx, i, lane, c, j, k)
+    record_plan(V, i, lane, c, j, k, min(u_own, min(u_left, u_right)))
+
+
+# (not inlined, as the getitem above)
+@overload(probe, jit_options={"_nrt": False})  # type: ignore[typeddict-unknown-key]
+def _view_probe(obj, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    if isinstance(obj, types.BaseNamedTuple) and obj.instance_class is FieldView:
+
+        def impl(obj, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+            _probe_of(obj, i, lane, c, j, k)
+
+        return impl
+    return None
+
+
 @numba.njit(cache=True)
 def _retime(F, log, n):  # type: ignore[no-untyped-def]
     """Evaluate the model on the first n logged states again (for the inference time)."""
@@ -745,6 +776,7 @@ def plan_with_learned_heuristic(
     rollout: bool | None = None,
     prelude: int | None = None,
     stall: tuple[int, float] | None = None,
+    probe_every: int | None = None,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
@@ -792,6 +824,9 @@ def plan_with_learned_heuristic(
     ``prelude_expanded``. ``stall`` = (n, r) (None: :data:`PRELUDE_STALL`; n = 0: none): the
     prelude hands over early once it has expanded n nodes while its incumbent costs more than
     r eps LB.
+    ``probe_every`` = m (None: the anchor's :data:`PROBE`; with the incumbent rule; 0: none):
+    every m-th cleanup expansion of the search probes its node's anchor walks for a cheaper
+    incumbent (CONVENTIONS 26).
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
@@ -817,6 +852,9 @@ def plan_with_learned_heuristic(
     if n_pre < 0:
         raise ValueError(f"prelude: must be >= 0, got {prelude}")
     stall_rule = checked_stall(PRELUDE_STALL if stall is None else stall)
+    m_probe = PROBE[anchor] if probe_every is None else int(probe_every)
+    if m_probe < 0:
+        raise ValueError(f"probe_every: must be >= 0, got {probe_every}")
     options = options or SearchOptions()
     label = f"ml-{anchor}"
     t0 = time.perf_counter()
@@ -937,6 +975,7 @@ def plan_with_learned_heuristic(
         cleanup=share,
         inherit=beta,
         initial_incumbent=math.inf if roll is None else float(roll[0]),
+        probe_every=m_probe,
     )
     if pre is not None:
         secs += pre["seconds"]
