@@ -146,6 +146,16 @@ def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
     return f0, g0, n0, size
 
 
+@numba.njit(cache=True, inline="always")
+def _plan_incumbent(plan_memo, i, lane, c, j, k, g0, n0, inc_cost, inc_node):  # type: ignore[no-untyped-def]
+    """(incumbent cost, node) after node n0 (state i, lane, c, j, k; path cost g0) offers the
+    plan recorded in ``plan_memo`` there (U + 1; 0: none): g0 + U where it is cheaper."""
+    wm = plan_memo[i, lane, c, j, k]
+    if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
+        return g0 + wm - 1.0, n0
+    return inc_cost, inc_node
+
+
 @numba.njit(cache=True)
 def astar(  # type: ignore[no-untyped-def]
     L,
@@ -479,10 +489,9 @@ def astar(  # type: ignore[no-untyped-def]
                             # a walk probe (the incumbent is checked at the next pop)
                             pi, pl, pc, pj, pk = decode_key(L, keys[node])
                             probe(h_look, pi, pl, pc, pj, pk)
-                            wm = plan_memo[pi, pl, pc, pj, pk]
-                            if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
-                                inc_cost = g0 + wm - 1.0
-                                inc_node = node
+                            inc_cost, inc_node = _plan_incumbent(
+                                plan_memo, pi, pl, pc, pj, pk, g0, node, inc_cost, inc_node
+                            )
             while size > 0 and not found:
                 f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
                 if closed[n0] or g0 != g[n0]:
@@ -491,10 +500,9 @@ def astar(  # type: ignore[no-untyped-def]
                     di, dl, dc, dj, dk = decode_key(L, keys[n0])
                     ho[n0] = h_look[di, dl, dc, dj, dk]
                     if use_inc:
-                        wm = plan_memo[di, dl, dc, dj, dk]
-                        if wm != 0.0 and g0 + wm - 1.0 < inc_cost:
-                            inc_cost = g0 + wm - 1.0
-                            inc_node = n0
+                        inc_cost, inc_node = _plan_incumbent(
+                            plan_memo, di, dl, dc, dj, dk, g0, n0, inc_cost, inc_node
+                        )
                     if g0 + ho[n0] > f0:
                         f_new = g0 + ho[n0]
                         if size > 0 and not _less(f_new, g0, hf[0], hg[0]):

@@ -459,6 +459,14 @@ def record_plan(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
         log_write(V.plan_memo, V.plan_log, V.plan_count, i, lane, c, j, k)
 
 
+@numba.njit(cache=True, inline="always")
+def record_walks(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """Record the anchor walks' U_min of a non-terminal state as its plan (no model: the
+    prelude's evaluations and the search's walk probes)."""
+    u_own, u_left, u_right = walk_bounds(V.lat, V.ctx, i, lane, c, j, k)
+    record_plan(V, i, lane, c, j, k, min(u_own, min(u_left, u_right)))
+
+
 # The field's value is one function body: the value, the model's estimate and the memo are
 # inlined into the function the search calls (the getitem below), compiled without reference
 # counting. Each call of a function that takes the view passes its ~550 words (every array's
@@ -477,8 +485,7 @@ def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     if not state_ok(L, i, lane, c, j, k):  # never entered: any value in the band will do
         return h_a, False
     if not V.model:  # the prelude (PRELUDE): the anchor's value, the walks' plans recorded
-        u_own, u_left, u_right = walk_bounds(L, A, i, lane, c, j, k)
-        record_plan(V, i, lane, c, j, k, min(u_own, min(u_left, u_right)))
+        record_walks(V, i, lane, c, j, k)
         return h_a, False
     # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
     # so node_features reads it back for free when it does not)
@@ -573,10 +580,8 @@ def _probe_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     search's walk probe, :func:`sbomp.astar.probe`); ``V`` the field's :class:`FieldView`."""
     if V.plan_memo[i, lane, c, j, k] != 0.0:
         return  # evaluated or probed before
-    if not anchor_value(V.ctx, i, j, k) < np.inf or not state_ok(V.lat, i, lane, c, j, k):
-        return
-    u_own, u_left, u_right = walk_bounds(V.lat, V.ctx, i, lane, c, j, k)
-    record_plan(V, i, lane, c, j, k, min(u_own, min(u_left, u_right)))
+    if anchor_value(V.ctx, i, j, k) < np.inf and state_ok(V.lat, i, lane, c, j, k):
+        record_walks(V, i, lane, c, j, k)
 
 
 # (not inlined, as the getitem above)
