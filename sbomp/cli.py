@@ -14,6 +14,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from sbomp.cli_checks import (
+    EXIT_INTERRUPTED,
+    float_at_least,
+    int_at_least,
+    is_interrupt,
+    output_file,
+    silence_broken_stdout,
+)
+from sbomp.scenario import ScenarioError
+
 EXIT_OK = 0
 EXIT_VIOLATION = 1
 EXIT_USAGE = 2
@@ -49,8 +59,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from sbomp.plan import save_plan
     from sbomp.planner import PlanningInstance, SearchOptions
 
+    for option in ("json", "plot"):
+        if getattr(args, option):
+            output_file(getattr(args, option), f"--{option}")
     sc = _load_any_scenario(args.scenario)
-    inst = PlanningInstance(sc)
+    try:
+        inst = PlanningInstance(sc)
+    except ScenarioError as e:
+        raise ScenarioError(f"{args.scenario}: {e}") from None
     options = SearchOptions(
         reopen=not args.no_reopen,
         max_expansions=args.max_expansions,
@@ -70,25 +86,48 @@ def cmd_plan(args: argparse.Namespace) -> int:
     )
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
-    cost = f"{plan.cost / 1e3:.3f} kJ" if plan.states else "-"
-    ratio = plan.suboptimality_bound
-    print(
-        f"{sc.name}: {plan.status}  cost {cost}  lower bound "
-        f"{plan.lower_bound / 1e3:.3f} kJ  (ratio <= {ratio:.4f})  heuristic {plan.heuristic}"
-    )
-    print(
-        f"  expanded {plan.stats['expanded']}  generated {plan.stats['generated']}  "
-        f"steps {max(len(plan.states) - 1, 0)}  tables {build_ms:.1f} ms  search {search_ms:.1f} ms"
-    )
+    # files first, then the report: a closed stdout (``| head -1``) cannot lose them
     if args.json:
         save_plan(plan, args.json)
-        print(f"  plan written to {args.json}")
     if args.plot:
         from sbomp.plotting import plot_plan
 
         plot_plan(sc, plan, args.plot)
+    print(_plan_line(sc.name, plan))
+    print(
+        f"  expanded {plan.stats['expanded']}  generated {plan.stats['generated']}  "
+        f"steps {max(len(plan.states) - 1, 0)}  tables {build_ms:.1f} ms  search {search_ms:.1f} ms"
+    )
+    if "table_estimate_seconds" in plan.stats:
+        print(
+            f"  tables estimated at {plan.stats['table_estimate_seconds']:.1f} s, over the "
+            f"--max-seconds {args.max_seconds:g} s budget: nothing built"
+        )
+    if args.json:
+        print(f"  plan written to {args.json}")
+    if args.plot:
         print(f"  plot written to {args.plot}")
     return EXIT_OK if plan.status in ("optimal", "bounded") else EXIT_VIOLATION
+
+
+def _plan_line(name: str, plan: Any) -> str:
+    """The plan's one-line verdict; an infeasible plan shows its reason, not inf bounds."""
+    if not plan.states:
+        reason = getattr(plan, "reason", None)
+        why = ""
+        if isinstance(reason, dict) and reason.get("message"):
+            why = f"  reason: {reason['message']}"
+        elif plan.status == "infeasible":
+            why = "  (no plan exists from the start)"
+        elif plan.status == "budget":
+            why = "  (budget spent before a plan was found)"
+        lb = f"  lower bound {plan.lower_bound / 1e3:.3f} kJ" if plan.lower_bound < 1e300 else ""
+        return f"{name}: {plan.status}{lb}  heuristic {plan.heuristic}{why}"
+    return (
+        f"{name}: {plan.status}  cost {plan.cost / 1e3:.3f} kJ  lower bound "
+        f"{plan.lower_bound / 1e3:.3f} kJ  (ratio <= {plan.suboptimality_bound:.4f})  "
+        f"heuristic {plan.heuristic}"
+    )
 
 
 # ------------------------------------------------------------------------- scenarios
@@ -113,6 +152,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     from sbomp.scenario import write_json_atomic
 
     out = args.out or f"{args.name}.json"
+    output_file(out, "--out")
     write_json_atomic(out, d)
     print(f"wrote {out}")
     return EXIT_OK
@@ -125,6 +165,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     from verification.checker import main as checker_main
 
     argv = [args.scenario, args.plan]
+    if args.json:
+        output_file(args.json, "--json")
     if args.continuous:
         argv.append("--continuous")
     if args.json:
@@ -165,18 +207,34 @@ def cmd_import_commonroad(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from sbomp.planner import ANCHORS
 
-    p = argparse.ArgumentParser(prog="sbomp", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="sbomp",
+        description="Search-based optimal motion planning with proven plans: plan, check, "
+        "reference, import-commonroad, dataset, train, audit, simulate. Bad input prints "
+        "'error: <field>: <rule>' and exits 2; an interrupt exits 130.",
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     pp = sub.add_parser("plan", help="plan one scenario (JSON, builtin:NAME or CommonRoad XML)")
-    pp.add_argument("scenario")
+    pp.add_argument("scenario", help="scenario JSON file, builtin:NAME or CommonRoad XML")
     pp.add_argument(
         "--heuristic",
         default="st",
         choices=["zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml"],
+        help="the search's heuristic (default: st, h_ST)",
     )
-    pp.add_argument("--epsilon", type=float, default=1.1, help="bound for weighted/ml (>= 1)")
-    pp.add_argument("--anchor", default="st", choices=list(ANCHORS))
+    pp.add_argument(
+        "--epsilon",
+        type=float_at_least(1.0),
+        default=1.1,
+        help="suboptimality bound of weighted/clamped-oracle/ml, finite >= 1 (default: 1.1)",
+    )
+    pp.add_argument(
+        "--anchor",
+        default="st",
+        choices=list(ANCHORS),
+        help="admissible anchor h_A of the bounded heuristics' band (default: st)",
+    )
     pp.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
     pp.add_argument("--json", default=None, help="write the plan (sbomp.plan/1) here")
     pp.add_argument("--plot", default=None, help="write an s-t / v-t plot (PNG) here")
@@ -214,35 +272,67 @@ def build_parser() -> argparse.ArgumentParser:
         help="ml: every M-th cleanup expansion probes its node's anchor walks for a cheaper "
         "incumbent (CONVENTIONS 26; default: the anchor's choice, 64 for dp, 0 = none for st)",
     )
-    pp.add_argument("--max-expansions", type=int, default=5_000_000)
-    pp.add_argument("--max-seconds", type=float, default=60.0)
+    pp.add_argument(
+        "--max-expansions",
+        type=int_at_least(1),
+        default=5_000_000,
+        help="search budget in node expansions, >= 1 (default: 5000000)",
+    )
+    pp.add_argument(
+        "--max-seconds",
+        type=float_at_least(0.0),
+        default=60.0,
+        help="time budget [s] of the tables and the search together, finite >= 0 (default: 60)",
+    )
     pp.set_defaults(func=cmd_plan)
 
     ps = sub.add_parser("scenarios", help="the built-in scenario suite")
-    ps.add_argument("action", choices=["list", "show", "export"])
-    ps.add_argument("name", nargs="?")
-    ps.add_argument("--out", default=None)
+    ps.add_argument("action", choices=["list", "show", "export"], help="what to do")
+    ps.add_argument("name", nargs="?", help="show/export: the built-in scenario's name")
+    ps.add_argument("--out", default=None, help="export: the JSON file (default: NAME.json)")
     ps.set_defaults(func=cmd_scenarios)
 
     pc = sub.add_parser("check", help="re-check a plan independently (exit 0 valid, 1 not)")
-    pc.add_argument("scenario")
-    pc.add_argument("plan")
-    pc.add_argument("--continuous", action="store_true")
-    pc.add_argument("--json", default=None)
+    pc.add_argument("scenario", help="scenario JSON (sbomp.scenario/1)")
+    pc.add_argument("plan", help="plan JSON (sbomp.plan/1)")
+    pc.add_argument(
+        "--continuous",
+        action="store_true",
+        help="judge an off-lattice plan (OCP reference): free accelerations, no lattice rule "
+        "(default: lattice mode)",
+    )
+    pc.add_argument("--json", default=None, help="write the report as JSON here (default: none)")
     pc.set_defaults(func=cmd_check)
 
     pr = sub.add_parser("reference", help="CasADi continuous OCP references")
-    pr.add_argument("scenario", nargs="?")
-    pr.add_argument("--suite", default=None, help="builtin")
-    pr.add_argument("--plan", default=None)
-    pr.add_argument("--out", required=True)
-    pr.add_argument("--refine", type=int, default=1)
-    pr.add_argument("--enumerate", action="store_true")
+    pr.add_argument("scenario", nargs="?", help="scenario JSON or builtin:NAME (or --suite)")
+    pr.add_argument(
+        "--suite", default=None, help="'builtin': every built-in scenario (default: none)"
+    )
+    pr.add_argument(
+        "--plan",
+        default=None,
+        help="seed plan JSON (sbomp.plan/1) for a single SCENARIO (default: the optimal h_DP "
+        "plan)",
+    )
+    pr.add_argument("--out", required=True, help="output folder")
+    pr.add_argument(
+        "--refine",
+        type=int_at_least(1),
+        default=1,
+        help="OCP control intervals per planner step dt, >= 1 (default: 1)",
+    )
+    pr.add_argument(
+        "--enumerate",
+        action="store_true",
+        help="also solve up to 8 other light windows and vehicle orders (and step counts) and "
+        "keep the cheapest converged reference (default: off, the seed plan's structure only)",
+    )
     pr.set_defaults(func=cmd_reference)
 
     pi = sub.add_parser("import-commonroad", help="convert a CommonRoad XML to a scenario")
-    pi.add_argument("file")
-    pi.add_argument("--out", required=True)
+    pi.add_argument("file", help="CommonRoad XML scenario")
+    pi.add_argument("--out", required=True, help="the scenario JSON to write")
     pi.set_defaults(func=cmd_import_commonroad)
 
     for register in _extra_registrations():
@@ -266,18 +356,33 @@ def _extra_registrations() -> list[Callable[[Any], None]]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sbomp`` console script."""
-    from sbomp.scenario import ScenarioError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ScenarioError, UsageError, ValueError, FileNotFoundError) as e:
+    except (ScenarioError, UsageError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:
+        # the reader of stdout went away; every file was written before the report
+        silence_broken_stdout()
+        return EXIT_OK
+    except OSError as e:
+        where = e.filename if e.filename is not None else "file"
+        print(f"error: {where}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_USAGE
+    except (RecursionError, ArithmeticError) as e:
+        # validation should make these unreachable (CONVENTIONS 27); never a traceback
+        print(f"error: input: numeric failure ({type(e).__name__}: {e})", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except SystemError as e:
+        if not is_interrupt(e):
+            raise
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

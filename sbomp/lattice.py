@@ -115,26 +115,106 @@ def lattice_dimensions(sc: Scenario) -> dict[str, int]:
 
 def estimate_memory(sc: Scenario, full_tables: bool = True) -> int:
     """Bytes of the dense tables of one planning instance (h_ST, and the oracle if asked)."""
+    return int(sum(_memory_terms(sc, full_tables).values()))
+
+
+def _memory_terms(sc: Scenario, full_tables: bool) -> dict[str, float]:
+    """The estimate's parts [bytes]: h_ST, the oracle, the search index, the other vehicles'
+    positions at every check instant and the per-station tables."""
     d = lattice_dimensions(sc)
     layer = d["j_goal"] * d["n_k"]
-    st = d["i_horizon"] * layer * (8 + 2 + 1)
-    oracle = d["i_horizon"] * d["n_lanes"] * d["n_lc"] * layer * (8 + 1) if full_tables else 0
-    # the search's dense state index: int32 per lattice state (lazily zeroed pages)
-    index = (d["i_horizon"] + 1) * d["n_lanes"] * d["n_lc"] * d["n_j"] * d["n_k"] * 4
-    return int(st + oracle + index + d["n_j"] * d["n_k"] * 8 * 4)
+    n_inst = d["i_horizon"] * sc.planning.substeps + 1
+    return {
+        "st": d["i_horizon"] * layer * (8 + 2 + 1),
+        "oracle": d["i_horizon"] * d["n_lanes"] * d["n_lc"] * layer * (8 + 1) if full_tables else 0,
+        # the search's dense state index: int32 per lattice state (lazily zeroed pages)
+        "index": (d["i_horizon"] + 1) * d["n_lanes"] * d["n_lc"] * d["n_j"] * d["n_k"] * 4,
+        "others": n_inst * len(sc.others) * 16,
+        "stations": d["n_j"] * d["n_k"] * 8 * 4 + d["n_lanes"] * d["n_j"] * 16,
+    }
+
+
+#: the field that sets each lattice dimension, and the advice to shrink it
+_FACTORS = {
+    "i_horizon": ("planning.horizon_t", "time layers", "shorten horizon_t or increase dt"),
+    "j_goal": ("planning.horizon_s", "stations", "shorten horizon_s or increase da/dt"),
+    "n_k": ("vehicle.v_max", "speeds", "lower v_max or increase da/dt"),
+    "n_lc": ("planning.lane_change_steps", "lane-change codes", "use fewer lane_change_steps"),
+    "n_lanes": ("road.lanes", "lanes", "use fewer lanes"),
+    "instants": ("planning.substeps", "check instants", "use fewer substeps or a shorter horizon"),
+    "others": ("others", "other vehicles", "list fewer other vehicles"),
+}
+#: a dimension's size in the default scenario (what "large" is measured against)
+_TYPICAL = {"i_horizon": 20, "j_goal": 1600, "n_k": 60, "n_lc": 3, "n_lanes": 2,
+            "instants": 81, "others": 4}
+
+
+def _dominant(sc: Scenario, term: str) -> tuple[str, str, str]:
+    """(field, dimension, advice) of the dimension that makes a memory term large: the one
+    furthest above its size in the default scenario."""
+    d = lattice_dimensions(sc)
+    dims = {
+        "st": ("i_horizon", "j_goal", "n_k"),
+        "oracle": ("i_horizon", "j_goal", "n_k", "n_lc", "n_lanes"),
+        "index": ("i_horizon", "j_goal", "n_k", "n_lc", "n_lanes"),
+        "others": ("instants", "others"),
+        "stations": ("j_goal", "n_k"),
+    }[term]
+    size = {**d, "instants": d["i_horizon"] * sc.planning.substeps + 1, "others": len(sc.others)}
+    best = max(dims, key=lambda n: size[n] / _TYPICAL[n])
+    return _FACTORS[best][0], f"{size[best]} {_FACTORS[best][1]}", _FACTORS[best][2]
 
 
 def check_size(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, oracle: bool = True) -> None:
-    """Refuse (ScenarioError naming `planning`) a lattice whose tables would not fit in memory."""
-    need = estimate_memory(sc, full_tables=oracle)
+    """Refuse a lattice whose tables would not fit in memory: a ScenarioError naming the field
+    behind the dominant dimension (e.g. ``planning.lane_change_steps``) and how to shrink it."""
+    terms = _memory_terms(sc, oracle)
+    need = sum(terms.values())
     if need > memory_limit:
         d = lattice_dimensions(sc)
+        field, dim, advice = _dominant(sc, max(terms, key=lambda n: terms[n]))
         raise ScenarioError(
-            f"planning: lattice too large for memory: about {need / 2**20:.0f} MiB needed "
-            f"(limit {memory_limit / 2**20:.0f} MiB; {d['i_horizon']} time layers x "
-            f"{d['j_goal']} stations x {d['n_k']} speeds x {d['n_lanes']} lanes); "
-            "increase dt/da or shorten the horizon"
+            f"{field}: lattice too large for memory: about {need / 2**20:.0f} MiB needed "
+            f"(limit {memory_limit / 2**20:.0f} MiB), mostly for {dim} "
+            f"({d['i_horizon']} time layers x {d['j_goal']} stations x {d['n_k']} speeds x "
+            f"{d['n_lanes']} lanes x {d['n_lc']} lane-change codes); {advice}"
         )
+
+
+#: seconds per elementary operation of the table builders: the slowest of the built-in
+#: scenarios with 0 / 50 / 300 extra vehicles and 4 / 20 substeps measured 5.9e-10 s per
+#: operation of :func:`estimate_table_work` (h_ST, 2-core machine), rounded up
+SECONDS_PER_OP = 1e-9
+
+
+def _sum_min(cap: int, slope: int, start: int, n: int) -> int:
+    """sum over i = 1 .. n-1 of min(cap, slope i + start), in closed form."""
+    if n <= 1:
+        return 0
+    # i < i_c: below the cap
+    i_c = min(n, max(1, -(-(cap - start) // slope)))
+    below = slope * (i_c - 1) * i_c // 2 + start * (i_c - 1)
+    return int(below + cap * (n - i_c))
+
+
+def estimate_table_work(sc: Scenario, tables: tuple[str, ...] = ("dp", "st")) -> float:
+    """Elementary operations of building heuristic tables (names as in
+    :meth:`sbomp.planner.PlanningInstance.tables_used`: ``dp``, ``mb``, ``st``, ``oracle``), an
+    upper estimate: every reachable (t, s, v) state times its accelerations times the safety
+    checks of a step (lanes x substeps x other vehicles), and for the oracle the lanes x
+    lane-change codes too."""
+    d = lattice_dimensions(sc)
+    n_m = d["m_hi"] - d["m_lo"] + 1
+    reach_step = 2 * (d["n_k"] - 1) + max(d["m_hi"], 0) + 1  # stations one step can advance
+    states = _sum_min(d["j_goal"], reach_step, d["n_k"], d["i_horizon"]) * d["n_k"]
+    checks = d["n_lanes"] * (sc.planning.substeps + 1) * max(len(sc.others), 1)
+    per_table = {
+        "dp": d["n_j"] * d["n_k"] * n_m,
+        "mb": d["n_j"] * d["n_k"],
+        "st": states * n_m * checks,
+        "oracle": states * n_m * checks * d["n_lanes"] * d["n_lc"],
+    }
+    return float(sum(per_table.get(name, 0) for name in tables))
 
 
 @numba.njit(cache=True)

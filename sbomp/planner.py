@@ -26,7 +26,14 @@ from sbomp.heuristics import (
     spatiotemporal_cost_to_go,
 )
 from sbomp.kernels import start_safe
-from sbomp.lattice import DEFAULT_MEMORY_LIMIT, Lattice, build_lattice, check_size
+from sbomp.lattice import (
+    DEFAULT_MEMORY_LIMIT,
+    SECONDS_PER_OP,
+    Lattice,
+    build_lattice,
+    check_size,
+    estimate_table_work,
+)
 from sbomp.plan import Plan, PlanAction, PlanState
 from sbomp.scenario import Scenario
 
@@ -165,6 +172,10 @@ class PlanningInstance:
         CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
         """
         options = options or SearchOptions()
+        t_start = time.perf_counter()
+        over = self._over_budget(heuristic, anchor, options, epsilon)
+        if over is not None:
+            return over
         if heuristic == "ml" and order_table is None:
             from sbomp.learning.heuristic import plan_with_learned_heuristic
 
@@ -205,11 +216,31 @@ class PlanningInstance:
                 h_order = clamp_to_band(order_table, h_bound, eps)
         if h_order.dtype != np.float64 or h_bound.dtype != np.float64:
             raise ValueError("heuristic tables must be float64")
+        # the time budget covers the tables: the search gets what their building left
+        left = options.max_seconds - (time.perf_counter() - t_start)
+        options = replace(options, max_seconds=max(left, 0.0))
         res, search_seconds = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
         plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
         plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
         plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
         return plan
+
+    def _over_budget(
+        self, heuristic: str, anchor: str, options: SearchOptions, epsilon: float
+    ) -> Plan | None:
+        """A ``budget`` plan (nothing built) when the tables the heuristic still needs are
+        estimated to take longer than ``options.max_seconds`` (:func:`estimate_table_work`
+        times :data:`SECONDS_PER_OP`); None when they fit."""
+        if heuristic not in HEURISTICS or (heuristic in BOUNDED and anchor not in ANCHORS):
+            return None  # plan() names the bad option
+        missing = tuple(n for n in self.tables_used(heuristic, anchor) if n not in self._tables)
+        seconds = estimate_table_work(self.scenario, missing) * SECONDS_PER_OP
+        if seconds <= options.max_seconds:
+            return None
+        stats = {"expanded": 0, "generated": 0, "reopened": 0, "nodes": 0, "seconds": 0.0}
+        stats["table_estimate_seconds"] = seconds
+        eps = 1.0 if heuristic in ADMISSIBLE else float(epsilon)
+        return Plan("budget", float("inf"), 0.0, heuristic, eps, (), (), stats)
 
     def search(
         self,

@@ -18,6 +18,9 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from sbomp import limits as _lim
 from sbomp.model import VehicleParams
 
 SCHEMA = "sbomp.scenario/1"
@@ -177,28 +180,25 @@ class _Reader:
         value = self.raw(key, default)
         if value is default and default is not ...:
             return value
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ScenarioError(f"{self._p(key)}: must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{self._p(key)}: must be finite, got {value!r}")
-        if integer:
-            if float(value) != int(value):
-                raise ScenarioError(f"{self._p(key)}: must be an integer, got {value!r}")
-            return int(value)
-        return float(value)
+        return checked_number(value, self._p(key), integer=integer)
 
     def string(self, key: str, default: Any = ...) -> Any:
         value = self.raw(key, default)
         if value is default and default is not ...:
             return value
         if not isinstance(value, str):
-            raise ScenarioError(f"{self._p(key)}: must be a string, got {value!r}")
+            raise ScenarioError(f"{self._p(key)}: must be a string, got {_short(value)}")
+        cap = _lim.MAX_DESCRIPTION if key == "description" else _lim.MAX_STRING
+        _require(len(value) <= cap, self._p(key), f"must have at most {cap} characters")
         return value
 
     def array(self, key: str, default: Any = ...) -> list[Any]:
         value = self.raw(key, default)
         if not isinstance(value, list):
             raise ScenarioError(f"{self._p(key)}: must be a JSON array")
+        cap = _lim.MAX_COUNTS.get(_lim.field_key(self._p(key)))
+        if cap is not None:
+            _require(len(value) <= cap, self._p(key), f"must have at most {cap} entries")
         return value
 
     def child(self, key: str, default_empty: bool = True) -> _Reader:
@@ -216,6 +216,33 @@ def _require(cond: bool, path: str, rule: str) -> None:
         raise ScenarioError(f"{path}: {rule}")
 
 
+def _short(value: Any) -> str:
+    """A value for an error message, cut to 60 characters (no giant reprs)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**15:
+        return "a huge integer"
+    text = repr(value) if isinstance(value, int | float | str | bool) or value is None else ""
+    if not text:
+        text = "a JSON array" if isinstance(value, list) else "a JSON object"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def checked_number(value: Any, path: str, *, integer: bool = False) -> Any:
+    """``value`` as a float (int when ``integer``) when it is a finite JSON number in its
+    field's valid range (:data:`sbomp.limits.RANGES`); else a ScenarioError naming ``path``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{path}: must be a number, got {_short(value)}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ScenarioError(f"{path}: must be finite, got {value!r}")
+    if integer and isinstance(value, float) and not value.is_integer():
+        raise ScenarioError(f"{path}: must be an integer, got {value!r}")
+    broken = _lim.range_error(path, value)
+    if broken is not None:
+        raise ScenarioError(f"{path}: {broken}")
+    if isinstance(value, int) and abs(value) > 2**53:
+        raise ScenarioError(f"{path}: must be at most 2**53 in magnitude, got {_short(value)}")
+    return int(value) if integer else float(value)
+
+
 def _lanes_field(r: _Reader, key: str, n_lanes: int) -> tuple[int, ...]:
     if not r.has(key):
         r.used.add(key)
@@ -225,7 +252,7 @@ def _lanes_field(r: _Reader, key: str, n_lanes: int) -> tuple[int, ...]:
     for i, v in enumerate(values):
         p = f"{r._p(key)}[{i}]"
         _require(isinstance(v, int) and not isinstance(v, bool), p, "must be an integer lane")
-        _require(0 <= v < n_lanes, p, f"lane {v} out of range 0..{n_lanes - 1}")
+        _require(0 <= v < n_lanes, p, f"lane {_short(v)} out of range 0..{n_lanes - 1}")
         out.append(int(v))
     _require(len(out) > 0, r._p(key), "must list at least one lane")
     return tuple(sorted(set(out)))
@@ -270,7 +297,26 @@ def _parse_planning(r: _Reader) -> Planning:
     _require(pl.lane_change_cost >= 0, f"{p}.lane_change_cost", "must be >= 0")
     _require(pl.gap_min >= 0, f"{p}.gap_min", "must be >= 0")
     _require(pl.time_headway >= 0, f"{p}.time_headway", "must be >= 0")
+    # horizons of at least one step (CONVENTIONS 27): the start is never terminal
+    _require(pl.horizon_t >= pl.dt, f"{p}.horizon_t", f"must be >= dt = {pl.dt:g} s (one step)")
+    ds = 0.5 * pl.da * pl.dt * pl.dt
+    _require(
+        pl.horizon_s >= ds, f"{p}.horizon_s", f"must be >= ds = da dt^2 / 2 = {ds:g} m (one station)"
+    )
     return pl
+
+
+def _check_accelerations(vp: VehicleParams, pl: Planning) -> None:
+    """At most :data:`sbomp.limits.MAX_ACCELERATIONS` accelerations m da in [a_min, a_max]."""
+    eps = 1e-9
+    n = math.floor((vp.a_max + eps) / pl.da) + math.floor((-vp.a_min + eps) / pl.da) + 1
+    cap = _lim.MAX_ACCELERATIONS
+    _require(
+        n <= cap,
+        "planning.da",
+        f"gives {n} accelerations in [vehicle.a_min, vehicle.a_max] = [{vp.a_min:g}, "
+        f"{vp.a_max:g}] m/s^2 (at most {cap}: increase da or narrow the range)",
+    )
 
 
 def scenario_from_dict(obj: Any) -> Scenario:
@@ -320,9 +366,11 @@ def scenario_from_dict(obj: Any) -> Scenario:
     vehicle = _parse_vehicle(r.child("vehicle"))
     _require(ego.v <= vehicle.v_max + 1e-9, "ego.v", "must be <= vehicle.v_max")
     planning = _parse_planning(r.child("planning"))
+    _check_accelerations(vehicle, planning)
 
     others = []
     seen_ids: set[str] = set()
+    n_samples = 0
     for i, o in enumerate(r.array("others", [])):
         orr = _Reader(o, f"others[{i}]")
         oid = orr.string("id", f"veh{i}")
@@ -341,8 +389,21 @@ def scenario_from_dict(obj: Any) -> Scenario:
                 _require(0 <= ts.lane < n_lanes, f"{sr.path}.lane", f"lane {ts.lane} out of range")
                 if samples:
                     _require(ts.t > samples[-1].t, f"{sr.path}.t", "must be strictly increasing")
+                    speed = abs(ts.s - samples[-1].s) / (ts.t - samples[-1].t)
+                    _require(
+                        speed <= _lim.MAX_SAMPLED_SPEED,
+                        f"{sr.path}.s",
+                        f"implies {speed:.4g} m/s since the previous sample "
+                        f"(at most {_lim.MAX_SAMPLED_SPEED:g} m/s)",
+                    )
                 samples.append(ts)
             _require(len(samples) > 0, f"others[{i}].trajectory", "must have at least one sample")
+            n_samples += len(samples)
+            _require(
+                n_samples <= _lim.MAX_TOTAL_SAMPLES,
+                f"others[{i}].trajectory",
+                f"more than {_lim.MAX_TOTAL_SAMPLES} trajectory samples in all vehicles",
+            )
             for key in ("lane", "s", "v", "a"):
                 _require(
                     not orr.has(key),
@@ -377,19 +438,14 @@ def scenario_from_dict(obj: Any) -> Scenario:
         for k, iv in enumerate(tr.array("closed", [])):
             p = f"traffic_lights[{i}].closed[{k}]"
             _require(isinstance(iv, list) and len(iv) == 2, p, "must be a [start, end] pair")
-            a, b = iv
-            for x in (a, b):
-                _require(
-                    isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x),
-                    p,
-                    "bounds must be finite numbers",
-                )
+            a, b = (checked_number(x, f"{p}[{n}]") for n, x in enumerate(iv))
             _require(b >= a, p, "end must be >= start")
             closed.append((float(a), float(b)))
         tr.done()
         p = f"traffic_lights[{i}]"
         _require(cycle >= 0, f"{p}.cycle", "must be >= 0")
         if cycle > 0:
+            _require(cycle >= 1.0, f"{p}.cycle", "must be 0 (not cyclic) or >= 1 s")
             _require(0 <= green <= cycle, f"{p}.green", "must be in [0, cycle]")
             _require(0 <= yellow <= cycle - green, f"{p}.yellow", "must be in [0, cycle - green]")
         else:
@@ -412,23 +468,35 @@ def scenario_from_dict(obj: Any) -> Scenario:
 
 
 def _check_overlaps(sc: Scenario) -> None:
-    """No two vehicles (the ego included) may overlap physically at t0 in a shared lane."""
-    from sbomp.prediction import position_at
+    """No two vehicles (the ego included) may overlap physically at t0 in a shared lane.
+
+    Per lane, the boxes [s - L, s] sorted by their rear end: a box overlaps an earlier one
+    exactly when it starts more than 1e-9 m before the largest front end seen so far, so the
+    check is O(n log n) (sorting) instead of comparing every pair."""
+    from sbomp.prediction import positions
 
     t0 = sc.ego.t
-    boxes = [("ego", {sc.ego.lane}, sc.ego.s - sc.vehicle.length, sc.ego.s)]
+    at = np.array([t0], dtype=np.float64)
+    boxes = [("ego", 1 << sc.ego.lane, sc.ego.s - sc.vehicle.length, sc.ego.s)]
     for i, o in enumerate(sc.others):
-        s, lanes = position_at(o, t0, t0)
-        boxes.append((f"others[{i}]", set(lanes), s - o.length, s))
-    for a in range(len(boxes)):
-        for b in range(a + 1, len(boxes)):
-            na, la, lo_a, hi_a = boxes[a]
-            nb, lb, lo_b, hi_b = boxes[b]
-            if la & lb and min(hi_a, hi_b) - max(lo_a, lo_b) > 1e-9:
+        s, mask = positions(o, at, t0)
+        boxes.append((f"others[{i}]", int(mask[0]), float(s[0]) - o.length, float(s[0])))
+    for lane in range(sc.road.lanes):
+        in_lane = sorted(
+            (b[2], n) for n, b in enumerate(boxes) if b[1] >> lane & 1
+        )  # (rear end, box index)
+        front, holder = -math.inf, -1
+        for lo_b, b in in_lane:
+            if holder >= 0 and min(front, boxes[b][3]) - lo_b > 1e-9:
+                na, nb = sorted((holder, b))
+                _, _, lo_a, hi_a = boxes[na]
+                _, _, lo_c, hi_c = boxes[nb]
                 raise ScenarioError(
-                    f"{nb}: overlaps {na} at t0 = {t0} s in lane {min(la & lb)} "
-                    f"([{lo_b:.2f}, {hi_b:.2f}] vs [{lo_a:.2f}, {hi_a:.2f}] m)"
+                    f"{boxes[nb][0]}: overlaps {boxes[na][0]} at t0 = {t0} s in lane {lane} "
+                    f"([{lo_c:.2f}, {hi_c:.2f}] vs [{lo_a:.2f}, {hi_a:.2f}] m)"
                 )
+            if boxes[b][3] > front:
+                front, holder = boxes[b][3], b
 
 
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
@@ -479,12 +547,24 @@ def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
     return out
 
 
+def readable_mode(fd: int) -> None:
+    """Give a temporary file the mode a plain ``open()`` would (0666 less the umask, usually
+    0644) instead of mkstemp's 0600, so that an atomically written output reads like any
+    other file."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    os.fchmod(fd, 0o666 & ~mask)
+
+
 def write_json_atomic(path: str | Path, obj: Any) -> None:
     """Write JSON to ``path`` atomically (temporary file in the same folder, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory (expected a file name)")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        readable_mode(fd)
         with os.fdopen(fd, "w") as f:
             json.dump(obj, f, indent=1, allow_nan=False)
             f.write("\n")
@@ -495,19 +575,80 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
         raise
 
 
+class _Pairs(dict):  # type: ignore[type-arg]
+    """A JSON object as parsed, remembering keys that occurred more than once."""
+
+    duplicates: tuple[str, ...] = ()
+
+
+def _object_pairs(pairs: list[tuple[str, Any]]) -> _Pairs:
+    out = _Pairs(pairs)
+    if len(out) != len(pairs):
+        seen: set[str] = set()
+        out.duplicates = tuple(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+    return out
+
+
+def _first_bad_value(obj: Any) -> str | None:
+    """``PATH: rule`` for the first duplicated key or non-finite number (NaN, Infinity or an
+    overflowing literal such as 1e400) in a parsed document, or None (an iterative walk)."""
+    stack: list[tuple[str, Any]] = [("", obj)]
+    while stack:
+        path, x = stack.pop()
+        if isinstance(x, dict):
+            dups = getattr(x, "duplicates", ())
+            if dups:
+                return f"{path}.{dups[0]}: duplicate key" if path else f"{dups[0]}: duplicate key"
+            stack.extend((f"{path}.{k}" if path else str(k), v) for k, v in reversed(x.items()))
+        elif isinstance(x, list):
+            stack.extend((f"{path}[{i}]", v) for i, v in reversed(list(enumerate(x))))
+        elif isinstance(x, float) and not math.isfinite(x):
+            return f"{path or 'value'}: must be finite, got {x!r}"
+    return None
+
+
+def _parse_int(digits: str) -> int:
+    """A JSON integer; one of more than 300 digits (outside every valid range) becomes a power
+    of ten of its magnitude, so that the field reading it reports the range it breaks instead
+    of Python's int_max_str_digits error."""
+    if len(digits) <= 300:
+        return int(digits)
+    sign = -1 if digits.startswith("-") else 1
+    return sign * 10 ** (len(digits.lstrip("-")) - 1)
+
+
+def parse_json_text(text: str | bytes, where: str) -> Any:
+    """Parse JSON strictly: duplicate keys, nesting deeper than the recursion limit, integers
+    longer than Python's digit limit and non-finite numbers are refused (ScenarioError naming
+    ``where`` and the field's JSON path)."""
+    try:
+        obj = json.loads(text, object_pairs_hook=_object_pairs, parse_int=_parse_int)
+    except json.JSONDecodeError as e:
+        raise ScenarioError(f"{where}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    except RecursionError:
+        raise ScenarioError(f"{where}: not valid JSON (nested too deeply)") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{where}: not valid JSON (not UTF-8 text)") from None
+    except ValueError as e:  # int_max_str_digits
+        raise ScenarioError(f"{where}: not valid JSON (a number is too long: {e})") from None
+    bad = _first_bad_value(obj)
+    if bad is not None:
+        raise ScenarioError(f"{where}: {bad}")
+    return obj
+
+
 def read_json(path: str | Path) -> Any:
     """Read a JSON file; unreadable files raise :class:`ScenarioError` naming the file."""
     try:
-        with open(path) as f:
-            return json.load(f, parse_constant=_reject_constant)
+        if Path(path).is_dir():
+            raise ScenarioError(f"{path}: is a directory (expected a JSON file)")
+        with open(path, "rb") as f:
+            data = f.read(_lim.MAX_FILE_BYTES + 1)
     except OSError as e:
         raise ScenarioError(f"{path}: cannot read ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise ScenarioError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
-
-
-def _reject_constant(name: str) -> float:
-    raise ScenarioError(f"{name} is not allowed (numbers must be finite)")
+    if len(data) > _lim.MAX_FILE_BYTES:
+        raise ScenarioError(f"{path}: larger than {_lim.MAX_FILE_BYTES // 2**20} MiB")
+    return parse_json_text(data, str(path))
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -300,7 +300,12 @@ def simulate(
     t_start = time.perf_counter()
     truth = scenario
     pl = truth.planning
-    n_exec = max(1, round(opt.replan_every / pl.dt))
+    n_exec = round(opt.replan_every / pl.dt)
+    if n_exec < 1 or abs(opt.replan_every - n_exec * pl.dt) > 1e-9 * max(1.0, opt.replan_every):
+        raise ValueError(
+            f"--replan-every: {opt.replan_every:g} s is not a whole number of planning steps "
+            f"(planning.dt = {pl.dt:g} s)"
+        )
     s_goal = truth.ego.s + pl.horizon_s
     t_end = truth.ego.t + opt.duration
     rng = np.random.default_rng(opt.seed) if opt.prediction_noise > 0 else None

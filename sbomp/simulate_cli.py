@@ -5,7 +5,8 @@ built-in suite). Per scenario, OUT/NAME/ receives ``simulation.json`` (per-cycle
 result), ``executed_plan.json`` (the closed-loop trajectory, sbomp.plan/1, checkable against
 ``truth.json``), ``hindsight_plan.json``, ``closed_loop.png`` (s-t diagrams with the hindsight
 optimum overlaid), ``cycles.png`` and ``closed_loop.gif``. Exit codes: 0 safe, 1 a violation
-(checker failure or negative safety margin), 2 bad input.
+(checker failure or negative safety margin) or, for one scenario, no plan from the start
+(as ``sbomp plan``), 2 bad input.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import argparse
 import sys
 from pathlib import Path
 from typing import Any
+
+from sbomp.cli_checks import float_at_least, int_at_least, output_folder
 
 
 def register(subparsers: Any) -> None:
@@ -31,29 +34,56 @@ def register(subparsers: Any) -> None:
         ),
     )
     p.add_argument("scenario", help="scenario file, builtin:NAME, CommonRoad XML, or builtin")
-    p.add_argument("--replan-every", type=float, default=1.0, help="seconds between replans")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds at most")
+    p.add_argument(
+        "--replan-every",
+        type=float_at_least(0.0, open_lo=True),
+        default=1.0,
+        help="time between replans [s], a whole number of planning steps dt (default: 1)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float_at_least(0.0, open_lo=True),
+        default=60.0,
+        help="simulated time at most [s] (default: 60)",
+    )
     p.add_argument(
         "--heuristic",
         default="st",
         choices=["zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml"],
+        help="the planner's heuristic (default: st)",
     )
-    p.add_argument("--epsilon", type=float, default=1.1, help="bound for weighted/ml (>= 1)")
-    p.add_argument("--anchor", default="st", choices=["dp", "st"])
+    p.add_argument(
+        "--epsilon",
+        type=float_at_least(1.0),
+        default=1.1,
+        help="bound for weighted/clamped-oracle/ml, finite >= 1 (default: 1.1)",
+    )
+    p.add_argument(
+        "--anchor", default="st", choices=["dp", "st"], help="anchor of the band (default: st)"
+    )
     p.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
     p.add_argument(
         "--prediction-noise",
-        type=float,
+        type=float_at_least(0.0),
         default=0.0,
         metavar="SIGMA",
         help="noise of the planner's predictions [m/s] (default 0: exact predictions)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the prediction noise")
-    p.add_argument("--max-seconds", type=float, default=30.0, help="search budget per cycle")
+    p.add_argument(
+        "--seed", type=int_at_least(0), default=0, help="seed of the prediction noise (default: 0)"
+    )
+    p.add_argument(
+        "--max-seconds",
+        type=float_at_least(0.0),
+        default=30.0,
+        help="time budget per cycle [s], tables included (default: 30)",
+    )
     p.add_argument("--out", default="out/simulate", help="output folder (default out/simulate)")
-    p.add_argument("--no-animation", action="store_true", help="skip the GIF")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNGs and the GIF")
-    p.add_argument("--quiet", action="store_true", help="no per-cycle log")
+    p.add_argument("--no-animation", action="store_true", help="skip the GIF (default: written)")
+    p.add_argument(
+        "--no-plots", action="store_true", help="skip the PNGs and the GIF (default: written)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no per-cycle log (default: logged)")
     p.set_defaults(func=cmd_simulate)
 
 
@@ -99,6 +129,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except ImportError as e:
             print(f"error: --heuristic ml: sbomp.learning is unavailable ({e})", file=sys.stderr)
             return 2
+    output_folder(args.out, "--out")
     scenarios = _scenarios(args.scenario)
     single = len(scenarios) == 1
     results = []
@@ -139,7 +170,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _write_suite_summary(results, Path(args.out) / "summary.md")
         print(f"summary: {Path(args.out) / 'summary.md'}")
     print(f"output: {args.out}/")
-    return 1 if any(r.violations for r in results) else 0
+    if any(r.violations for r in results):
+        return 1
+    # as `sbomp plan`: one scenario without a plan from the start is exit 1 (nothing was
+    # driven); a suite reports such scenarios in its summary
+    return 1 if single and results[0].status == "infeasible" else 0
 
 
 def _write_suite_summary(results: list[Any], path: Path) -> None:

@@ -92,14 +92,14 @@ def test_design_example_parses() -> None:
         (lambda d: d.update(schema="sbomp.scenario/9"), "schema: unknown schema"),
         (lambda d: d.pop("name"), "name: missing required field"),
         (lambda d: d.pop("ego"), "ego: missing required field"),
-        (lambda d: d["others"][0].update(length=-1.0), "others[0].length: must be > 0"),
-        (lambda d: d.setdefault("vehicle", {}).update(a_min=0.5), "vehicle.a_min: must be < 0"),
+        (lambda d: d["others"][0].update(length=-1.0), "others[0].length: must be in [0.1, 100] m"),
+        (lambda d: d.setdefault("vehicle", {}).update(a_min=0.5), "vehicle.a_min: must be in [-20, 0) m/s^2"),
         (lambda d: d["ego"].update(v=float("nan")), "ego.v: must be finite"),
         (lambda d: d["ego"].update(lane=5), "ego.lane: lane 5 out of range"),
         (lambda d: d["others"][0].update(lane=2), "others[0].lane: lane 2 out of range"),
         (lambda d: d["others"][0].update(s=3.0), "overlaps ego"),
         (lambda d: d["road"]["no_lane_change"][0].update(to=0.0), "must be > from"),
-        (lambda d: d.setdefault("planning", {}).update(dt=0), "planning.dt: must be > 0"),
+        (lambda d: d.setdefault("planning", {}).update(dt=0), "planning.dt: must be in [0.01, 60] s"),
         (lambda d: d.setdefault("planning", {}).update(substeps=2.5), "must be an integer"),
         (lambda d: d.update(colour="red"), "colour: unknown field"),
         (lambda d: d["ego"].update(v="fast"), "ego.v: must be a number"),
@@ -137,7 +137,7 @@ def test_random_scenarios_are_valid_and_deterministic() -> None:
 def test_nan_literal_in_file_is_rejected(tmp_path: Path) -> None:
     path = tmp_path / "nan.json"
     path.write_text(json.dumps(BASE).replace('"v": 12.0', '"v": NaN'))
-    with pytest.raises(ScenarioError, match="NaN is not allowed"):
+    with pytest.raises(ScenarioError, match="ego.v: must be finite, got nan"):
         load_scenario(path)
 
 
@@ -148,7 +148,7 @@ def test_nan_literal_in_file_is_rejected(tmp_path: Path) -> None:
         ('{"schema": "foo", "name": "x"}', "schema: unknown schema 'foo'"),
         (
             json.dumps({**BASE, "others": [{"id": "x", "lane": 0, "s": 40, "length": -2}]}),
-            "others[0].length: must be > 0",
+            "others[0].length: must be in [0.1, 100] m",
         ),
     ],
 )

@@ -11,6 +11,8 @@ import os
 import sys
 from typing import Any
 
+from sbomp.cli_checks import float_at_least, int_at_least
+
 HEURISTIC_CHOICES = ("zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml")
 
 
@@ -44,7 +46,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--epsilons",
         nargs="+",
-        type=float,
+        type=float_at_least(1.0),
         default=[1.1, 1.5],
         metavar="EPS",
         help="epsilons of the bounded heuristics (default: 1.1 1.5)",
@@ -60,14 +62,32 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--with-ocp", action="store_true", help="also compute the CasADi OCP reference per plan"
     )
-    p.add_argument("--ocp-refine", type=int, default=1, help="OCP control intervals per step")
     p.add_argument(
-        "--jobs", type=int, default=0, help="parallel processes (default: min(cores, scenarios))"
+        "--ocp-refine",
+        type=int_at_least(1),
+        default=1,
+        help="OCP control intervals per planner step, >= 1 (default: 1)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int_at_least(0),
+        default=0,
+        help="parallel processes, >= 0 (default: 0 = min(cores, scenarios))",
     )
     p.add_argument("--fresh", action="store_true", help="recompute every scenario (no resume)")
     p.add_argument("--no-reopen", action="store_true", help="A* without reopening closed nodes")
-    p.add_argument("--max-expansions", type=int, default=20_000_000)
-    p.add_argument("--max-seconds", type=float, default=60.0, help="search budget per row [s]")
+    p.add_argument(
+        "--max-expansions",
+        type=int_at_least(1),
+        default=20_000_000,
+        help="search budget per row in node expansions (default: 20000000)",
+    )
+    p.add_argument(
+        "--max-seconds",
+        type=float_at_least(0.0),
+        default=60.0,
+        help="time budget per row [s], tables included, finite >= 0 (default: 60)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the per-scenario s-t diagrams")
     p.add_argument(
         "--ml-check",
@@ -83,15 +103,17 @@ def register(subparsers: Any) -> None:
         help="self-test of the gate: add a heuristic outside its band (weighted A* with weight "
         "eps + 0.5 claiming eps); the audit must then fail and list it first",
     )
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder (created; reruns resume in it)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_audit)
 
 
 def cmd_audit(args: argparse.Namespace) -> int:
     """Run the audit; print the summary's location and the verdict."""
+    from sbomp.cli_checks import output_folder
     from verification.audit import AuditConfig, run_audit
 
+    output_folder(args.out, "--out")
     if args.checkpoint is not None and not os.path.exists(args.checkpoint):
         print(f"error: --checkpoint: {args.checkpoint}: no such file", file=sys.stderr)
         return 2

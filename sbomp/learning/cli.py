@@ -100,56 +100,115 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``dataset`` and ``train`` to the ``sbomp`` subcommands."""
+    from sbomp.cli_checks import float_at_least, int_at_least
+
     pd = sub.add_parser("dataset", help="datasets of labelled search states for h_ML")
-    pd.add_argument("action", choices=["generate", "report", "grid"])
+    pd.add_argument("action", choices=["generate", "report", "grid"], help="what to do")
     pd.add_argument("data", nargs="?", help="report: the dataset directory")
-    pd.add_argument("--scenarios", type=int, default=100, help="generate: random scenarios")
-    pd.add_argument("--seed", type=int, default=0)
-    pd.add_argument("--mode", choices=["paper", "exact"], default="exact")
-    pd.add_argument("--workers", type=int, default=1)
-    pd.add_argument("--per-shard", type=int, default=4, help="scenarios per shard file")
+    pd.add_argument(
+        "--scenarios",
+        type=int_at_least(1),
+        default=100,
+        help="generate: number of random scenarios, >= 1 (default: 100)",
+    )
+    pd.add_argument(
+        "--seed",
+        type=int_at_least(0),
+        default=0,
+        help="generate: seed of the random scenarios, >= 0 (default: 0)",
+    )
+    pd.add_argument(
+        "--mode",
+        choices=["paper", "exact"],
+        default="exact",
+        help="generate: labels of every reachable state by exact backward induction (exact), "
+        "or the paper's exhaustive search of Algorithm 1 (paper) (default: exact)",
+    )
+    pd.add_argument(
+        "--workers",
+        type=int_at_least(1),
+        default=1,
+        help="generate: parallel worker processes, >= 1 (default: 1)",
+    )
+    pd.add_argument(
+        "--per-shard",
+        type=int_at_least(1),
+        default=4,
+        help="generate: scenarios per shard file, >= 1 (default: 4)",
+    )
     pd.add_argument(
         "--small-fraction",
-        type=float,
+        type=float_at_least(0.0),
         default=0.25,
-        help="share of scenarios on the small random lattice",
+        help="generate: share of scenarios on the small random lattice, in [0, 1] (default: 0.25)",
     )
-    pd.add_argument("--out", default=None, help="generate: output directory; grid: PNG")
+    pd.add_argument("--out", default=None, help="generate: output directory; grid: PNG file")
     pd.add_argument("--scenario", default=None, help="grid: scenario (JSON or builtin:NAME)")
-    pd.add_argument("--cell-s", type=float, default=2.0)
-    pd.add_argument("--cell-t", type=float, default=0.5)
-    pd.add_argument("--quiet", action="store_true")
+    pd.add_argument(
+        "--cell-s",
+        type=float_at_least(0.0, open_lo=True),
+        default=2.0,
+        help="grid: cell length along the road [m], > 0 (default: 2)",
+    )
+    pd.add_argument(
+        "--cell-t",
+        type=float_at_least(0.0, open_lo=True),
+        default=0.5,
+        help="grid: cell duration [s], > 0 (default: 0.5)",
+    )
+    pd.add_argument("--quiet", action="store_true", help="no progress line")
     pd.set_defaults(func=_dataset_entry)
 
     pt = sub.add_parser("train", help="train the learned heuristic h_ML on a dataset")
-    pt.add_argument("data")
+    pt.add_argument("data", help="the dataset directory (sbomp dataset generate)")
     pt.add_argument("--out", required=True, help="checkpoint (.pt; a .json twin is written)")
-    pt.add_argument("--epochs", type=int, default=60)
-    pt.add_argument("--batch-size", type=int, default=2048)
-    pt.add_argument("--lr", type=float, default=3e-3)
-    pt.add_argument("--seed", type=int, default=0)
-    pt.add_argument("--val-fraction", type=float, default=0.15)
-    pt.add_argument("--patience", type=int, default=8)
-    pt.add_argument("--threads", type=int, default=2)
+    pt.add_argument(
+        "--epochs", type=int_at_least(1), default=60, help="most training epochs (default: 60)"
+    )
+    pt.add_argument(
+        "--batch-size", type=int_at_least(1), default=2048, help="rows per batch (default: 2048)"
+    )
+    pt.add_argument(
+        "--lr",
+        type=float_at_least(0.0, open_lo=True),
+        default=3e-3,
+        help="Adam learning rate (default: 0.003)",
+    )
+    pt.add_argument("--seed", type=int_at_least(0), default=0, help="training seed (default: 0)")
+    pt.add_argument(
+        "--val-fraction",
+        type=float_at_least(0.0),
+        default=0.15,
+        help="share of scenarios held out for validation (default: 0.15)",
+    )
+    pt.add_argument(
+        "--patience",
+        type=int_at_least(1),
+        default=8,
+        help="epochs without validation improvement before stopping (default: 8)",
+    )
+    pt.add_argument(
+        "--threads", type=int_at_least(1), default=2, help="torch CPU threads (default: 2)"
+    )
     pt.add_argument(
         "--quantile-dp",
         type=float,
         default=0.5,
-        help="quantile of h_* the h_DP head predicts (pinball loss; 0.5: the median)",
+        help="quantile of h_* the h_DP head predicts (pinball loss; default: 0.5, the median)",
     )
-    pt.add_argument("--quantile-st", type=float, default=0.9, help="the same for h_ST")
+    pt.add_argument("--quantile-st", type=float, default=0.9, help="the same for h_ST (default: 0.9)")
     pt.add_argument(
         "--dead-threshold",
         type=float,
         default=-1.0,
-        help="dead-end logit above which the planner uses eps h_A",
+        help="dead-end logit above which the planner uses eps h_A (default: -1)",
     )
     pt.add_argument(
         "--no-walks",
         action="store_true",
-        help="situation features only (no anchor walks, no certificates)",
+        help="situation features only (no anchor walks, no certificates; default: with walks)",
     )
-    pt.add_argument("--quiet", action="store_true")
+    pt.add_argument("--quiet", action="store_true", help="no progress line")
     pt.set_defaults(func=cmd_train)
 
 
