@@ -87,7 +87,7 @@ RANGES: dict[str, Range] = {
     "road.no_lane_change.to": STATION,
     "others.length": Range(0.1, 100.0, "m"),
     "others.s": STATION,
-    "others.v": Range(0.0, 100.0, "m/s"),
+    "others.v": Range(0.0, 150.0, "m/s"),
     "others.a": Range(-20.0, 20.0, "m/s^2"),
     "others.trajectory.t": TIME,
     "others.trajectory.s": STATION,
@@ -100,7 +100,7 @@ RANGES: dict[str, Range] = {
 }
 
 #: highest speed [m/s] a sampled trajectory may imply between two samples
-MAX_SAMPLED_SPEED = 100.0
+MAX_SAMPLED_SPEED = 150.0
 #: most accelerations per step: the kernels keep a step's feasible actions in one 64-bit word
 MAX_ACCELERATIONS = 64
 

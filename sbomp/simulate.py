@@ -63,7 +63,7 @@ from sbomp.plan import Plan, PlanAction, PlanState
 from sbomp.scenario import EgoState, OtherVehicle, Scenario
 
 #: kinds of checker violations that are not failures of a closed loop (see the module doc)
-IGNORED_CHECKS = ("horizon",)
+IGNORED_CHECKS = ("horizon", "claim")  # the closed loop claims no optimum (CONVENTIONS 27)
 
 
 @dataclass(frozen=True)

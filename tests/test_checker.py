@@ -387,7 +387,8 @@ def test_continuous_terminal_cost_from_plan() -> None:
 def test_infeasible_plan_without_states_is_valid() -> None:
     plan: dict[str, Any] = {"schema": "sbomp.plan/1", "status": "infeasible", "states": []}
     report = assert_valid(scenario(), plan)
-    assert report.recomputed_cost == 0.0
+    # a well-formed claim without a trajectory breaks no rule, but is no VALID plan (issue 28)
+    assert report.verdict == "NO PLAN" and math.isnan(report.recomputed_cost)
     plan["status"] = "optimal"
     assert kinds(scenario(), plan) == {"format"}
 
@@ -496,6 +497,7 @@ def test_lane_change_progress() -> None:
     bad = copy.deepcopy(plan)
     bad["actions"][3]["lane_change"] = 1  # a new change while one is under way
     bad["cost"] += 5000
+    bad["lower_bound"] = bad["cost"]  # the optimal claim's certificate stays consistent
     assert kinds(sc, bad) == {"lane_change"}
     bad = rollout(sc, changes={2: -1})  # off the road (lanes 0..1)
     bad["states"] = plan["states"]
@@ -506,6 +508,7 @@ def test_cost_off_by_one_joule() -> None:
     sc = scenario()
     plan = rollout(sc)
     plan["cost"] += 1.0
+    plan["lower_bound"] = plan["cost"]  # only the cost is wrong, not the claim's certificate
     report = check_plan(sc, plan)
     assert report.kinds() == {"cost"}
     (v,) = report.violations
@@ -541,7 +544,7 @@ def test_non_terminal_end_and_overrun() -> None:
     long = copy.deepcopy(plan)
     long["states"].append(dict(t=11.0, s=110.0, v=10.0, lane=0, to_lane=0))
     long["actions"].append(dict(a=0.0, lane_change=0))
-    long["cost"] = 11 * cruise_step(10.0)
+    long["cost"] = long["lower_bound"] = 11 * cruise_step(10.0)
     assert kinds(sc, long) == {"horizon"}
 
 
@@ -614,6 +617,7 @@ def test_report_to_dict_is_json() -> None:
     sc = scenario()
     plan = rollout(sc)
     plan["cost"] += 1.0
+    plan["lower_bound"] = plan["cost"]
     d = check_plan(sc, plan).to_dict()
     assert d["ok"] is False and d["violations"][0]["kind"] == "cost"
     json.dumps(d, allow_nan=False)

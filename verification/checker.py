@@ -81,6 +81,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import brentq
 
+from verification.checker_limits import (
+    MAX_SAMPLED_SPEED,
+    claim_problems,
+    load_json_strict,
+    range_rule,
+)
+
 SCENARIO_SCHEMA = "sbomp.scenario/1"
 PLAN_SCHEMA = "sbomp.plan/1"
 STATUSES = ("optimal", "bounded", "infeasible", "budget")
@@ -152,11 +159,20 @@ class CheckReport:
     violations: tuple[Violation, ...]
     recomputed_cost: float
     terminal_cost: float
+    states: int = 0  # states of the checked trajectory (0: a claim without one)
 
     @property
     def ok(self) -> bool:
-        """True when the plan breaks no rule."""
+        """True when the plan breaks no rule (an empty infeasible/budget claim breaks none)."""
         return not self.violations
+
+    @property
+    def verdict(self) -> str:
+        """``VALID`` (a trajectory that breaks no rule), ``NO PLAN`` (a well-formed
+        infeasible/budget claim without a trajectory: nothing to re-check) or ``INVALID``."""
+        if self.violations:
+            return "INVALID"
+        return "VALID" if self.states else "NO PLAN"
 
     def kinds(self) -> set[str]:
         """The set of violated rule kinds."""
@@ -305,6 +321,9 @@ def _number(
         raise CheckerInputError(f"{name}: must be a number, got {x!r}")
     if not math.isfinite(x):
         raise CheckerInputError(f"{name}: must be finite, got {x!r}")
+    broken = range_rule(name, x)
+    if broken is not None:
+        raise CheckerInputError(f"{name}: {broken}, got {x:g}")
     if integer:
         if x != int(x):
             raise CheckerInputError(f"{name}: must be an integer, got {x!r}")
@@ -435,6 +454,9 @@ def parse_scenario(obj: Any) -> Problem:
         ("time_headway", pl.time_headway >= 0),
     ):
         _check(ok, f"scenario.planning.{name}", "out of range")
+    _check(pl.horizon_t >= pl.dt, "scenario.planning.horizon_t", "must be >= dt (one step)")
+    ds = 0.5 * pl.da * pl.dt * pl.dt
+    _check(pl.horizon_s >= ds, "scenario.planning.horizon_s", "must be >= da dt^2 / 2 (one station)")
 
     others = []
     for i, o in enumerate(_array(sc, "others", "scenario")):
@@ -455,6 +477,12 @@ def parse_scenario(obj: Any) -> Problem:
                 lane = _number(smp, "lane", q, integer=True)
                 _check(0 <= lane < n_lanes, f"{q}.lane", f"must be a lane in 0..{n_lanes - 1}")
                 _check(not samples or ts > samples[-1][0], f"{q}.t", "must be strictly increasing")
+                _check(
+                    not samples
+                    or abs(ss - samples[-1][1]) <= MAX_SAMPLED_SPEED * (ts - samples[-1][0]),
+                    f"{q}.s",
+                    f"implies more than {MAX_SAMPLED_SPEED:g} m/s since the previous sample",
+                )
                 samples.append((ts, ss, lane))
             others.append(Other(oid, length, samples=tuple(samples)))
         else:
@@ -477,6 +505,9 @@ def parse_scenario(obj: Any) -> Problem:
                 for x in iv
             )
             _check(ok, q, "must be a [start, end] pair of finite numbers")
+            for bound in iv:
+                broken = range_rule(f"{p}.closed", bound)
+                _check(broken is None, q, f"bounds {broken}")
             _check(iv[1] >= iv[0], q, "end must be >= start")
             closed.append((float(iv[0]), float(iv[1])))
         light = Light(
@@ -488,6 +519,7 @@ def parse_scenario(obj: Any) -> Problem:
             tuple(closed),
         )
         _check(light.cycle >= 0, f"{p}.cycle", "must be >= 0")
+        _check(light.cycle == 0 or light.cycle >= 1.0, f"{p}.cycle", "must be 0 or >= 1 s")
         lights.append(light)
 
     return Problem(
@@ -1192,10 +1224,11 @@ def check_plan(
     out += bad
     if x is None:
         return CheckReport(tuple(out), math.nan, math.nan)
+    out += [Violation("claim", None, None, m) for m in claim_problems(plan, int(x.s.size), continuous)]
     if x.s.size == 0:
         if status not in ("infeasible", "budget"):
             out.append(Violation("format", None, None, f"a plan with status {status!r} is empty"))
-        return CheckReport(tuple(out), 0.0, 0.0)
+        return CheckReport(tuple(out), math.nan, math.nan)
 
     pl = p.planning
     h, k, n_change = pl.dt, 1, pl.lane_change_steps
@@ -1247,17 +1280,19 @@ def check_plan(
     out += _check_horizon(p, x, k)
     total, terminal, cost_violations = _check_cost(p, x, plan, h, continuous, tol)
     out += cost_violations
-    return CheckReport(tuple(out), total, terminal)
+    return CheckReport(tuple(out), total, terminal, int(x.s.size))
 
 
 def _read_json(path: str | Path, what: str) -> Any:
     try:
         with open(path, encoding="utf-8") as f:
-            return json.load(f)
+            return load_json_strict(f.read())
     except OSError as e:
         raise CheckerInputError(f"{what} {path}: cannot read ({e.strerror})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckerInputError(f"{what} {path}: not valid JSON ({e})") from None
+    except ValueError as e:
+        raise CheckerInputError(f"{what} {path}: not accepted JSON ({e})") from None
 
 
 def check_files(
@@ -1299,7 +1334,14 @@ def main(argv: list[str] | None = None) -> int:
         print(v)
     cost = report.recomputed_cost
     cost_txt = f"{cost / 1000:.6f} kJ" if math.isfinite(cost) else str(cost)
-    if report.ok:
+    if report.verdict == "NO PLAN":
+        plan = _read_json(args.plan, "plan")
+        reason = plan.get("reason")
+        why = ""
+        if isinstance(reason, dict) and isinstance(reason.get("message"), str):
+            why = f" (reason: {reason['message']})"
+        print(f"NO PLAN: the plan claims {plan.get('status')!r}{why}; no trajectory to re-check")
+    elif report.ok:
         print(f"VALID: recomputed cost {cost_txt}")
     else:
         print(f"INVALID: {len(report.violations)} violation(s); recomputed cost {cost_txt}")
@@ -1311,7 +1353,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as e:
             print(f"error: cannot write {args.json} ({e.strerror})", file=sys.stderr)
             return 2
-    return 0 if report.ok else 1
+    return 0 if report.verdict == "VALID" else 1
 
 
 if __name__ == "__main__":
