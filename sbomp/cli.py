@@ -312,8 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument(
         "--plan",
         default=None,
-        help="seed plan JSON (sbomp.plan/1) for a single SCENARIO (default: the optimal h_DP "
-        "plan)",
+        help="seed plan JSON (sbomp.plan/1) for a single SCENARIO (default: the optimal h_DP plan)",
     )
     pr.add_argument("--out", required=True, help="output folder")
     pr.add_argument(
@@ -358,15 +357,19 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sbomp`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    code = EXIT_OK
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # here, where a closed pipe is handled, not at interpreter exit
+        return code
     except (ScenarioError, UsageError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:
-        # the reader of stdout went away; every file was written before the report
+        # the reader of stdout went away (``| head -1``): the files were written before the
+        # report, so the run's own exit code stands (EXIT_OK if the pipe broke mid-run)
         silence_broken_stdout()
-        return EXIT_OK
+        return code
     except OSError as e:
         where = e.filename if e.filename is not None else "file"
         print(f"error: {where}: {e.strerror or e}", file=sys.stderr)

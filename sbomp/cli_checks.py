@@ -36,7 +36,9 @@ def float_at_least(lo: float, *, open_lo: bool = False) -> Callable[[str], float
     def parse(text: str) -> float:
         value = float(_number(text, float))
         if value < lo or (open_lo and value == lo):
-            raise argparse.ArgumentTypeError(f"must be {'>' if open_lo else '>='} {lo:g}, got {text}")
+            raise argparse.ArgumentTypeError(
+                f"must be {'>' if open_lo else '>='} {lo:g}, got {text}"
+            )
         return value
 
     return parse

@@ -145,8 +145,15 @@ _FACTORS = {
     "others": ("others", "other vehicles", "list fewer other vehicles"),
 }
 #: a dimension's size in the default scenario (what "large" is measured against)
-_TYPICAL = {"i_horizon": 20, "j_goal": 1600, "n_k": 60, "n_lc": 3, "n_lanes": 2,
-            "instants": 81, "others": 4}
+_TYPICAL = {
+    "i_horizon": 20,
+    "j_goal": 1600,
+    "n_k": 60,
+    "n_lc": 3,
+    "n_lanes": 2,
+    "instants": 81,
+    "others": 4,
+}
 
 
 def _dominant(sc: Scenario, term: str) -> tuple[str, str, str]:

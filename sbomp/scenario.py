@@ -301,7 +301,9 @@ def _parse_planning(r: _Reader) -> Planning:
     _require(pl.horizon_t >= pl.dt, f"{p}.horizon_t", f"must be >= dt = {pl.dt:g} s (one step)")
     ds = 0.5 * pl.da * pl.dt * pl.dt
     _require(
-        pl.horizon_s >= ds, f"{p}.horizon_s", f"must be >= ds = da dt^2 / 2 = {ds:g} m (one station)"
+        pl.horizon_s >= ds,
+        f"{p}.horizon_s",
+        f"must be >= ds = da dt^2 / 2 = {ds:g} m (one station)",
     )
     return pl
 

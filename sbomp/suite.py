@@ -319,21 +319,53 @@ def random_scenario_dict(
     }
 
 
-def random_scenario(seed: int, *, small: bool = True, **kw: Any) -> Scenario:
-    """A valid random scenario, deterministic in ``seed`` (invalid draws are redrawn)."""
+def random_scenario(
+    seed: int, *, small: bool = True, feasible: bool = False, **kw: Any
+) -> Scenario:
+    """A valid random scenario, deterministic in ``seed`` (invalid draws are redrawn).
+
+    ``feasible=False`` (the default) gives the draws that datasets, benchmarks and tests were
+    built on (the shipped checkpoint's ``dataset generate --scenarios 1500 --seed 1``
+    included): about a third of them have no plan, most of those already unsafe at the start.
+    ``feasible=True`` keeps drawing from the same generator until the draw has a plan
+    (:func:`plausibly_feasible`): the ``random:N:SEED`` audit suite's draws, all feasible
+    (CONVENTIONS 27).
+    """
     rng = np.random.default_rng(seed)
     for _ in range(1000):
         d = random_scenario_dict(rng, name=f"random_{seed}", small=small, **kw)
         # drop vehicles that overlap the ego or each other at t0
         try:
-            return scenario_from_dict(d)
+            sc = scenario_from_dict(d)
         except ScenarioError:
             continue
+        if not feasible or plausibly_feasible(sc):
+            return sc
     raise RuntimeError(f"could not draw a valid scenario for seed {seed}")
 
 
+#: expansions the feasibility test of a random draw may spend (no wall-time limit: the test,
+#: and so the draw, is the same on every machine)
+FEASIBILITY_EXPANSIONS = 200_000
+
+
+def plausibly_feasible(sc: Scenario) -> bool:
+    """True when A* with h_ST finds a plan within :data:`FEASIBILITY_EXPANSIONS` expansions
+    (a safe start, a reachable horizon); deterministic."""
+    import math
+
+    from sbomp.planner import PlanningInstance, SearchOptions
+
+    inst = PlanningInstance(sc)
+    if not inst.start_is_safe():
+        return False
+    options = SearchOptions(max_expansions=FEASIBILITY_EXPANSIONS, max_seconds=math.inf)
+    return bool(inst.plan("st", options=options).states)
+
+
 def random_scenarios(n: int, seed: int, **kw: Any) -> list[Scenario]:
-    """``n`` random scenarios with seeds derived from ``seed``."""
+    """``n`` random scenarios with seeds derived from ``seed`` (``kw``: see
+    :func:`random_scenario`, e.g. ``feasible=True``)."""
     return [random_scenario(int(seed) * 100_003 + i, **kw) for i in range(n)]
 
 
@@ -345,4 +377,5 @@ __all__ = [
     "random_scenario",
     "random_scenarios",
     "random_scenario_dict",
+    "plausibly_feasible",
 ]

@@ -234,16 +234,19 @@ def load_suite(spec: str) -> list[SuiteEntry]:
         for name in builtin_names():
             entries.append((name, builtin_dict(name), f"builtin:{name}"))
     elif spec.startswith("random:"):
+        # random:N:SEED: plausibly feasible draws; random:N:SEED:any: every draw (CONVENTIONS 27)
         parts = spec.split(":")
         try:
             n, seed = int(parts[1]), int(parts[2])
-            if len(parts) != 3 or n < 1:
+            if len(parts) not in (3, 4) or n < 1 or (len(parts) == 4 and parts[3] != "any"):
                 raise ValueError
         except (ValueError, IndexError):
-            raise ValueError(f"--suite: expected random:N:SEED with N >= 1, got {spec!r}") from None
+            raise ValueError(
+                f"--suite: expected random:N:SEED or random:N:SEED:any with N >= 1, got {spec!r}"
+            ) from None
         from sbomp.suite import random_scenarios
 
-        for sc in random_scenarios(n, seed):
+        for sc in random_scenarios(n, seed, feasible=len(parts) == 3):
             entries.append((sc.name, scenario_to_dict(sc), spec))
     else:
         path = Path(spec)
@@ -953,8 +956,37 @@ def _load_existing(path: Path, key: str) -> dict[str, Any] | None:
     except (OSError, json.JSONDecodeError):
         return None
     if isinstance(obj, dict) and obj.get("key") == key and obj.get("schema") == AUDIT_SCHEMA:
-        return obj
+        return _rebased(obj, path.parent.parent)
     return None
+
+
+def _rebased(result: dict[str, Any], out: Path) -> dict[str, Any]:
+    """A reused result whose paths (files, plots, the reproduce commands) name the folder it
+    was written in, rewritten to name ``out``: an audit folder that was copied or moved and
+    is resumed there points at its own files (CONVENTIONS 27)."""
+    sid = Path(str(result.get("scenario", {}).get("file", ""))).stem
+    old = str(result.get("scenario", {}).get("file", ""))
+    tail = f"scenarios/{sid}.json"
+    if not sid or not old.endswith(tail):
+        return result
+    old_out = old[: -len(tail)].rstrip("/") or "."
+    if old_out == str(out):
+        return result
+    old_prefix, new_prefix = old_out + "/", str(out) + "/"
+
+    def fix(x: Any) -> Any:
+        if isinstance(x, str):
+            if x.startswith(old_prefix) or f" {old_prefix}" in x:
+                x = new_prefix + x[len(old_prefix) :] if x.startswith(old_prefix) else x
+                return x.replace(f" {old_prefix}", f" {new_prefix}")
+            return x
+        if isinstance(x, dict):
+            return {k: fix(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [fix(v) for v in x]
+        return x
+
+    return fix(result)  # type: ignore[no-any-return]
 
 
 def run_audit(
@@ -1015,7 +1047,11 @@ def run_audit(
                 _progress(done, total, t0, _last(res), progress)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        from sbomp.workers import worker_init
+
+        with cf.ProcessPoolExecutor(
+            max_workers=jobs, mp_context=ctx, initializer=worker_init, initargs=(os.getpid(),)
+        ) as pool:
             futures = {pool.submit(audit_scenario, task): task for task in tasks}
             try:
                 for fut in cf.as_completed(futures):

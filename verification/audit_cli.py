@@ -32,7 +32,9 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--suite",
         default="builtin",
-        help="builtin (default), random:N:SEED, a folder of scenario JSON files, or one file",
+        help="builtin (default), random:N:SEED (N random scenarios, each redrawn until it has "
+        "a plan), random:N:SEED:any (every draw: about a quarter have no plan, most of them "
+        "unsafe at the start), a folder of scenario JSON files, or one file",
     )
     p.add_argument(
         "--heuristics",

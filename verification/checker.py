@@ -456,7 +456,9 @@ def parse_scenario(obj: Any) -> Problem:
         _check(ok, f"scenario.planning.{name}", "out of range")
     _check(pl.horizon_t >= pl.dt, "scenario.planning.horizon_t", "must be >= dt (one step)")
     ds = 0.5 * pl.da * pl.dt * pl.dt
-    _check(pl.horizon_s >= ds, "scenario.planning.horizon_s", "must be >= da dt^2 / 2 (one station)")
+    _check(
+        pl.horizon_s >= ds, "scenario.planning.horizon_s", "must be >= da dt^2 / 2 (one station)"
+    )
 
     others = []
     for i, o in enumerate(_array(sc, "others", "scenario")):
@@ -1224,7 +1226,9 @@ def check_plan(
     out += bad
     if x is None:
         return CheckReport(tuple(out), math.nan, math.nan)
-    out += [Violation("claim", None, None, m) for m in claim_problems(plan, int(x.s.size), continuous)]
+    out += [
+        Violation("claim", None, None, m) for m in claim_problems(plan, int(x.s.size), continuous)
+    ]
     if x.s.size == 0:
         if status not in ("infeasible", "budget"):
             out.append(Violation("format", None, None, f"a plan with status {status!r} is empty"))

@@ -196,7 +196,9 @@ def register(sub: Any) -> None:
         default=0.5,
         help="quantile of h_* the h_DP head predicts (pinball loss; default: 0.5, the median)",
     )
-    pt.add_argument("--quantile-st", type=float, default=0.9, help="the same for h_ST (default: 0.9)")
+    pt.add_argument(
+        "--quantile-st", type=float, default=0.9, help="the same for h_ST (default: 0.9)"
+    )
     pt.add_argument(
         "--dead-threshold",
         type=float,

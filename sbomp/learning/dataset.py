@@ -523,7 +523,11 @@ def generate(
                 yield write_shard(cfg, out, s)
             return
         ctx = mp.get_context("spawn")
-        pool = ctx.Pool(min(workers, len(pending)))
+        from sbomp.workers import worker_init
+
+        pool = ctx.Pool(
+            min(workers, len(pending)), initializer=worker_init, initargs=(os.getpid(),)
+        )
         try:
             yield from pool.imap_unordered(_worker, [(cfg.to_dict(), str(out), s) for s in pending])
             pool.close()

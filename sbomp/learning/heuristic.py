@@ -86,6 +86,7 @@ from sbomp.learning.representation import (
 )
 from sbomp.learning.unmanaged import unmanaged
 from sbomp.plan import Plan
+from sbomp.scenario import ScenarioError, parse_json_text
 
 CHECKPOINT_FORMAT = "sbomp.h_ml/1"
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"
@@ -248,7 +249,9 @@ def _load_cached(path: str, _mtime: float) -> Checkpoint:
         if not src.exists():
             raise CheckpointError(f"checkpoint {src}: no such file")
         try:
-            meta = json.loads(src.read_text())
+            meta = parse_json_text(src.read_bytes(), str(src))
+        except ScenarioError as e:
+            raise CheckpointError(f"checkpoint {e}") from None
         except (OSError, json.JSONDecodeError) as e:
             raise CheckpointError(f"checkpoint {src}: unreadable ({e})") from None
         if not isinstance(meta, dict):
@@ -275,16 +278,13 @@ def _load_cached(path: str, _mtime: float) -> Checkpoint:
     if not isinstance(raw, dict) or set(raw) != {"dp", "st"}:
         raise CheckpointError(f"checkpoint {src}: field 'weights' must hold anchors dp and st")
     n_f = len(meta["features"])
-    weights = {}
-    for a, w in raw.items():
-        arrs = tuple(
-            np.ascontiguousarray(np.asarray(w[k], dtype=np.float64))
-            for k in ("W1", "b1", "W2", "b2", "W3", "b3")
-        )
-        if arrs[0].shape[1] != n_f or arrs[4].shape[0] != 2:
-            raise CheckpointError(f"checkpoint {src}: field 'weights.{a}' has the wrong shape")
-        weights[a] = arrs
+    weights = {a: _checked_weights(str(src), a, w, n_f) for a, w in raw.items()}
     model = meta.get("model", {})
+    if not isinstance(model, dict):
+        raise CheckpointError(f"checkpoint {src}: field 'model' must be an object")
+    dead = model.get("dead_threshold", 2.0)
+    if isinstance(dead, bool) or not isinstance(dead, int | float) or not math.isfinite(dead):
+        raise CheckpointError(f"checkpoint {src}: field 'model.dead_threshold' must be finite")
     rep = RepresentationConfig.from_dict(meta["representation"])
     return Checkpoint(
         str(src),
@@ -294,6 +294,56 @@ def _load_cached(path: str, _mtime: float) -> Checkpoint:
         dict(meta.get("support", {})),
         {k: v for k, v in meta.items() if k not in ("weights", "state_dict")},
     )
+
+
+#: the largest hidden layer a checkpoint may declare (the shipped one has 32 and 16 units)
+MAX_HIDDEN = 4096
+
+
+def _checked_weights(src: str, anchor: str, w: Any, n_f: int) -> tuple[np.ndarray, ...]:
+    """(W1, b1, W2, b2, W3, b3) of one anchor as contiguous float64 arrays, after checking
+    every array's dtype (numbers), shape (W1 h1 x n_f, b1 h1, W2 h2 x h1, b2 h2, W3 2 x h2,
+    b3 2: what :func:`mlp_forward` indexes without bounds checks) and finiteness; else a
+    CheckpointError naming the field (CONVENTIONS 27)."""
+    names = ("W1", "b1", "W2", "b2", "W3", "b3")
+    if not isinstance(w, dict) or any(k not in w for k in names):
+        raise CheckpointError(f"checkpoint {src}: field 'weights.{anchor}' must hold {names}")
+    arrs = []
+    for k in names:
+        field_name = f"checkpoint {src}: field 'weights.{anchor}.{k}'"
+        try:
+            raw = np.asarray(w[k])
+        except (ValueError, TypeError):
+            raise CheckpointError(f"{field_name} is not a rectangular array") from None
+        if raw.dtype.kind not in "iuf":
+            raise CheckpointError(f"{field_name} must hold numbers (dtype {raw.dtype})")
+        arr = np.ascontiguousarray(raw, dtype=np.float64)
+        if not np.all(np.isfinite(arr)):
+            raise CheckpointError(f"{field_name} holds NaN or infinite values")
+        arrs.append(arr)
+    W1, b1, W2, b2, W3, b3 = arrs
+    h1 = W1.shape[0] if W1.ndim == 2 else -1
+    h2 = W2.shape[0] if W2.ndim == 2 else -1
+    expected = {
+        "W1": (h1, n_f),
+        "b1": (h1,),
+        "W2": (h2, h1),
+        "b2": (h2,),
+        "W3": (2, h2),
+        "b3": (2,),
+    }
+    for k, arr in zip(names, arrs, strict=True):
+        if h1 < 1 or h2 < 1 or arr.shape != expected[k]:
+            raise CheckpointError(
+                f"checkpoint {src}: field 'weights.{anchor}.{k}' has shape {arr.shape}, "
+                f"expected {expected[k]} ({n_f} features, hidden layers {h1} and {h2})"
+            )
+    if max(h1, h2) > MAX_HIDDEN:
+        raise CheckpointError(
+            f"checkpoint {src}: field 'weights.{anchor}' has a hidden layer of "
+            f"{max(h1, h2)} units (at most {MAX_HIDDEN})"
+        )
+    return tuple(arrs)
 
 
 def support_problem(ck: Checkpoint, inst: Any) -> str | None:
