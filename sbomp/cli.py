@@ -356,7 +356,10 @@ def _extra_registrations() -> list[Callable[[Any], None]]:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``sbomp`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # usage errors (exit 2, argparse's "error: argument ...") and --help
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     code = EXIT_OK
     try:
         code = int(args.func(args))

@@ -63,7 +63,7 @@ from sbomp.plan import Plan, PlanAction, PlanState
 from sbomp.scenario import EgoState, OtherVehicle, Scenario
 
 #: kinds of checker violations that are not failures of a closed loop (see the module doc)
-IGNORED_CHECKS = ("horizon", "claim")  # the closed loop claims no optimum (CONVENTIONS 27)
+IGNORED_CHECKS = ("horizon",)
 
 
 @dataclass(frozen=True)
@@ -365,7 +365,9 @@ def simulate(
         if on_cycle is not None:
             on_cycle(cyc)
     executed_plan = Plan(
-        "bounded" if actions else "infeasible",
+        # a feasible trajectory without an optimality claim: status budget, trivial bound 0
+        # (a "bounded" claim needs cost <= epsilon * lower bound; CONVENTIONS 27)
+        "budget" if actions else "infeasible",
         energy if actions else math.inf,
         0.0 if actions else math.inf,
         f"closed-loop:{opt.heuristic}",

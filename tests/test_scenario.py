@@ -120,7 +120,7 @@ def test_lattice_too_large_is_refused_with_estimate() -> None:
     need = estimate_memory(sc)
     assert need > 2 * 1024**3
     with pytest.raises(
-        ScenarioError, match=r"planning: lattice too large for memory: about \d+ MiB"
+        ScenarioError, match=r"planning.horizon_s: lattice too large for memory: about \d+ MiB"
     ):
         check_size(sc)
 
