@@ -583,14 +583,6 @@ class _Pairs(dict):  # type: ignore[type-arg]
     duplicates: tuple[str, ...] = ()
 
 
-def _object_pairs(pairs: list[tuple[str, Any]]) -> _Pairs:
-    out = _Pairs(pairs)
-    if len(out) != len(pairs):
-        seen: set[str] = set()
-        out.duplicates = tuple(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-    return out
-
-
 def _first_bad_value(obj: Any) -> str | None:
     """``PATH: rule`` for the first duplicated key or non-finite number (NaN, Infinity or an
     overflowing literal such as 1e400) in a parsed document, or None (an iterative walk)."""
@@ -623,8 +615,30 @@ def parse_json_text(text: str | bytes, where: str) -> Any:
     """Parse JSON strictly: duplicate keys, nesting deeper than the recursion limit, integers
     longer than Python's digit limit and non-finite numbers are refused (ScenarioError naming
     ``where`` and the field's JSON path)."""
+    suspect = [False]  # a duplicate key or a non-finite number seen: find its path
+
+    def pairs(items: list[tuple[str, Any]]) -> _Pairs:
+        out = _Pairs(items)
+        if len(out) != len(items):
+            seen: set[str] = set()
+            out.duplicates = tuple(k for k, _ in items if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+            suspect[0] = True
+        return out
+
+    def number(literal: str) -> float:  # NaN, Infinity, -Infinity and every decimal number
+        x = float(literal)
+        if not math.isfinite(x):
+            suspect[0] = True
+        return x
+
     try:
-        obj = json.loads(text, object_pairs_hook=_object_pairs, parse_int=_parse_int)
+        obj = json.loads(
+            text,
+            object_pairs_hook=pairs,
+            parse_int=_parse_int,
+            parse_float=number,
+            parse_constant=number,
+        )
     except json.JSONDecodeError as e:
         raise ScenarioError(f"{where}: not valid JSON ({e.msg} at line {e.lineno})") from None
     except RecursionError:
@@ -633,7 +647,7 @@ def parse_json_text(text: str | bytes, where: str) -> Any:
         raise ScenarioError(f"{where}: not valid JSON (not UTF-8 text)") from None
     except ValueError as e:  # int_max_str_digits
         raise ScenarioError(f"{where}: not valid JSON (a number is too long: {e})") from None
-    bad = _first_bad_value(obj)
+    bad = _first_bad_value(obj) if suspect[0] else None
     if bad is not None:
         raise ScenarioError(f"{where}: {bad}")
     return obj
