@@ -18,6 +18,7 @@ import copy
 import json
 import os
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -277,16 +278,15 @@ def main() -> None:
                     interrupt_after=kw.get("interrupt_after"),
                     close_stdout=kw.get("close_stdout", False),
                 )
-                cells.append(f"{r.code}, {r.seconds:.1f}, {r.rss_mib:.0f}")
+                cell = f"{r.code}, {r.seconds:.1f}, {r.rss_mib:.0f}"
                 note = r.note
-                for f in ("pipe.json",):
-                    if (work / f).exists():
-                        note += f" [{f} written]"
-                        (work / f).unlink()
+                if (work / "pipe.json").exists():
+                    cell += " (P written)"
+                    (work / "pipe.json").unlink()
                 if (work / "nonexistent").exists():
-                    note += " [NONEXISTENT/x created]"
-                    for d in ("nonexistent/x", "nonexistent"):
-                        (work / d).rmdir()
+                    cell += " (NONEXISTENT/x created)"
+                    shutil.rmtree(work / "nonexistent")
+                cells.append(cell)
             print(f"| {cls} | {label} | " + " | ".join(cells) + f" | {note.replace('|', '/')} |")
             sys.stdout.flush()
 

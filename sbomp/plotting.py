@@ -107,6 +107,9 @@ def plot_plan(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=path.suffix or ".png", dir=path.parent)
+    from sbomp.scenario import readable_mode
+
+    readable_mode(fd)  # 0666 less the umask, not mkstemp's 0600
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)

@@ -563,6 +563,9 @@ def _save(fig: Any, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=path.suffix, dir=path.parent)
+    from sbomp.scenario import readable_mode
+
+    readable_mode(fd)  # 0666 less the umask, not mkstemp's 0600
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=100)

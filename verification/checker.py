@@ -24,6 +24,9 @@ What is checked (``docs/CONVENTIONS.md`` item numbers in brackets), each rule it
 ``speed_limit``   at every (problem) state but the start, in every lane it occupies [2, 5]
 ``horizon``       the last state is terminal and no earlier (problem) state is [3]
 ``cost``          the plan's cost is the recomputed cost; ``lower_bound <= cost`` [11, 12]
+``claim``         the status's claim: ``optimal`` lower bound = cost, ``bounded`` cost <=
+                  epsilon lower bound, ``infeasible`` without states, cost or bound, its
+                  optional ``reason`` {code, message, details} [27]
 
 Tolerances (:class:`Tolerances`) are applied in the plan's favour: a violation is reported only
 when a bound is broken by more than the tolerance. The terminal test and the goal test use the

@@ -380,6 +380,9 @@ def write_report(audit: dict[str, Any], path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".report.", suffix=".html", dir=path.parent)
+    from sbomp.scenario import readable_mode
+
+    readable_mode(fd)  # 0666 less the umask, not mkstemp's 0600
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)

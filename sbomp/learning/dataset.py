@@ -294,6 +294,9 @@ def write_shard(cfg: DatasetConfig, out: Path, shard: int) -> dict[str, Any]:
     records = [scenario_record(cfg, n) for n in cfg.shard_scenarios(shard)]
     path = shard_path(out, shard)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=out)
+    from sbomp.scenario import readable_mode
+
+    readable_mode(fd)  # 0666 less the umask, not mkstemp's 0600
     os.close(fd)
     try:
         with h5py.File(tmp, "w", track_order=True) as f:

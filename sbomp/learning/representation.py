@@ -880,6 +880,9 @@ def _save_figure(fig: Any, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    from sbomp.scenario import readable_mode
+
+    readable_mode(fd)  # 0666 less the umask, not mkstemp's 0600
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)
