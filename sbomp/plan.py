@@ -44,6 +44,8 @@ class Plan:
     states: tuple[PlanState, ...] = ()
     actions: tuple[PlanAction, ...] = ()
     stats: dict[str, float] = field(default_factory=dict)
+    #: why an ``infeasible`` plan has no states: {code, message, details} (sbomp.diagnosis)
+    reason: dict[str, Any] | None = None
 
     @property
     def suboptimality_bound(self) -> float:
@@ -56,7 +58,7 @@ class Plan:
         def num(x: float) -> float | None:
             return x if math.isfinite(x) else None
 
-        return {
+        out: dict[str, Any] = {
             "schema": PLAN_SCHEMA,
             "status": self.status,
             "cost": num(self.cost),
@@ -70,6 +72,9 @@ class Plan:
             "actions": [{"a": x.a, "lane_change": x.lane_change} for x in self.actions],
             "stats": dict(self.stats),
         }
+        if self.reason is not None:
+            out["reason"] = self.reason
+        return out
 
 
 def plan_from_dict(obj: Any) -> Plan:
@@ -105,6 +110,11 @@ def plan_from_dict(obj: Any) -> Plan:
         raise ScenarioError(f"states/actions: malformed entry ({e})") from None
     if states and len(actions) != len(states) - 1:
         raise ScenarioError("actions: must have one entry per step (len(states) - 1)")
+    reason = obj.get("reason")
+    if reason is not None and not (
+        isinstance(reason, dict) and isinstance(reason.get("code"), str)
+    ):
+        raise ScenarioError("reason: must be an object with a string 'code'")
     return Plan(
         status=status,
         cost=f(obj.get("cost"), "cost"),
@@ -114,6 +124,7 @@ def plan_from_dict(obj: Any) -> Plan:
         states=states,
         actions=actions,
         stats=dict(obj.get("stats", {})),
+        reason=reason,
     )
 
 

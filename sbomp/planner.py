@@ -153,8 +153,12 @@ class PlanningInstance:
         rollout: bool | None = None,
         prelude: int | None = None,
         probe_every: int | None = None,
+        diagnose: bool = True,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
+
+        An ``infeasible`` plan carries its ``reason`` (:func:`sbomp.diagnosis.diagnose`)
+        unless ``diagnose`` is False.
 
         ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
         the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19;
@@ -168,7 +172,7 @@ class PlanningInstance:
         if heuristic == "ml" and order_table is None:
             from sbomp.learning.heuristic import plan_with_learned_heuristic
 
-            return plan_with_learned_heuristic(  # type: ignore[no-any-return]
+            learned = plan_with_learned_heuristic(
                 self,
                 checkpoint=checkpoint,
                 epsilon=epsilon,
@@ -180,6 +184,7 @@ class PlanningInstance:
                 prelude=prelude,
                 probe_every=probe_every,
             )
+            return self._with_reason(learned, diagnose)
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
         if heuristic in BOUNDED and anchor not in ANCHORS:
@@ -209,7 +214,18 @@ class PlanningInstance:
         plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
         plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
         plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
-        return plan
+        return self._with_reason(plan, diagnose)
+
+    def _with_reason(self, plan: Plan, diagnose: bool) -> Plan:
+        """``plan``, with its reason when it is infeasible (and ``diagnose``)."""
+        if not diagnose or plan.status != "infeasible" or plan.reason is not None:
+            return plan
+        from sbomp.diagnosis import diagnose as diagnose_instance
+
+        t = time.perf_counter()
+        reason = diagnose_instance(self)
+        stats = {**plan.stats, "diagnosis_seconds": time.perf_counter() - t}
+        return replace(plan, reason=reason, stats=stats)
 
     def search(
         self,
