@@ -68,6 +68,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
         prelude=args.prelude,
         probe_every=args.probe,
     )
+    if plan.reason is not None and args.explain_seconds > 0:
+        from dataclasses import replace
+
+        from sbomp.diagnosis import explain
+
+        plan = replace(plan, reason=explain(sc, plan.reason, budget_s=args.explain_seconds))
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
     cost = f"{plan.cost / 1e3:.3f} kJ" if plan.states else "-"
@@ -80,6 +86,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"  expanded {plan.stats['expanded']}  generated {plan.stats['generated']}  "
         f"steps {max(len(plan.states) - 1, 0)}  tables {build_ms:.1f} ms  search {search_ms:.1f} ms"
     )
+    if plan.reason is not None:
+        print(f"  reason: {plan.reason['code']}: {plan.reason['message']}")
     if args.json:
         save_plan(plan, args.json)
         print(f"  plan written to {args.json}")
@@ -216,6 +224,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pp.add_argument("--max-expansions", type=int, default=5_000_000)
     pp.add_argument("--max-seconds", type=float, default=60.0)
+    pp.add_argument(
+        "--explain-seconds",
+        type=float,
+        default=20.0,
+        metavar="S",
+        help="infeasible: seconds for re-planning relaxed problems to find the single relaxation "
+        "that makes it feasible (default 20; 0: only the reason)",
+    )
     pp.set_defaults(func=cmd_plan)
 
     ps = sub.add_parser("scenarios", help="the built-in scenario suite")
