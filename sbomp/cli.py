@@ -269,7 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _extra_registrations() -> list[Callable[[Any], None]]:
     """Subcommands of the higher layers (datasets, learning, audit, simulation)."""
     regs: list[Callable[[Any], None]] = []
-    for module in ("sbomp.learning.cli", "verification.audit_cli", "sbomp.simulate_cli"):
+    modules = ("sbomp.learning.cli", "verification.audit_cli", "sbomp.simulate_cli")
+    for module in (*modules, "sbomp.commonroad_export"):
         try:
             mod = __import__(module, fromlist=["register"])
         except ModuleNotFoundError as e:

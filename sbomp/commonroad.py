@@ -990,6 +990,24 @@ def _traffic_lights(
     return out
 
 
+def _ego_and_corridor(
+    cr_scenario: Any, pp: Any, nt: _Net, dt: float, warnings: list[str]
+) -> tuple[_Ego, _Corridor, int]:
+    """The ego, its corridor and the ego lanelet (module docstring: Ego, Route and corridor)."""
+    src = nt.source
+    ego = _ego(cr_scenario, pp, dt, src, warnings)
+    goal = _goal_lanelets(nt, pp)
+    dist = _route_distances(nt, goal) if goal else {}
+    if not goal:
+        warnings.append("no goal lanelets or position: the ego's heading sets the direction")
+    ego_lanelet, ego_local = _choose_ego_lanelet(nt, ego.xy, ego.psi, dist, src)
+    if goal and ego_lanelet not in dist:
+        warnings.append(f"the goal lanelets {sorted(goal)} are not reachable from the ego")
+    cor = _build_corridor(nt, ego_lanelet, ego_local + 0.5 * ego.vehicle.length, dist)
+    warnings += cor.warnings
+    return ego, cor, ego_lanelet
+
+
 def _choose_planning_problem(pps: Any, wanted: int | None, src: str) -> tuple[int, Any]:
     probs = dict(getattr(pps, "planning_problem_dict", {}) or {})
     if not probs:
@@ -1033,16 +1051,7 @@ def convert_commonroad(
     warnings: list[str] = []
 
     # ---- ego, route, corridor
-    ego = _ego(cr_scenario, pp, dt, src, warnings)
-    goal = _goal_lanelets(nt, pp)
-    dist = _route_distances(nt, goal) if goal else {}
-    if not goal:
-        warnings.append("no goal lanelets or position: the ego's heading sets the direction")
-    ego_lanelet, ego_local = _choose_ego_lanelet(nt, ego.xy, ego.psi, dist, src)
-    if goal and ego_lanelet not in dist:
-        warnings.append(f"the goal lanelets {sorted(goal)} are not reachable from the ego")
-    cor = _build_corridor(nt, ego_lanelet, ego_local + 0.5 * ego.vehicle.length, dist)
-    warnings += cor.warnings
+    ego, cor, ego_lanelet = _ego_and_corridor(cr_scenario, pp, nt, dt, warnings)
     ego_sc, _d, ego_head = cor.ref.project(ego.xy)
     ego_s = round(float(ego_sc[0]) + 0.5 * ego.vehicle.length, 6)
     ego_lane = cor.offsets.index(0)
@@ -1131,6 +1140,22 @@ def convert_commonroad(
     return sc, report
 
 
+def read_commonroad(path: str | Path) -> tuple[Any, Any]:
+    """commonroad-io's (Scenario, PlanningProblemSet) of a file; CommonRoadImportError naming
+    the file when it cannot be read."""
+    reader = _commonroad_reader()
+    p = Path(path)
+    if not p.is_file():
+        raise CommonRoadImportError(f"{p}: cannot read (no such file)")
+    try:
+        with _quiet_commonroad():
+            return reader(str(p)).open()  # type: ignore[no-any-return]
+    except Exception as e:  # noqa: BLE001 - any reader failure is a bad file
+        raise CommonRoadImportError(
+            f"{p}: not a readable CommonRoad file ({type(e).__name__}: {e})"
+        ) from None
+
+
 def import_commonroad(
     path: str | Path,
     *,
@@ -1145,17 +1170,8 @@ def import_commonroad(
     Raises :class:`CommonRoadImportError` (a :class:`~sbomp.scenario.ScenarioError`) for an
     unreadable file, a missing ``commonroad-io``, or unsupported input, naming the culprit."""
     t_start = time.perf_counter()
-    reader = _commonroad_reader()
     p = Path(path)
-    if not p.is_file():
-        raise CommonRoadImportError(f"{p}: cannot read (no such file)")
-    try:
-        with _quiet_commonroad():
-            cr_scenario, pps = reader(str(p)).open()
-    except Exception as e:  # noqa: BLE001 - any reader failure is a bad file
-        raise CommonRoadImportError(
-            f"{p}: not a readable CommonRoad file ({type(e).__name__}: {e})"
-        ) from None
+    cr_scenario, pps = read_commonroad(p)
     sc, report = convert_commonroad(
         cr_scenario,
         pps,

@@ -1,0 +1,145 @@
+"""Real recorded traffic at scale (GitHub issue 29): CommonRoad solutions out (round trip through
+commonroad-io's solution reader), ``audit --suite commonroad:DIR``, the importer's refusals and
+left-out lanelets."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("commonroad")
+
+from sbomp.cli import main  # noqa: E402
+from sbomp.commonroad import (  # noqa: E402
+    _choose_planning_problem,
+    _ego_and_corridor,
+    _Net,
+    import_commonroad,
+    read_commonroad,
+)
+from sbomp.plan import load_plan  # noqa: E402
+from sbomp.planner import PlanningInstance  # noqa: E402
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "scenarios" / "commonroad"
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "commonroad"
+
+
+def _synthetic_xml(tmp: Path) -> Path:
+    """The synthetic 3-lane road of tests/test_commonroad.py, written as XML."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "tcr", Path(__file__).resolve().parent / "test_commonroad.py"
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sc, pps = mod.synthetic_scenario()
+    return mod._write(sc, pps, tmp / "synthetic.xml")  # type: ignore[no-any-return]
+
+
+def _corridor(path: Path) -> Any:
+    cr, pps = read_commonroad(path)
+    _id, pp = _choose_planning_problem(pps, None, str(path))
+    ego, cor, _ = _ego_and_corridor(cr, pp, _Net(cr.lanelet_network, str(path)), cr.dt, [])
+    return cr, ego, cor
+
+
+def _round_trip(xml: Path, tmp: Path, plan_file: Path) -> None:
+    """Export, read back with commonroad-io, compare with the plan at its states' times."""
+    from commonroad.common.solution import CommonRoadSolutionReader
+    from shapely import Point
+
+    out = tmp / "solution.xml"
+    assert main(["export-commonroad", str(xml), str(plan_file), "--out", str(out)]) == 0
+    plan = load_plan(plan_file)
+    sol = CommonRoadSolutionReader.open(str(out))
+    (pps,) = sol.planning_problem_solutions
+    cr, ego, cor = _corridor(xml)
+    assert pps.planning_problem_id == min(read_commonroad(xml)[1].planning_problem_dict)
+    assert pps.vehicle_model.name == "KS" and pps.trajectory_type.name == "KS"
+    states = pps.trajectory.state_list
+    steps = [int(s.time_step) for s in states]
+    assert steps == list(range(steps[0], steps[-1] + 1))  # every recorded time step
+    by_step = {int(s.time_step): s for s in states}
+    half = 0.5 * ego.vehicle.length
+    checked = 0
+    for st in plan.states:
+        k = int(round(st.t / cr.dt))
+        if abs(k * cr.dt - st.t) > 1e-9 or k not in by_step:
+            continue
+        x = by_step[k]
+        s_ref, _d, _h = cor.ref.project(np.asarray(x.position, dtype=float))
+        # positions: the plan's station (front bumper = centre + L/2) along the corridor ...
+        assert float(s_ref[0]) + half == pytest.approx(st.s, abs=1e-6)
+        assert float(x.velocity) == pytest.approx(st.v, abs=1e-9)
+        # ... on the plan's lane (inside its lanelets) when not mid-change
+        if st.lane == st.to_lane:
+            assert cor.lane_polys[st.lane].buffer(1e-6).contains(Point(*x.position))
+        checked += 1
+    assert checked == len(plan.states) or checked >= 2
+
+
+def test_solution_round_trip_synthetic(tmp_path: Path) -> None:
+    xml = _synthetic_xml(tmp_path)
+    assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
+    _round_trip(xml, tmp_path, tmp_path / "plan.json")
+
+
+def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
+    """A plan with a lane change, made by hand on the synthetic scenario's lattice."""
+    xml = _synthetic_xml(tmp_path)
+    sc, _rep = import_commonroad(xml)
+    plan = PlanningInstance(sc).plan("st")
+    assert plan.states
+    # a lane change towards lane ego+1 from the first state: the search's own plan if it changes
+    # lanes, else the checker-free geometric round trip still holds for a synthetic one
+    from dataclasses import replace
+
+    from sbomp.plan import PlanAction, PlanState, save_plan
+
+    st = list(plan.states)
+    acts = list(plan.actions)
+    lane0 = st[0].lane
+    target = lane0 + 1 if lane0 + 1 < sc.road.lanes else lane0 - 1
+    d = target - lane0
+    n_lc = sc.planning.lane_change_steps
+    acts[0] = PlanAction(acts[0].a, d)
+    for m in range(1, len(st)):
+        lane = lane0 if m < n_lc else target
+        st[m] = PlanState(st[m].t, st[m].s, st[m].v, lane, target)
+    hand = replace(plan, states=tuple(st), actions=tuple(acts))
+    save_plan(hand, tmp_path / "lc.json")
+    _round_trip(xml, tmp_path, tmp_path / "lc.json")
+    # mid-change the exported point lies between the two lane centrelines
+    from commonroad.common.solution import CommonRoadSolutionReader
+
+    sol = CommonRoadSolutionReader.open(str(tmp_path / "solution.xml"))
+    cr, _ego, cor = _corridor(xml)
+    k_mid = int(round(st[1].t / cr.dt))
+    x = next(s for s in sol.planning_problem_solutions[0].trajectory.state_list if s.time_step == k_mid)
+    _s, lat, _h = cor.ref.project(np.asarray(x.position, dtype=float))
+    d_lo = cor.ref.project(np.asarray(cor.lane_centers[min(lane0, target)].coords)[:1])[1][0]
+    d_hi = cor.ref.project(np.asarray(cor.lane_centers[max(lane0, target)].coords)[:1])[1][0]
+    assert min(d_lo, d_hi) + 0.1 < float(lat[0]) < max(d_lo, d_hi) - 0.1
+
+
+def test_export_refuses_a_plan_of_another_scenario(tmp_path: Path, capsys: Any) -> None:
+    xml = _synthetic_xml(tmp_path)
+    assert main(["plan", "builtin:overtake_2_lanes", "--json", str(tmp_path / "p.json")]) == 0
+    rc = main(["export-commonroad", str(xml), str(tmp_path / "p.json"), "--out", str(tmp_path / "o.xml")])
+    assert rc == 2
+    assert "not made for this scenario" in capsys.readouterr().err
+    assert not (tmp_path / "o.xml").exists()
+
+
+@pytest.mark.skipif(not (REAL / "ZAM_Tutorial-1_2_T-1.xml").is_file(), reason="no shared files")
+def test_solution_round_trip_real(tmp_path: Path) -> None:
+    xml = REAL / "ZAM_Tutorial-1_2_T-1.xml"
+    assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
+    _round_trip(xml, tmp_path, tmp_path / "plan.json")
