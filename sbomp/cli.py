@@ -164,7 +164,55 @@ def cmd_reference(args: argparse.Namespace) -> int:
 def cmd_import_commonroad(args: argparse.Namespace) -> int:
     from sbomp.commonroad import cli_import
 
-    return int(cli_import(args.file, args.out))
+    overrides = {
+        k: getattr(args, k)
+        for k in ("dt", "da", "time_headway", "gap_min")
+        if getattr(args, k) is not None
+    }
+    return int(
+        cli_import(
+            args.file,
+            args.out,
+            horizon_s=args.horizon_s,
+            horizon_t=args.horizon_t,
+            planning_overrides=overrides or None,
+            planning_problem_id=args.planning_problem,
+        )
+    )
+
+
+def add_import_options(p: argparse.ArgumentParser) -> None:
+    """The importer's planning settings (defaults: SBOMP's; CONVENTIONS 30)."""
+    from sbomp.commonroad import HORIZON_S_CAP
+    from sbomp.scenario import Planning
+
+    d = Planning()
+    p.add_argument("--dt", type=float, default=None, help=f"time step [s] (default {d.dt:g})")
+    p.add_argument(
+        "--da", type=float, default=None, help=f"acceleration step [m/s^2] (default {d.da:g})"
+    )
+    p.add_argument(
+        "--time-headway",
+        type=float,
+        default=None,
+        help=f"headway term of the safe gap [s] (default {d.time_headway:g})",
+    )
+    p.add_argument(
+        "--gap-min", type=float, default=None, help=f"standstill gap [m] (default {d.gap_min:g})"
+    )
+    p.add_argument(
+        "--horizon-s",
+        type=float,
+        default=None,
+        help=f"distance horizon [m] (default: to the corridor's end, at most {HORIZON_S_CAP:g})",
+    )
+    p.add_argument(
+        "--horizon-t",
+        type=float,
+        default=None,
+        help="time horizon [s] (default: the latest goal time, else the recording's end, minus t0)",
+    )
+    p.add_argument("--planning-problem", type=int, default=None, help="default: the lowest id")
 
 
 # --------------------------------------------------------------------------- parsing
@@ -259,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     pi = sub.add_parser("import-commonroad", help="convert a CommonRoad XML to a scenario")
     pi.add_argument("file")
     pi.add_argument("--out", required=True)
+    add_import_options(pi)
     pi.set_defaults(func=cmd_import_commonroad)
 
     for register in _extra_registrations():

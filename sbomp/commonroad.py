@@ -127,9 +127,21 @@ LANE_CHANGE_ROUTE_COST = 10.0  # m: cost of a lane change in the route search (a
 _NOT_VEHICLES = ("ROAD_BOUNDARY", "BUILDING", "PILLAR", "MEDIAN_STRIP")
 
 
+#: why the importer refuses a file (``CommonRoadImportError.code``, CONVENTIONS 30)
+REFUSAL_CODES = (
+    "missing_dependency", "unreadable", "no_planning_problem", "bad_time_step",
+    "empty_network", "broken_reference", "bad_ego", "ego_off_road", "unsupported_topology",
+    "corridor_too_short", "bad_obstacle", "bad_option", "invalid_scenario",
+)  # fmt: skip
+
+
 class CommonRoadImportError(ScenarioError):
     """A CommonRoad file that cannot be imported; the message names the file and the lanelet,
-    obstacle or light at fault."""
+    obstacle or light at fault, ``code`` (one of :data:`REFUSAL_CODES`) says which rule."""
+
+    def __init__(self, message: str, code: str = "unsupported_topology") -> None:
+        super().__init__(message)
+        self.code = code
 
 
 @dataclass(frozen=True)
@@ -164,6 +176,9 @@ class ImportReport:
     speed_limits: int
     warnings: tuple[str, ...] = ()
     seconds: float = 0.0
+    #: lanelets beside or across the corridor that it leaves out: (lanelet id, why) with why
+    #: ``opposite direction``, ``not adjacent`` or ``crossing`` (:func:`_left_out`)
+    left_out: tuple[tuple[int, str], ...] = ()
 
     def summary(self) -> str:
         """A few human-readable lines."""
@@ -194,7 +209,8 @@ def _commonroad_reader() -> Any:
     except ImportError:
         raise CommonRoadImportError(
             "commonroad-io is not installed: install the optional extra "
-            "(pip install 'sbomp[commonroad]')"
+            "(pip install 'sbomp[commonroad]')",
+            code="missing_dependency",
         ) from None
     return CommonRoadFileReader
 
@@ -306,7 +322,9 @@ class _Net:
     def get(self, lid: int) -> Any:
         ll = self.net.find_lanelet_by_id(int(lid))
         if ll is None:
-            raise CommonRoadImportError(f"{self.source}: lanelet {lid} is referenced but missing")
+            raise CommonRoadImportError(
+                f"{self.source}: lanelet {lid} is referenced but missing", code="broken_reference"
+            )
         return ll
 
     def succ(self, lid: int) -> list[int]:
@@ -405,6 +423,7 @@ class _Corridor:
     lane_centers: list[Any]
     ego_lanelet: int
     warnings: list[str] = field(default_factory=list)
+    left_out: list[tuple[int, str]] = field(default_factory=list)
 
     @property
     def lanes(self) -> int:
@@ -461,7 +480,8 @@ def _build_corridor(
                 warnings.append(f"corridor stops {ahead:.0f} m ahead of the ego: {why}")
                 break
             raise CommonRoadImportError(
-                f"{src}: unsupported topology {ahead:.0f} m ahead of the ego: {why}"
+                f"{src}: unsupported topology {ahead:.0f} m ahead of the ego: {why}",
+                code="unsupported_topology",
             )
         if nxt in visited:
             break
@@ -540,7 +560,8 @@ def _choose_ego_lanelet(
     if not cands:
         raise CommonRoadImportError(
             f"{src}: the ego at ({xy[0]:.2f}, {xy[1]:.2f}) heading {math.degrees(psi):.0f} deg"
-            f" is on no lanelet in its direction (lanelets there: {sorted(found) or 'none'})"
+            f" is on no lanelet in its direction (lanelets there: {sorted(found) or 'none'})",
+            code="ego_off_road",
         )
     best = min(cands)
     return best[3], float(best[4])
@@ -809,7 +830,7 @@ def _ego(cr_scenario: Any, pp: Any, dt: float, src: str, warnings: list[str]) ->
         xy = _xy(st0.position)
     except ValueError as e:
         msg = f"{src}: planning problem {pp.planning_problem_id}: {e}"
-        raise CommonRoadImportError(msg) from None
+        raise CommonRoadImportError(msg, code="bad_ego") from None
     psi = _num(getattr(st0, "orientation", 0.0) or 0.0)
     v_raw = _num(getattr(st0, "velocity", 0.0) or 0.0)
     t0 = _round_t(int(round(_num(st0.time_step))) * dt)
@@ -880,7 +901,9 @@ def _other_road_users(
         try:
             tr = _track(cor, obs, dt, stride)
         except ValueError as e:
-            raise CommonRoadImportError(f"{src}: obstacle {oid}: {e}") from None
+            raise CommonRoadImportError(
+                f"{src}: obstacle {oid}: {e}", code="bad_obstacle"
+            ) from None
         if tr is None:
             out.dropped.append(oid)
             continue
@@ -959,7 +982,8 @@ def _traffic_lights(
         tl = nt.net.find_traffic_light_by_id(tid)
         if tl is None:
             raise CommonRoadImportError(
-                f"{nt.source}: traffic light {tid} is referenced but missing"
+                f"{nt.source}: traffic light {tid} is referenced but missing",
+                code="broken_reference",
             )
         s_l = round(stops[tid], 6)
         if s_l < ego_s:
@@ -990,6 +1014,44 @@ def _traffic_lights(
     return out
 
 
+def _left_out(nt: _Net, cor: _Corridor) -> list[tuple[int, str]]:
+    """Lanelets the corridor leaves out although they lie beside or across it: neighbours
+    marked as driving the other way (``opposite direction``), and lanelets overlapping a
+    corridor lane by more than 1 m^2 without being part of it, aligned with it within
+    ``MAX_HEADING_DEG`` (``not adjacent``: not linked as a same-direction neighbour), against it
+    (``opposite direction``) or across it (``crossing``)."""
+    import shapely
+
+    inside = {lid for sl in cor.slices for lid in sl.values()}
+    out: dict[int, str] = {}
+    for sl in cor.slices:
+        for lid in sl.values():
+            ll = nt.get(lid)
+            for adj, same in ((ll.adj_left, ll.adj_left_same_direction),
+                              (ll.adj_right, ll.adj_right_same_direction)):  # fmt: skip
+                if adj is not None and not same and int(adj) in nt.preds and adj not in inside:
+                    out[int(adj)] = "opposite direction"
+    union = shapely.union_all(cor.lane_polys)
+    for lid in nt.ids:
+        if lid in inside or lid in out:
+            continue
+        poly = nt.get(lid).polygon.shapely_object
+        if not poly.intersects(union) or poly.intersection(union).area <= 1.0:
+            continue
+        c = np.asarray(nt.get(lid).center_vertices, dtype=np.float64)
+        mid = c[len(c) // 2 - 1 : len(c) // 2 + 1] if len(c) > 2 else c
+        head = math.atan2(mid[-1, 1] - mid[0, 1], mid[-1, 0] - mid[0, 0])
+        _s, _d, ref_head = cor.ref.project(mid.mean(axis=0))
+        rel = abs(float(_wrap(head - ref_head[0])))
+        if rel <= math.radians(MAX_HEADING_DEG):
+            out[lid] = "not adjacent"
+        elif rel >= math.pi - math.radians(MAX_HEADING_DEG):
+            out[lid] = "opposite direction"
+        else:
+            out[lid] = "crossing"
+    return sorted(out.items())
+
+
 def _ego_and_corridor(
     cr_scenario: Any, pp: Any, nt: _Net, dt: float, warnings: list[str]
 ) -> tuple[_Ego, _Corridor, int]:
@@ -1005,18 +1067,27 @@ def _ego_and_corridor(
         warnings.append(f"the goal lanelets {sorted(goal)} are not reachable from the ego")
     cor = _build_corridor(nt, ego_lanelet, ego_local + 0.5 * ego.vehicle.length, dist)
     warnings += cor.warnings
+    left = _left_out(nt, cor)
+    for why in ("opposite direction", "not adjacent", "crossing"):
+        ids = [lid for lid, w in left if w == why]
+        if ids:
+            warnings.append(f"lanelet(s) {ids} left out of the corridor: {why}")
+    cor.left_out = left
     return ego, cor, ego_lanelet
 
 
 def _choose_planning_problem(pps: Any, wanted: int | None, src: str) -> tuple[int, Any]:
     probs = dict(getattr(pps, "planning_problem_dict", {}) or {})
     if not probs:
-        raise CommonRoadImportError(f"{src}: the file has no planning problem (no ego)")
+        raise CommonRoadImportError(
+            f"{src}: the file has no planning problem (no ego)", code="no_planning_problem"
+        )
     if wanted is None:
         return min(probs), probs[min(probs)]
     if wanted not in probs:
         raise CommonRoadImportError(
-            f"{src}: no planning problem {wanted} (the file has {sorted(probs)})"
+            f"{src}: no planning problem {wanted} (the file has {sorted(probs)})",
+            code="no_planning_problem",
         )
     return wanted, probs[wanted]
 
@@ -1043,11 +1114,13 @@ def convert_commonroad(
     src = source
     dt = float(cr_scenario.dt)
     if not dt > 0:
-        raise CommonRoadImportError(f"{src}: scenario time step dt = {dt} must be > 0")
+        raise CommonRoadImportError(
+            f"{src}: scenario time step dt = {dt} must be > 0", code="bad_time_step"
+        )
     pp_id, pp = _choose_planning_problem(planning_problems, planning_problem_id, src)
     nt = _Net(cr_scenario.lanelet_network, src)
     if not nt.ids:
-        raise CommonRoadImportError(f"{src}: the lanelet network is empty")
+        raise CommonRoadImportError(f"{src}: the lanelet network is empty", code="empty_network")
     warnings: list[str] = []
 
     # ---- ego, route, corridor
@@ -1059,7 +1132,8 @@ def convert_commonroad(
     if ahead < MIN_CORRIDOR_AHEAD:
         raise CommonRoadImportError(
             f"{src}: the corridor ends {ahead:.1f} m ahead of the ego (at the end of lanelet"
-            f" {cor.slices[-1][0]}): nothing to plan"
+            f" {cor.slices[-1][0]}): nothing to plan",
+            code="corridor_too_short",
         )
     turn = abs(float(_wrap(ego.psi - ego_head[0])))
     if turn > math.radians(MAX_HEADING_DEG):
@@ -1083,7 +1157,9 @@ def convert_commonroad(
     if planning_overrides:
         unknown = sorted(set(planning_overrides) - set(Planning.__dataclass_fields__))
         if unknown:
-            raise CommonRoadImportError(f"planning_overrides: unknown setting {unknown[0]!r}")
+            raise CommonRoadImportError(
+                f"planning_overrides: unknown setting {unknown[0]!r}", code="bad_option"
+            )
         planning = replace(planning, **planning_overrides)
 
     # ---- road users, lights, limits
@@ -1115,7 +1191,9 @@ def convert_commonroad(
     try:  # validate exactly as a file is validated
         sc = scenario_from_dict(scenario_to_dict(sc))
     except ScenarioError as e:
-        raise CommonRoadImportError(f"{src}: the imported scenario is invalid: {e}") from None
+        raise CommonRoadImportError(
+            f"{src}: the imported scenario is invalid: {e}", code="invalid_scenario"
+        ) from None
     report = ImportReport(
         source=src,
         name=name,
@@ -1135,6 +1213,7 @@ def convert_commonroad(
         lights=tuple(tl.id for tl in lights),
         speed_limits=len(limits),
         warnings=tuple(warnings),
+        left_out=tuple(cor.left_out),
         seconds=time.perf_counter() - t_start,
     )
     return sc, report
@@ -1146,13 +1225,13 @@ def read_commonroad(path: str | Path) -> tuple[Any, Any]:
     reader = _commonroad_reader()
     p = Path(path)
     if not p.is_file():
-        raise CommonRoadImportError(f"{p}: cannot read (no such file)")
+        raise CommonRoadImportError(f"{p}: cannot read (no such file)", code="unreadable")
     try:
         with _quiet_commonroad():
             return reader(str(p)).open()  # type: ignore[no-any-return]
     except Exception as e:  # noqa: BLE001 - any reader failure is a bad file
         raise CommonRoadImportError(
-            f"{p}: not a readable CommonRoad file ({type(e).__name__}: {e})"
+            f"{p}: not a readable CommonRoad file ({type(e).__name__}: {e})", code="unreadable"
         ) from None
 
 
