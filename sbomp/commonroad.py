@@ -93,6 +93,7 @@ import logging
 import math
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -222,7 +223,9 @@ def _quiet_commonroad() -> Iterator[None]:
     old = lg.level
     lg.setLevel(logging.ERROR)
     try:
-        yield
+        with warnings.catch_warnings():  # "Not a valid scenario ID" and the like
+            warnings.simplefilter("ignore")
+            yield
     finally:
         lg.setLevel(old)
 

@@ -122,7 +122,9 @@ def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
     sol = CommonRoadSolutionReader.open(str(tmp_path / "solution.xml"))
     cr, _ego, cor = _corridor(xml)
     k_mid = int(round(st[1].t / cr.dt))
-    x = next(s for s in sol.planning_problem_solutions[0].trajectory.state_list if s.time_step == k_mid)
+    x = next(
+        s for s in sol.planning_problem_solutions[0].trajectory.state_list if s.time_step == k_mid
+    )
     _s, lat, _h = cor.ref.project(np.asarray(x.position, dtype=float))
     d_lo = cor.ref.project(np.asarray(cor.lane_centers[min(lane0, target)].coords)[:1])[1][0]
     d_hi = cor.ref.project(np.asarray(cor.lane_centers[max(lane0, target)].coords)[:1])[1][0]
@@ -132,7 +134,9 @@ def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
 def test_export_refuses_a_plan_of_another_scenario(tmp_path: Path, capsys: Any) -> None:
     xml = _synthetic_xml(tmp_path)
     assert main(["plan", "builtin:overtake_2_lanes", "--json", str(tmp_path / "p.json")]) == 0
-    rc = main(["export-commonroad", str(xml), str(tmp_path / "p.json"), "--out", str(tmp_path / "o.xml")])
+    rc = main(
+        ["export-commonroad", str(xml), str(tmp_path / "p.json"), "--out", str(tmp_path / "o.xml")]
+    )
     assert rc == 2
     assert "not made for this scenario" in capsys.readouterr().err
     assert not (tmp_path / "o.xml").exists()
@@ -143,3 +147,145 @@ def test_solution_round_trip_real(tmp_path: Path) -> None:
     xml = REAL / "ZAM_Tutorial-1_2_T-1.xml"
     assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
     _round_trip(xml, tmp_path, tmp_path / "plan.json")
+
+
+# ----------------------------------------------------------------------------- importer robustness
+
+EXPECTED = {  # file -> (imported?, refusal code or a left-out lanelet that must be reported)
+    "XML_commonRoad_minimalExample_2020a.xml": (True, (66, "opposite direction")),
+    "test_reading_ks_state.xml": (True, None),
+    "test_3d_points.xml": (False, "no_planning_problem"),
+    "test_reading_obstacles.xml": (False, "no_planning_problem"),
+    "test_reading_planning_problem.xml": (False, "empty_network"),
+}
+
+
+def _all_public_files() -> list[Path]:
+    files = sorted(FIXTURES.glob("*.xml"))
+    if REAL.is_dir():
+        files += sorted(REAL.glob("*.xml"))
+    return files
+
+
+@pytest.mark.parametrize("path", _all_public_files(), ids=lambda p: p.name)
+def test_every_public_file_is_imported_or_refused_with_a_reason(path: Path) -> None:
+    from sbomp.commonroad import REFUSAL_CODES
+    from verification.commonroad_suite import import_one
+
+    res = import_one(str(path), {})
+    if not res["ok"]:
+        assert res["code"] in REFUSAL_CODES, res  # never an importer bug
+        assert res["message"].startswith(str(path))
+    want = EXPECTED.get(path.name)
+    if want is None:
+        return
+    assert res["ok"] is want[0], res
+    if not want[0]:
+        assert res["code"] == want[1]
+    elif want[1] is not None:
+        assert list(want[1]) in res["left_out"]
+        assert any("opposite direction" in w for w in res["warnings"])
+
+
+def test_refusals_name_the_file_and_the_rule(tmp_path: Path, capsys: Any) -> None:
+    from verification.commonroad_suite import import_one
+
+    bad = tmp_path / "broken.xml"
+    bad.write_text("<commonRoad><lanelet id='1'>")
+    res = import_one(str(bad), {})
+    assert (res["ok"], res["code"]) == (False, "unreadable")
+    assert main(["import-commonroad", str(bad), "--out", str(tmp_path / "o.json")]) == 2
+    assert "broken.xml: not a readable CommonRoad file" in capsys.readouterr().err
+    assert not (tmp_path / "o.json").exists()
+    res = import_one(str(FIXTURES / "test_reading_ks_state.xml"), {"bogus": 1.0})
+    assert (res["ok"], res["code"]) == (False, "bad_option")
+
+
+def test_import_options_reach_the_scenario(tmp_path: Path) -> None:
+    out = tmp_path / "s.json"
+    args = [
+        "--dt",
+        "0.5",
+        "--da",
+        "0.25",
+        "--time-headway",
+        "0.8",
+        "--gap-min",
+        "3",
+        "--horizon-s",
+        "60",
+    ]
+    xml = FIXTURES / "test_reading_ks_state.xml"
+    assert main(["import-commonroad", str(xml), "--out", str(out), *args]) == 0
+    p = json.loads(out.read_text())["planning"]
+    assert (p["dt"], p["da"], p["time_headway"], p["gap_min"], p["horizon_s"]) == (
+        0.5,
+        0.25,
+        0.8,
+        3.0,
+        60.0,
+    )
+
+
+def test_suite_spec_parsing(tmp_path: Path) -> None:
+    from verification.commonroad_suite import parse_spec
+
+    folder, opts = parse_spec(f"commonroad:{FIXTURES}:dt=0.5,time-headway=0")
+    assert folder == FIXTURES and opts == {"dt": 0.5, "time_headway": 0.0}
+    with pytest.raises(ValueError, match="unknown import option"):
+        parse_spec(f"commonroad:{FIXTURES}:speed=3")
+    with pytest.raises(ValueError, match="not a folder"):
+        parse_spec(f"commonroad:{tmp_path / 'nope'}")
+
+
+# ----------------------------------------------------------------------------- audit of a folder
+
+
+def _audit(folder: Path, out: Path) -> dict[str, Any]:
+    argv = ["audit", "--suite", f"commonroad:{folder}", "--heuristics", "st", "--no-plots",
+            "--jobs", "1", "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    return json.loads((out / "audit.json").read_text())  # type: ignore[no-any-return]
+
+
+def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
+    folder = tmp_path / "cr"
+    shutil.copytree(FIXTURES, folder)
+    (folder / "broken.xml").write_text("not xml")
+    audit = _audit(folder, tmp_path / "out")
+    c = audit["commonroad"]["counts"]
+    assert c["files"] == 6 and c["imported"] == 2
+    assert c["refused"] == {"no_planning_problem": 2, "empty_network": 1, "unreadable": 1}
+    assert c["planned"] + sum(c["infeasible"].values()) + sum(c["other"].values()) == 2
+    files = {f["file"]: f for f in audit["commonroad"]["files"]}
+    assert files["broken.xml"]["code"] == "unreadable"
+    assert any(
+        "opposite direction" in w
+        for w in files["XML_commonRoad_minimalExample_2020a.xml"]["warnings"]
+    )
+    for f in files.values():
+        if f["ok"] and f["plan"]["status"] == "infeasible":
+            assert f["plan"]["reason"] in ("unsafe_start", "limit_unreachable", "search_exhausted")
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "## CommonRoad files" in summary and "refused (unreadable)" in summary
+    # resumable: a second run reuses every finished scenario
+    again = _audit(folder, tmp_path / "out")
+    assert again["commonroad"]["counts"] == c
+    assert again["summary"]["reused_scenarios"] == audit["summary"]["scenarios"]
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason="the shared CommonRoad folder is absent")
+def test_audit_suite_of_the_shared_folder(tmp_path: Path) -> None:
+    audit = _audit(REAL, tmp_path / "out")
+    c = audit["commonroad"]["counts"]
+    n = len(list(REAL.glob("*.xml")))
+    assert c["files"] == n and c["imported"] + sum(c["refused"].values()) == n
+    files = {f["file"]: f for f in audit["commonroad"]["files"]}
+    us101 = files.get("USA_US101-4_1_T-1.xml")
+    if us101 is not None:  # infeasible at the default lattice, with its reason
+        assert us101["plan"]["status"] == "infeasible"
+        assert us101["plan"]["reason"] == "search_exhausted"
+        assert c["infeasible"].get("search_exhausted", 0) >= 1
+    for f in files.values():
+        if f["ok"] and f["plan"]["status"] in ("optimal", "bounded"):
+            assert f["plan"]["checker_ok"] is True

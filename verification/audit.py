@@ -233,6 +233,10 @@ def load_suite(spec: str) -> list[SuiteEntry]:
 
         for name in builtin_names():
             entries.append((name, builtin_dict(name), f"builtin:{name}"))
+    elif spec.startswith("commonroad:"):
+        from verification.commonroad_suite import suite_entries
+
+        entries += suite_entries(spec)
     elif spec.startswith("random:"):
         parts = spec.split(":")
         try:
@@ -740,6 +744,8 @@ def _audit_row(
             search_seconds=float(plan.stats.get("seconds", 0.0)),
             plan_file=plan_file,
         )
+        if plan.reason is not None:
+            row["reason"] = plan.reason
         if steps > 0:
             row["expansions_per_step"] = row["expanded"] / steps
         if cost is not None and ctx.c_star is not None:
@@ -1034,6 +1040,10 @@ def run_audit(
                 raise
     ordered = [results[e.sid] for e in suite]
     audit = _assemble(config, out, ordered, argv, time.perf_counter() - t0, reused, jobs)
+    if config.suite.startswith("commonroad:"):
+        from verification.commonroad_suite import suite_report
+
+        audit["commonroad"] = suite_report(config.suite, ordered)
     problems = validate_audit(audit)
     if problems:  # never expected: the writer and the schema are tested together
         audit["notes"].append("audit.json does not validate: " + "; ".join(problems[:5]))
@@ -1041,7 +1051,12 @@ def run_audit(
     from verification.report_html import write_report
 
     write_report(audit, out / "report.html")
-    _write_text_atomic(out / "summary.md", summary_markdown(audit))
+    text = summary_markdown(audit)
+    if "commonroad" in audit:
+        from verification.commonroad_suite import report_markdown
+
+        text += report_markdown(audit["commonroad"])
+    _write_text_atomic(out / "summary.md", text)
     return audit
 
 
