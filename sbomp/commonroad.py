@@ -128,7 +128,7 @@ LANE_CHANGE_ROUTE_COST = 10.0  # m: cost of a lane change in the route search (a
 _NOT_VEHICLES = ("ROAD_BOUNDARY", "BUILDING", "PILLAR", "MEDIAN_STRIP")
 
 
-#: why the importer refuses a file (``CommonRoadImportError.code``, CONVENTIONS 30)
+#: why the importer refuses a file (``CommonRoadImportError.code``, CONVENTIONS 29)
 REFUSAL_CODES = (
     "missing_dependency", "unreadable", "no_planning_problem", "bad_time_step",
     "empty_network", "broken_reference", "bad_ego", "ego_off_road", "unsupported_topology",
@@ -597,6 +597,7 @@ class _Track:
     s_lo: float  # m, the smallest station its footprint covers on the corridor
     s_hi: float  # m, the largest
     v_cross: float = 0.0  # m/s, mean speed of a crossing obstacle while on the corridor
+    n_turned: int = 0  # on-corridor samples left out as transversal (an aligned obstacle)
 
 
 def _obstacle_states(obs: Any) -> list[tuple[int, np.ndarray, float, float]]:
@@ -677,6 +678,7 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     return _Track(
         oid, length, ks[idx] * dt, s_c[idx] + 0.5 * length, ln, max(speed, 0.0), False,
         float(np.min(s_c[idx] - half[idx])), float(np.max(s_c[idx] + half[idx])),
+        n_turned=int(np.count_nonzero(on & ~aligned)),
     )  # fmt: skip
 
 
@@ -929,6 +931,12 @@ def _other_road_users(
             out.lines.append(line)
             out.crossing.append(oid)
             continue
+        if tr.n_turned:
+            warnings.append(
+                f"obstacle {oid}: {tr.n_turned} recorded state(s) on the corridor turned more"
+                f" than {MAX_HEADING_DEG:g} deg from it (by their orientation): left out,"
+                f" {len(tr.t)} sample(s) kept"
+            )
         ov = _vehicle_from_track(tr)
         s, lanes = position_at(ov, t0, t0)
         box = (set(lanes), s - ov.length, s)

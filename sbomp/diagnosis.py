@@ -1,7 +1,7 @@
 """Why a plan is infeasible, and the single relaxation that makes it feasible (GitHub issue 29).
 
 An ``infeasible`` plan carries ``reason`` = {``code``, ``message``, ``details``}
-(DESIGN.md "Files", CONVENTIONS 27-29). The codes, in the order they are decided:
+(DESIGN.md "Files", CONVENTIONS 27-28). The codes, in the order they are decided:
 
 ``unsafe_start``
     The start state breaks the safety rule at t0 against one or more vehicles in the ego's
@@ -489,9 +489,10 @@ def _unreachable_limit(
 
 
 def relaxation_candidates(sc: Scenario, reason: dict[str, Any]) -> list[dict[str, Any]]:
-    """The single relaxations worth trying, most promising first: the reason's culprits
-    (conflicting or blocking vehicles, blocking lights, zones), then the headway term, halving
-    dt, and every other vehicle (nearest first), light, limit and ban zone."""
+    """The single relaxations worth trying, most promising first: for an unsafe start that
+    breaks only the headway term, that term; the reason's culprits (conflicting or blocking
+    vehicles, blocking lights, zones), then the headway term, halving dt, and every other
+    vehicle (nearest first), light, limit and ban zone."""
     out: list[dict[str, Any]] = []
     seen: set[tuple[str, str]] = set()
 
@@ -502,7 +503,13 @@ def relaxation_candidates(sc: Scenario, reason: dict[str, Any]) -> list[dict[str
             out.append({"kind": kind, "target": target})
 
     d = reason.get("details", {})
-    for c in d.get("conflicts", ()):
+    conflicts = d.get("conflicts", ())
+    headway_only = conflicts and all(
+        c["side"] == "ahead" and c["gap"] >= c["gap_min"] for c in conflicts
+    )
+    if headway_only and sc.planning.time_headway > 0:  # the headway term alone is broken
+        add("no_time_headway")
+    for c in conflicts:
         add("drop_vehicle", c["vehicle"])
     if "limit" in d:
         add("drop_speed_limit", str(d["limit"]["index"]))

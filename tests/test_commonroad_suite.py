@@ -266,8 +266,20 @@ def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
     for f in files.values():
         if f["ok"] and f["plan"]["status"] == "infeasible":
             assert f["plan"]["reason"] in ("unsafe_start", "limit_unreachable", "search_exhausted")
+    # the intersection: the ego (15 m/s, 27 m before a red stop line) cannot stop in time;
+    # the zip merge: the leader's recorded orientations after t0 are its speeds (10.97 rad), so
+    # only its first state is kept (warned): a standing car 10.25 m ahead, 0.02 m inside the
+    # headway rule, too close to stop behind even without the headway term
+    mini = files["XML_commonRoad_minimalExample_2020a.xml"]["plan"]
+    assert (mini["status"], mini["reason"]) == ("infeasible", "search_exhausted")
+    assert mini["relaxation"]["found"]["kind"] == "drop_light"
+    zip_ = files["test_reading_ks_state.xml"]["plan"]
+    assert (zip_["status"], zip_["reason"]) == ("infeasible", "unsafe_start")
+    assert zip_["relaxation"]["found"]["kind"] == "drop_vehicle"
+    assert any("turned more than" in w for w in files["test_reading_ks_state.xml"]["warnings"])
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## CommonRoad files" in summary and "refused (unreadable)" in summary
+    assert "feasible without light 87" in summary
     # resumable: a second run reuses every finished scenario
     again = _audit(folder, tmp_path / "out")
     assert again["commonroad"]["counts"] == c

@@ -67,8 +67,9 @@ def test_unsafe_start_names_the_vehicle_the_gap_and_its_terms() -> None:
     assert c["required_gap"] == pytest.approx(12.0)
     assert (c["gap_min"], c["time_headway"], c["v_ego"]) == (2.0, 1.0, 10.0)
     assert "lead" in reason["message"] and "12.00 m" in reason["message"]
+    # only the headway term is broken (7.5 m >= gap_min): that is the relaxation
     found = _feasible_after(sc, reason)
-    assert found["kind"] == "drop_vehicle" and found["target"] == "lead"
+    assert found["kind"] == "no_time_headway"
 
 
 def test_unsafe_start_behind_asks_gap_min_only() -> None:
@@ -79,15 +80,18 @@ def test_unsafe_start_behind_asks_gap_min_only() -> None:
     # the ego's rear at -4.5 m, the follower's front at -5 m
     assert c["side"] == "behind" and c["gap"] == pytest.approx(0.5)
     assert c["required_gap"] == 2.0 and c["time_headway"] == 0.0
+    found = _feasible_after(sc, reason)  # gap_min is broken: the headway term does not help
+    assert (found["kind"], found["target"]) == ("drop_vehicle", "tail")
 
 
-def test_headway_relaxation_when_only_the_headway_term_is_broken() -> None:
+def test_dropping_the_conflicting_vehicle_also_works() -> None:
     sc = _scenario(v=10.0, others=[{"id": "lead", "lane": 0, "s": 12.0, "v": 10.0}])
     reason = _infeasible(sc)
-    relaxed = apply_relaxation(sc, {"kind": "no_time_headway"})
+    kinds = [(c["kind"], c["target"]) for c in _candidates(sc, reason)]
+    assert kinds[:2] == [("no_time_headway", None), ("drop_vehicle", "lead")]
+    relaxed = apply_relaxation(sc, {"kind": "drop_vehicle", "target": "lead"})
     plan = PlanningInstance(relaxed).plan("st")
     assert plan.status == "optimal" and check_plan(scenario_to_dict(relaxed), plan.to_dict()).ok
-    assert "no_time_headway" in [c["kind"] for c in _candidates(sc, reason)]
 
 
 def _candidates(sc: Scenario, reason: dict[str, Any]) -> list[dict[str, Any]]:

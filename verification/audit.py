@@ -1043,7 +1043,7 @@ def run_audit(
     if config.suite.startswith("commonroad:"):
         from verification.commonroad_suite import suite_report
 
-        audit["commonroad"] = suite_report(config.suite, ordered)
+        audit["commonroad"] = suite_report(config.suite, ordered, out)
     problems = validate_audit(audit)
     if problems:  # never expected: the writer and the schema are tested together
         audit["notes"].append("audit.json does not validate: " + "; ".join(problems[:5]))

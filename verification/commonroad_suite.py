@@ -9,8 +9,10 @@ one is counted by its refusal code (``CommonRoadImportError.code``; an exception
 import error is code ``importer_error`` with its type: a bug to fix, never a traceback). The
 audit then adds ``audit["commonroad"]``: per file its import (lanes, vehicles, lights, warnings,
 lanelets left out) or its refusal, the status of its plan (the ``st`` row, else the first) and
-the reason of an infeasible one; and the counts planned / infeasible by reason / refused by
-reason. Imports are cached per process by (file, size, mtime, options).
+the reason of an infeasible one with its single relaxation (``explain_s`` seconds per file,
+default 20, 0: none; cached in ``OUT/commonroad_relaxations.json``); and the counts planned /
+infeasible by reason / refused by reason. Imports are cached per process by (file, size, mtime,
+options).
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ from typing import Any
 
 PREFIX = "commonroad:"
 IMPORT_KEYS = ("horizon_s", "horizon_t", "sample_dt")
+#: suite options that are not import options: the relaxation search's budget per file [s]
+SUITE_KEYS = ("explain_s",)
+DEFAULT_EXPLAIN_S = 20.0
 
 _CACHE: dict[tuple[Any, ...], dict[str, Any]] = {}
 
@@ -41,7 +46,8 @@ def parse_spec(spec: str) -> tuple[Path, dict[str, float]]:
             key = key.strip().replace("-", "_")
             if not eq:
                 raise ValueError(f"--suite: expected KEY=VALUE, got {item!r}")
-            if key not in Planning.__dataclass_fields__ and key not in IMPORT_KEYS:
+            known = (*Planning.__dataclass_fields__, *IMPORT_KEYS, *SUITE_KEYS)
+            if key not in known:
                 raise ValueError(f"--suite: unknown import option {key!r} in {spec!r}")
             try:
                 opts[key] = float(value)
@@ -66,7 +72,7 @@ def import_one(path: str, opts: dict[str, float]) -> dict[str, Any]:
     from sbomp.scenario import ScenarioError, scenario_to_dict
 
     kw: dict[str, Any] = {k: opts[k] for k in IMPORT_KEYS if k in opts}
-    planning = {k: v for k, v in opts.items() if k not in IMPORT_KEYS}
+    planning = {k: v for k, v in opts.items() if k not in IMPORT_KEYS and k not in SUITE_KEYS}
     for k in ("substeps", "lane_change_steps"):
         if k in planning:
             planning[k] = int(planning[k])
@@ -109,9 +115,10 @@ def import_folder(spec: str, jobs: int = 0) -> list[dict[str, Any]]:
         raise ValueError(f"--suite: no *.xml CommonRoad files in {folder}")
     out: dict[str, dict[str, Any]] = {}
     todo = []
+    imp_opts = {k: v for k, v in opts.items() if k not in SUITE_KEYS}
     for f in files:
         st = f.stat()
-        key = (str(f.resolve()), st.st_size, st.st_mtime_ns, tuple(sorted(opts.items())))
+        key = (str(f.resolve()), st.st_size, st.st_mtime_ns, tuple(sorted(imp_opts.items())))
         if key in _CACHE:
             out[str(f)] = _CACHE[key]
         else:
@@ -119,11 +126,11 @@ def import_folder(spec: str, jobs: int = 0) -> list[dict[str, Any]]:
     n = jobs or min(os.cpu_count() or 1, len(todo))
     if n <= 1 or len(todo) <= 1:
         for f, key in todo:
-            out[str(f)] = _CACHE[key] = import_one(str(f), opts)
+            out[str(f)] = _CACHE[key] = import_one(str(f), imp_opts)
     else:
         ctx = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-            futs = {pool.submit(import_one, str(f), opts): (f, key) for f, key in todo}
+            futs = {pool.submit(import_one, str(f), imp_opts): (f, key) for f, key in todo}
             for fut in cf.as_completed(futs):
                 f, key = futs[fut]
                 try:
@@ -148,7 +155,7 @@ def _plan_of(result: dict[str, Any]) -> dict[str, Any]:
     row = next((r for r in rows if r.get("heuristic") == "st"), rows[0] if rows else None)
     if row is None:
         return {"status": "none"}
-    out = {
+    out: dict[str, Any] = {
         "status": row.get("status"),
         "heuristic": row.get("label"),
         "cost": row.get("cost"),
@@ -160,12 +167,53 @@ def _plan_of(result: dict[str, Any]) -> dict[str, Any]:
     if reason:
         out["reason"] = reason.get("code")
         out["reason_message"] = reason.get("message")
+        out["_reason"] = reason
     return out
 
 
-def suite_report(spec: str, results: list[dict[str, Any]]) -> dict[str, Any]:
-    """``audit["commonroad"]``: the files, their imports and plans, and the counts."""
+def _relaxation(
+    imp: dict[str, Any], reason: dict[str, Any], budget: float, cache: dict[str, Any]
+) -> dict[str, Any] | None:
+    """The single relaxation of an infeasible file (``sbomp.diagnosis.find_relaxation``),
+    cached in ``cache`` by the scenario's and the budget's hash (the audit's resume)."""
+    import hashlib
+    import json
+
+    from sbomp.diagnosis import find_relaxation
+    from sbomp.scenario import scenario_from_dict
+
+    key = hashlib.sha256(
+        json.dumps([imp["scenario"], reason.get("code"), budget], sort_keys=True).encode()
+    ).hexdigest()[:16]
+    if key not in cache:
+        rel = find_relaxation(scenario_from_dict(imp["scenario"]), reason, budget_s=budget)
+        cache[key] = {
+            "found": rel["found"],
+            "tried": len(rel["tried"]),
+            "untried": rel["untried"],
+            "seconds": rel["seconds"],
+        }
+    return cache[key]  # type: ignore[no-any-return]
+
+
+def suite_report(
+    spec: str, results: list[dict[str, Any]], out: Path | None = None
+) -> dict[str, Any]:
+    """``audit["commonroad"]``: the files, their imports and plans (with the single relaxation
+    of an infeasible one, cached under ``out``), and the counts."""
+    import json
+
+    from sbomp.scenario import write_json_atomic
+
     folder, opts = parse_spec(spec)
+    budget = float(opts.get("explain_s", DEFAULT_EXPLAIN_S))
+    cache_file = out / "commonroad_relaxations.json" if out is not None else None
+    cache: dict[str, Any] = {}
+    if cache_file is not None and cache_file.is_file():
+        try:
+            cache = json.loads(cache_file.read_text())
+        except (OSError, ValueError):
+            cache = {}
     by_source = {r["scenario"]["source"]: r for r in results}
     files = []
     counts: dict[str, Any] = {"files": 0, "imported": 0, "planned": 0, "infeasible": {},
@@ -179,16 +227,21 @@ def suite_report(spec: str, results: list[dict[str, Any]]) -> dict[str, Any]:
             continue
         counts["imported"] += 1
         res = by_source.get(str(folder / imp["file"]))
-        plan = _plan_of(res) if res is not None else {"status": "not run"}
+        plan: dict[str, Any] = _plan_of(res) if res is not None else {"status": "not run"}
         entry["plan"] = plan
         if plan["status"] in ("optimal", "bounded"):
             counts["planned"] += 1
         elif plan["status"] == "infeasible":
             code = plan.get("reason", "unknown")
             counts["infeasible"][code] = counts["infeasible"].get(code, 0) + 1
+            if budget > 0 and "_reason" in plan:
+                plan["relaxation"] = _relaxation(imp, plan["_reason"], budget, cache)
         else:
             counts["other"][str(plan["status"])] = counts["other"].get(str(plan["status"]), 0) + 1
+        plan.pop("_reason", None)
         files.append(entry)
+    if cache_file is not None and cache:
+        write_json_atomic(cache_file, cache)
     return {"folder": str(folder), "options": opts, "counts": counts, "files": files}
 
 
@@ -226,6 +279,17 @@ def report_markdown(rep: dict[str, Any]) -> str:
             lines.append(f"- **{f['file']}** refused ({f['code']}): {f['message']}")
         for w in f.get("warnings", ()):
             lines.append(f"- {f['file']}: {w}")
-        if f.get("plan", {}).get("reason_message"):
-            lines.append(f"- {f['file']}: infeasible: {f['plan']['reason_message']}")
+        p = f.get("plan", {})
+        if p.get("reason_message"):
+            rel = p.get("relaxation")
+            tail = ""
+            if rel is not None:
+                found = rel["found"]
+                tail = (
+                    f"; feasible {found['description']}"
+                    if found
+                    else f"; no single relaxation found ({rel['tried']} tried, {rel['untried']}"
+                    " not)"
+                )
+            lines.append(f"- {f['file']}: infeasible: {p['reason_message']}{tail}")
     return "\n".join(lines) + "\n"
