@@ -49,6 +49,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from sbomp.plan import save_plan
     from sbomp.planner import PlanningInstance, SearchOptions
 
+    if Path(args.scenario).is_dir():
+        from sbomp.batch import plan_folder
+
+        return plan_folder(args)
     sc = _load_any_scenario(args.scenario)
     inst = PlanningInstance(sc)
     options = SearchOptions(
@@ -224,7 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sbomp", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
-    pp = sub.add_parser("plan", help="plan one scenario (JSON, builtin:NAME or CommonRoad XML)")
+    pp = sub.add_parser(
+        "plan", help="plan a scenario (JSON, builtin:NAME, CommonRoad XML) or a folder of them"
+    )
     pp.add_argument("scenario")
     pp.add_argument(
         "--heuristic",
@@ -234,7 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--epsilon", type=float, default=1.1, help="bound for weighted/ml (>= 1)")
     pp.add_argument("--anchor", default="st", choices=list(ANCHORS))
     pp.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
-    pp.add_argument("--json", default=None, help="write the plan (sbomp.plan/1) here")
+    pp.add_argument(
+        "--json",
+        default=None,
+        help="write the plan (sbomp.plan/1) here; for a folder: the output folder (resumable)",
+    )
     pp.add_argument("--plot", default=None, help="write an s-t / v-t plot (PNG) here")
     pp.add_argument("--no-reopen", action="store_true", help="never reopen closed nodes")
     pp.add_argument(

@@ -30,7 +30,9 @@ def register(subparsers: Any) -> None:
             "follows the scenario."
         ),
     )
-    p.add_argument("scenario", help="scenario file, builtin:NAME, CommonRoad XML, or builtin")
+    p.add_argument(
+        "scenario", help="scenario file, builtin:NAME, CommonRoad XML, builtin, or a folder"
+    )
     p.add_argument("--replan-every", type=float, default=1.0, help="seconds between replans")
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds at most")
     p.add_argument(
@@ -62,6 +64,10 @@ def _scenarios(spec: str) -> list[Any]:
         from sbomp.suite import builtin_scenarios
 
         return builtin_scenarios()
+    if Path(spec).is_dir():  # a folder of scenario / CommonRoad files (issue 29)
+        from sbomp.batch import folder_scenarios
+
+        return folder_scenarios(spec)
     from sbomp.cli import _load_any_scenario
 
     return [_load_any_scenario(spec)]

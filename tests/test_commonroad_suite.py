@@ -301,3 +301,42 @@ def test_audit_suite_of_the_shared_folder(tmp_path: Path) -> None:
     for f in files.values():
         if f["ok"] and f["plan"]["status"] in ("optimal", "bounded"):
             assert f["plan"]["checker_ok"] is True
+
+
+# ----------------------------------------------------------------------------- plan / simulate DIR
+
+
+def test_plan_a_folder_is_resumable(tmp_path: Path, capsys: Any) -> None:
+    folder = tmp_path / "in"
+    shutil.copytree(FIXTURES, folder)
+    assert main(["scenarios", "export", "overtake_2_lanes", "--out", str(folder / "ot.json")]) == 0
+    out = tmp_path / "plans"
+    argv = ["plan", str(folder), "--json", str(out), "--explain-seconds", "5"]
+    assert main(argv) == 1  # two files are infeasible
+    text = capsys.readouterr().out
+    assert "test_3d_points.xml: refused (no_planning_problem)" in text
+    assert "reason: search_exhausted" in text and "feasible without light 87" in text
+    assert "counts: infeasible:search_exhausted 1, infeasible:unsafe_start 1, optimal 1" in text
+    index = json.loads((out / "index.json").read_text())
+    assert index["ot.json"]["status"] == "optimal"
+    assert index["test_reading_planning_problem.xml"]["code"] == "empty_network"
+    plan = load_plan(out / "XML_commonRoad_minimalExample_2020a.plan.json")
+    assert plan.reason is not None and plan.reason["details"]["relaxation"]["found"]
+    # the plan checks against the scenario written beside it
+    assert main(["check", str(out / "ot.scenario.json"), str(out / "ot.plan.json")]) == 0
+    capsys.readouterr()
+    assert main(argv) == 1
+    assert capsys.readouterr().out.count("(reused)") == 3
+
+
+def test_simulate_a_folder(tmp_path: Path, capsys: Any) -> None:
+    folder = tmp_path / "in"
+    folder.mkdir()
+    shutil.copy(FIXTURES / "test_3d_points.xml", folder)
+    assert main(["scenarios", "export", "overtake_2_lanes", "--out", str(folder / "ot.json")]) == 0
+    argv = ["simulate", str(folder), "--duration", "3", "--no-plots", "--quiet",
+            "--out", str(tmp_path / "sim")]  # fmt: skip
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "test_3d_points.xml: refused (no_planning_problem)" in captured.err
+    assert (tmp_path / "sim" / "overtake_2_lanes" / "simulation.json").is_file()
