@@ -210,12 +210,14 @@ def _attribute_one(L, i, lane, c, s, v, a, j1, k1, nl, nc, sd, veh, light, limit
 
 
 @numba.njit(cache=True)
-def _attribute(L, frontier, i, max_states):  # type: ignore[no-untyped-def]
+def _attribute(L, vfree, frontier, i, max_states):  # type: ignore[no-untyped-def]
     """Counters of the rules broken by the successors of the frontier (layer i; i = 0: the
     start): (n_states, n_successors, n_unexplained, veh[obs, lane], light[n], limit[lane],
     lim_s[lane] the least station [m] a limit blocks, ban[z]). Successors leaving the speed
-    grid (v < 0, v > v_max) are no actions and not counted. At most ``max_states`` states,
-    evenly strided, are examined."""
+    grid (v < 0, v > v_max) are no actions and not counted; a successor that breaks no rule
+    but ends at the time horizon with an infinite V_free (the goal station out of reach even on
+    an empty road) counts in ``n_dead`` (returned after ``n_free``). At most ``max_states``
+    states, evenly strided, are examined."""
     veh = np.zeros((L.obs_len.shape[0], L.n_lanes), dtype=np.int64)
     light = np.zeros(L.light_s.shape[0], dtype=np.int64)
     limit = np.zeros(L.n_lanes, dtype=np.int64)
@@ -227,6 +229,7 @@ def _attribute(L, frontier, i, max_states):  # type: ignore[no-untyped-def]
     n_states = 0
     n_succ = 0
     n_free = 0
+    n_dead = 0
     if i == 0:
         n_states = 1
         n_tr = lane_transitions(L, L.lane0, 0, out_lane, out_c, out_start)
@@ -238,8 +241,11 @@ def _attribute(L, frontier, i, max_states):  # type: ignore[no-untyped-def]
                     L, 0, L.lane0, 0, L.s0, L.v0, L.first_a[n], k1, k1, out_lane[q],
                     out_c[q], out_start[q], veh, light, limit, lim_s, ban,
                 ):  # fmt: skip
-                    n_free += 1
-        return n_states, n_succ, n_free, veh, light, limit, lim_s, ban
+                    if k1 < L.j_goal and L.i_horizon <= 1 and vfree[k1, k1] == np.inf:
+                        n_dead += 1
+                    else:
+                        n_free += 1
+        return n_states, n_succ, n_free, n_dead, veh, light, limit, lim_s, ban
     total = 0
     for lane in range(L.n_lanes):
         for c in range(L.n_lc):
@@ -274,8 +280,12 @@ def _attribute(L, frontier, i, max_states):  # type: ignore[no-untyped-def]
                                 L, i, lane, c, s, k * L.dv, m * L.da, j1, k1, out_lane[q],
                                 out_c[q], out_start[q], veh, light, limit, lim_s, ban,
                             ):  # fmt: skip
-                                n_free += 1
-    return n_states, n_succ, n_free, veh, light, limit, lim_s, ban
+                                dead = j1 < L.j_goal and i + 1 >= L.i_horizon
+                                if dead and vfree[j1, k1] == np.inf:
+                                    n_dead += 1
+                                else:
+                                    n_free += 1
+    return n_states, n_succ, n_free, n_dead, veh, light, limit, lim_s, ban
 
 
 # ============================================================================ diagnosis
@@ -347,10 +357,12 @@ def _limit_zone(sc: Scenario, lane: int, s: float) -> dict[str, Any] | None:
     return {"index": best, "lanes": list(z.lanes), "from": z.start, "to": z.end, "v_max": z.v_max}
 
 
-def _blockers(sc: Scenario, L: Lattice, frontier: np.ndarray, i_last: int) -> dict[str, Any]:
+def _blockers(
+    sc: Scenario, L: Lattice, vfree: np.ndarray, frontier: np.ndarray, i_last: int
+) -> dict[str, Any]:
     """The rules that block the frontier's successors, ranked (``blocked_by``)."""
-    n_st, n_succ, n_free, veh, light, limit, lim_s, ban = _attribute(
-        L, frontier, i_last, MAX_ATTRIBUTED_STATES
+    n_st, n_succ, n_free, n_dead, veh, light, limit, lim_s, ban = _attribute(
+        L, vfree, frontier, i_last, MAX_ATTRIBUTED_STATES
     )
     total = max(int(n_succ), 1)
     rows: list[dict[str, Any]] = []
@@ -378,6 +390,8 @@ def _blockers(sc: Scenario, L: Lattice, frontier: np.ndarray, i_last: int) -> di
             {"kind": "no_lane_change", "index": int(z), "lanes": list(b.lanes), "from": b.start,
              "to": b.end, "n": int(ban[z])}
         )  # fmt: skip
+    if n_dead:
+        rows.append({"kind": "goal_out_of_reach", "n": int(n_dead)})
     for r in rows:
         r["successors"] = r.pop("n")
         r["share"] = round(r["successors"] / total, 4)
@@ -404,6 +418,8 @@ def _blocker_text(b: dict[str, Any]) -> str:
         )
     if kind == "vehicle_v_max":
         return f"the vehicle's v_max {b['v_max']:g} m/s ({pct})"
+    if kind == "goal_out_of_reach":
+        return f"the goal station out of reach at the time horizon even on an empty road ({pct})"
     return f"no-lane-change zone {b['index']} on [{b['from']:.1f}, {b['to']:.1f}] m ({pct})"
 
 
@@ -439,25 +455,17 @@ def diagnose(inst: PlanningInstance) -> dict[str, Any]:
         "t_blocked": round(t_last + L.dt, 9),
         "states_at_t_last": int(counts[i_last]) if i_last > 0 else 1,
         "reachable_per_step": [int(x) for x in counts[: i_last + 1]],
-        **_blockers(sc, L, frontier, i_last),
+        **_blockers(sc, L, inst.free_cost_to_go(), frontier, i_last),
     }
     tops = ", ".join(_blocker_text(b) for b in details["blocked_by"][:3]) or "nothing attributed"
     if sc.road.speed_limits:
         relaxed = PlanningInstance(_limits_only(sc), inst.memory_limit)
         r_reached, r_last, r_front, _ = _sweep(relaxed)
         if not r_reached:
-            limit = _unreachable_limit(sc, relaxed.lattice, r_front, r_last)
+            limit = _unreachable_limit(sc, relaxed, r_front, r_last)
             if limit is not None:
                 details["limit"] = limit
-                return _reason(
-                    "limit_unreachable",
-                    f"the start at {sc.ego.v:.2f} m/s is too fast for the speed limit"
-                    f" {limit['v_max']:g} m/s in lane {limit['lane']} from s ="
-                    f" {limit['from']:.1f} m: braking at a_min {sc.vehicle.a_min:g} m/s^2 needs"
-                    f" {limit['braking_distance']:.1f} m, {limit['distance']:.1f} m are left"
-                    " (infeasible without any vehicle, light or ban zone)",
-                    details,
-                )
+                return _reason("limit_unreachable", _limit_text(sc, L, limit), details)
     n_states = details["states_at_t_last"]
     msg = (
         f"search exhausted: no state at t = {details['t_blocked']:g} s is reachable; every"
@@ -467,11 +475,31 @@ def diagnose(inst: PlanningInstance) -> dict[str, Any]:
     return _reason("search_exhausted", msg, details)
 
 
+def _limit_text(sc: Scenario, L: Lattice, limit: dict[str, Any]) -> str:
+    where = (
+        f"the speed limit {limit['v_max']:g} m/s in lane {limit['lane']} from s ="
+        f" {limit['from']:.1f} m"
+    )
+    tail = " (infeasible without any vehicle, light or ban zone)"
+    if sc.ego.v > limit["v_max"]:
+        return (
+            f"the start at {sc.ego.v:.2f} m/s is too fast for {where}: braking at a_min"
+            f" {sc.vehicle.a_min:g} m/s^2 needs {limit['braking_distance']:.1f} m,"
+            f" {limit['distance']:.1f} m are left{tail}"
+        )
+    if limit["v_max"] < L.dv:
+        return (
+            f"{where} is below the lattice's speed step dv = da x dt = {L.dv:g} m/s: only"
+            f" standstill meets it, so the ego cannot pass the zone{tail}"
+        )
+    return f"{where} cannot be met on the lattice{tail}"
+
+
 def _unreachable_limit(
-    sc: Scenario, L: Lattice, frontier: np.ndarray, i_last: int
+    sc: Scenario, inst: PlanningInstance, frontier: np.ndarray, i_last: int
 ) -> dict[str, Any] | None:
     """The limit zone that blocks the limits-only problem, with the braking numbers."""
-    info = _blockers(sc, L, frontier, max(i_last, 0))
+    info = _blockers(inst.scenario, inst.lattice, inst.free_cost_to_go(), frontier, max(i_last, 0))
     zones = [b for b in info["blocked_by"] if b["kind"] == "speed_limit"]
     if not zones:
         return None

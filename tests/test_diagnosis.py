@@ -5,16 +5,27 @@ by the independent checker)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import event, given
 
 from sbomp.cli import main
-from sbomp.diagnosis import apply_relaxation, diagnose, explain, find_relaxation
+from sbomp.diagnosis import REASON_CODES, apply_relaxation, diagnose, explain, find_relaxation
 from sbomp.plan import load_plan, plan_from_dict
 from sbomp.planner import PlanningInstance
-from sbomp.scenario import Scenario, save_scenario, scenario_from_dict, scenario_to_dict
+from sbomp.scenario import (
+    Scenario,
+    load_scenario,
+    save_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 from verification.checker import check_plan
+from verification.strategies import scenarios
+
+REGRESSIONS = Path(__file__).resolve().parent / "regressions"
 
 
 def _scenario(**kw: Any) -> Scenario:
@@ -193,3 +204,52 @@ def test_cli_plan_prints_and_writes_the_reason(tmp_path: Any, capsys: Any) -> No
     plan = load_plan(tmp_path / "p.json")
     assert plan.reason is not None and plan.reason["code"] == "search_exhausted"
     assert plan.reason["details"]["relaxation"]["found"]["target"] == "stopped"
+
+
+@given(sc=scenarios())
+def test_the_sweep_agrees_with_the_search_and_explains_every_blocked_successor(
+    sc: Scenario,
+) -> None:
+    """Property: the diagnosis decides feasibility as the exact search does, and every blocked
+    successor of an exhausted search is attributed to a rule it breaks."""
+    inst = PlanningInstance(sc)
+    plan = inst.plan("dp")
+    if plan.status == "budget":
+        return
+    if plan.status != "infeasible":
+        assert plan.reason is None
+        assert diagnose(inst)["code"] == "feasible"
+        return
+    reason = plan.reason
+    assert reason is not None and reason["code"] in REASON_CODES
+    event(reason["code"])
+    d = reason["details"]
+    if reason["code"] == "unsafe_start":
+        assert d["conflicts"] and not inst.start_is_safe()
+        return
+    assert inst.start_is_safe()
+    assert d["unexplained"] == 0
+    assert d["t_blocked"] == pytest.approx(d["t_last"] + sc.planning.dt)
+    assert (d["successors"] == 0) == (not d["blocked_by"])
+    assert all(0 < b["share"] <= 1 for b in d["blocked_by"])
+    if reason["code"] == "limit_unreachable":  # too fast, or a limit below the speed step
+        dv = sc.planning.da * sc.planning.dt
+        assert sc.road.speed_limits
+        assert d["limit"]["v_max"] < sc.ego.v or d["limit"]["v_max"] < dv
+
+
+def test_regression_limit_below_the_speed_step() -> None:
+    sc = load_scenario(REGRESSIONS / "diag_limit_below_speed_step.json")
+    reason = _infeasible(sc)
+    assert reason["code"] == "limit_unreachable"
+    assert "below the lattice's speed step" in reason["message"]
+    found = find_relaxation(sc, reason, budget_s=60.0)["found"]
+    assert found is not None and found["kind"] in ("drop_speed_limit", "halve_dt")
+
+
+def test_regression_goal_out_of_reach_is_explained() -> None:
+    sc = load_scenario(REGRESSIONS / "diag_goal_out_of_reach.json")
+    reason = _infeasible(sc)
+    d = reason["details"]
+    assert reason["code"] == "search_exhausted" and d["unexplained"] == 0
+    assert [b["kind"] for b in d["blocked_by"]] == ["goal_out_of_reach"]
