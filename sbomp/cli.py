@@ -59,6 +59,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from sbomp.plan import save_plan
     from sbomp.planner import PlanningInstance, SearchOptions
 
+    if Path(args.scenario).is_dir():
+        from sbomp.batch import plan_folder
+
+        return plan_folder(args)
     for option in ("json", "plot"):
         if getattr(args, option):
             output_file(getattr(args, option), f"--{option}")
@@ -84,6 +88,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
         prelude=args.prelude,
         probe_every=args.probe,
     )
+    if plan.reason is not None and args.explain_seconds > 0:
+        from dataclasses import replace
+
+        from sbomp.diagnosis import explain
+
+        plan = replace(plan, reason=explain(sc, plan.reason, budget_s=args.explain_seconds))
     build_ms = 1e3 * sum(inst.build_seconds.values())
     search_ms = 1e3 * plan.stats["seconds"]
     # files first, then the report: a closed stdout (``| head -1``) cannot lose them
@@ -116,7 +126,7 @@ def _plan_line(name: str, plan: Any) -> str:
         reason = getattr(plan, "reason", None)
         why = ""
         if isinstance(reason, dict) and reason.get("message"):
-            why = f"  reason: {reason['message']}"
+            why = f"\n  reason: {reason.get('code', '?')}: {reason['message']}"
         elif plan.status == "infeasible":
             why = "  (no plan exists from the start)"
         elif plan.status == "budget":
@@ -198,7 +208,55 @@ def cmd_reference(args: argparse.Namespace) -> int:
 def cmd_import_commonroad(args: argparse.Namespace) -> int:
     from sbomp.commonroad import cli_import
 
-    return int(cli_import(args.file, args.out))
+    overrides = {
+        k: getattr(args, k)
+        for k in ("dt", "da", "time_headway", "gap_min")
+        if getattr(args, k) is not None
+    }
+    return int(
+        cli_import(
+            args.file,
+            args.out,
+            horizon_s=args.horizon_s,
+            horizon_t=args.horizon_t,
+            planning_overrides=overrides or None,
+            planning_problem_id=args.planning_problem,
+        )
+    )
+
+
+def add_import_options(p: argparse.ArgumentParser) -> None:
+    """The importer's planning settings (defaults: SBOMP's; CONVENTIONS 29)."""
+    from sbomp.commonroad import HORIZON_S_CAP
+    from sbomp.scenario import Planning
+
+    d = Planning()
+    p.add_argument("--dt", type=float, default=None, help=f"time step [s] (default {d.dt:g})")
+    p.add_argument(
+        "--da", type=float, default=None, help=f"acceleration step [m/s^2] (default {d.da:g})"
+    )
+    p.add_argument(
+        "--time-headway",
+        type=float,
+        default=None,
+        help=f"headway term of the safe gap [s] (default {d.time_headway:g})",
+    )
+    p.add_argument(
+        "--gap-min", type=float, default=None, help=f"standstill gap [m] (default {d.gap_min:g})"
+    )
+    p.add_argument(
+        "--horizon-s",
+        type=float,
+        default=None,
+        help=f"distance horizon [m] (default: to the corridor's end, at most {HORIZON_S_CAP:g})",
+    )
+    p.add_argument(
+        "--horizon-t",
+        type=float,
+        default=None,
+        help="time horizon [s] (default: the latest goal time, else the recording's end, minus t0)",
+    )
+    p.add_argument("--planning-problem", type=int, default=None, help="default: the lowest id")
 
 
 # --------------------------------------------------------------------------- parsing
@@ -215,8 +273,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    pp = sub.add_parser("plan", help="plan one scenario (JSON, builtin:NAME or CommonRoad XML)")
-    pp.add_argument("scenario", help="scenario JSON file, builtin:NAME or CommonRoad XML")
+    pp = sub.add_parser(
+        "plan", help="plan a scenario (JSON, builtin:NAME, CommonRoad XML) or a folder of them"
+    )
+    pp.add_argument(
+        "scenario", help="scenario JSON file, builtin:NAME, CommonRoad XML, or a folder of them"
+    )
     pp.add_argument(
         "--heuristic",
         default="st",
@@ -236,7 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="admissible anchor h_A of the bounded heuristics' band (default: st)",
     )
     pp.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
-    pp.add_argument("--json", default=None, help="write the plan (sbomp.plan/1) here")
+    pp.add_argument(
+        "--json",
+        default=None,
+        help="write the plan (sbomp.plan/1) here; for a folder: the output folder (resumable)",
+    )
     pp.add_argument("--plot", default=None, help="write an s-t / v-t plot (PNG) here")
     pp.add_argument("--no-reopen", action="store_true", help="never reopen closed nodes")
     pp.add_argument(
@@ -283,6 +349,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float_at_least(0.0),
         default=60.0,
         help="time budget [s] of the tables and the search together, finite >= 0 (default: 60)",
+    )
+    pp.add_argument(
+        "--explain-seconds",
+        type=float_at_least(0.0),
+        default=20.0,
+        metavar="S",
+        help="infeasible: seconds for re-planning relaxed problems to find the single relaxation "
+        "that makes it feasible, finite >= 0 (default: 20; 0: only the reason)",
     )
     pp.set_defaults(func=cmd_plan)
 
@@ -332,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     pi = sub.add_parser("import-commonroad", help="convert a CommonRoad XML to a scenario")
     pi.add_argument("file", help="CommonRoad XML scenario")
     pi.add_argument("--out", required=True, help="the scenario JSON to write")
+    add_import_options(pi)
     pi.set_defaults(func=cmd_import_commonroad)
 
     for register in _extra_registrations():
@@ -342,7 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _extra_registrations() -> list[Callable[[Any], None]]:
     """Subcommands of the higher layers (datasets, learning, audit, simulation)."""
     regs: list[Callable[[Any], None]] = []
-    for module in ("sbomp.learning.cli", "verification.audit_cli", "sbomp.simulate_cli"):
+    modules = ("sbomp.learning.cli", "verification.audit_cli", "sbomp.simulate_cli")
+    for module in (*modules, "sbomp.commonroad_export"):
         try:
             mod = __import__(module, fromlist=["register"])
         except ModuleNotFoundError as e:
