@@ -511,15 +511,20 @@ def parse_scenario(obj: Any) -> Problem:
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
 
 
-def battery_energy(v: Any, a: Any, dt: float, veh: Vehicle) -> FloatArray:
+def battery_energy(v: Any, a: Any, dt: Any, veh: Vehicle) -> FloatArray:
     """Traction battery energy int_0^dt P_b dtau [J] of steps from speed ``v`` [m/s] with
-    acceleration ``a`` [m/s^2] over ``dt`` [s] (vectorised; auxiliary power excluded).
+    acceleration ``a`` [m/s^2] over ``dt`` [s] (vectorised, ``dt`` too; auxiliary power
+    excluded).
 
     The wheel power P_w(tau) = (m a + m g c_r + f_air v(tau)^2) v(tau) is a cubic in tau; the
     step is split at all its real roots in (0, dt) (at most three), and each piece, on which
     P_b is one cubic, is integrated exactly by Gauss-Legendre quadrature.
     """
-    v, a = np.broadcast_arrays(np.asarray(v, dtype=np.float64), np.asarray(a, dtype=np.float64))
+    v, a, dt_b = np.broadcast_arrays(
+        np.asarray(v, dtype=np.float64),
+        np.asarray(a, dtype=np.float64),
+        np.asarray(dt, dtype=np.float64),
+    )
     f_air = veh.f_air
     k_force = veh.mass * (a + veh.gravity * veh.rolling_coeff)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -527,11 +532,11 @@ def battery_energy(v: Any, a: Any, dt: float, veh: Vehicle) -> FloatArray:
         v_star = np.sqrt(np.maximum(-k_force / f_air, 0.0)) if f_air > 0 else np.zeros_like(v)
         has_star = moving & (k_force < 0.0) & (f_air > 0.0)
         roots = [
-            np.where(has_star, (v_star - v) / a, dt),  # F_w = 0, v(tau) = +v*
-            np.where(has_star, (-v_star - v) / a, dt),  # F_w = 0, v(tau) = -v* (invalid plans)
-            np.where(moving, -v / a, dt),  # v(tau) = 0
+            np.where(has_star, (v_star - v) / a, dt_b),  # F_w = 0, v(tau) = +v*
+            np.where(has_star, (-v_star - v) / a, dt_b),  # F_w = 0, v(tau) = -v* (invalid plans)
+            np.where(moving, -v / a, dt_b),  # v(tau) = 0
         ]
-    cuts = [np.zeros_like(v)] + [np.clip(r, 0.0, dt) for r in roots] + [np.full_like(v, dt)]
+    cuts = [np.zeros_like(v)] + [np.clip(r, 0.0, dt_b) for r in roots] + [dt_b.copy()]
     pts = np.sort(np.stack(cuts, axis=-1), axis=-1)
     lo, hi = pts[..., :-1], pts[..., 1:]
     half = 0.5 * (hi - lo)
@@ -542,11 +547,11 @@ def battery_energy(v: Any, a: Any, dt: float, veh: Vehicle) -> FloatArray:
     return np.asarray(np.sum(half * (p_b @ _GL_W), axis=-1), dtype=np.float64)
 
 
-def dissipated_energy(v: Any, a: Any, dt: float, veh: Vehicle) -> FloatArray:
+def dissipated_energy(v: Any, a: Any, dt: Any, veh: Vehicle) -> FloatArray:
     """Dissipated energy [J] of steps (vectorised): battery + P_aux dt - kinetic energy stored.
 
-    ``v`` [m/s] step start speed, ``a`` [m/s^2] acceleration, ``dt`` [s] step length. The
-    lane-change cost is not included.
+    ``v`` [m/s] step start speed, ``a`` [m/s^2] acceleration, ``dt`` [s] step length (a number
+    or one per step). The lane-change cost is not included.
     """
     v = np.asarray(v, dtype=np.float64)
     a = np.asarray(a, dtype=np.float64)
@@ -835,11 +840,15 @@ def _check_start(p: Problem, x: _Plan, tol: Tolerances, v_tol: float) -> list[Vi
 
 
 def _check_dynamics(
-    p: Problem, x: _Plan, h: float, tol: Tolerances, v_tol: float
+    p: Problem, x: _Plan, h_steps: float | FloatArray, tol: Tolerances, v_tol: float
 ) -> list[Violation]:
+    """``t' = t + h``, ``v' = v + a h``, ``s' = s + v h + a h^2 / 2``, ``v >= 0``, accel
+    bounds, with ``h_steps`` the step length [s] (one number, or one per step)."""
     out = []
     veh = p.vehicle
+    hs = np.broadcast_to(np.asarray(h_steps, dtype=np.float64), x.a.shape)
     for i in range(x.a.size):
+        h = float(hs[i])
         t, s, v, a = float(x.t[i]), float(x.s[i]), float(x.v[i]), float(x.a[i])
         t1, s1, v1 = float(x.t[i + 1]), float(x.s[i + 1]), float(x.v[i + 1])
         checks = (
@@ -927,6 +936,56 @@ def _check_lane_changes(p: Problem, x: _Plan, n_change: int) -> list[Violation]:
     return out
 
 
+def _check_lane_changes_timed(p: Problem, x: _Plan, tol: Tolerances) -> list[Violation]:
+    """Lane-change progress (CONVENTIONS 6) in time: a change started at the state ``states[i]``
+    (its step's ``lane_change`` is +-1) lasts ``lane_change_steps dt`` seconds; the states
+    before its end are mid-change (lane = source, to_lane = target) and a state must fall at
+    its end (within the time tolerance), where lane = to_lane = target."""
+    out = []
+    duration = p.planning.lane_change_steps * p.planning.dt
+    end: float | None = float(x.t[0]) + duration if x.to_lane[0] != x.lane[0] else None
+    for i in range(x.a.size):
+        t, t1 = float(x.t[i]), float(x.t[i + 1])
+        l0, d0, c = int(x.lane[i]), int(x.to_lane[i]), int(x.lc[i])
+        l1, d1 = int(x.lane[i + 1]), int(x.to_lane[i + 1])
+        if abs(d0 - l0) > 1:
+            msg = f"states[{i}]: to_lane {d0} is not adjacent to lane {l0}"
+            out.append(Violation("lane_change", i, t, msg))
+        if end is None and c == 0:
+            want, why = (l0, l0), "no change under way"
+        else:
+            if end is None:
+                target = l0 + c
+                if not 0 <= target < p.lanes:
+                    msg = f"lane_change {c:+d} from lane {l0} leaves the road (0..{p.lanes - 1})"
+                    out.append(Violation("lane_change", i, t, msg, target))
+                end, d0 = t + duration, target
+            elif c != 0:
+                msg = f"lane_change {c:+d} while a change is under way (it ends at t = {end:g} s)"
+                out.append(Violation("lane_change", i, t, msg))
+            if t1 < end - tol.time:
+                want, why = (l0, d0), f"the change ends at t = {end:.9g} s"
+            else:
+                if t1 > end + tol.time:
+                    msg = (
+                        f"a lane change lasts {duration:g} s: it ends at t = {end:.9g} s, "
+                        f"inside the step to t = {t1:.9g} s (a state must fall at its end)"
+                    )
+                    out.append(Violation("lane_change", i, t, msg, t1, end))
+                want, why, end = (d0, d0), "the change is over", None
+        if (l1, d1) != want:
+            msg = (
+                f"states[{i + 1}] has (lane {l1}, to_lane {d1}), expected (lane {want[0]}, "
+                f"to_lane {want[1]}): {why}"
+            )
+            out.append(Violation("lane_change", i + 1, t1, msg))
+            if l1 == d1:
+                end = None
+            elif end is None:
+                end = t1 + duration
+    return out
+
+
 def _check_bans(p: Problem, x: _Plan, tol: Tolerances) -> list[Violation]:
     """No lane change step may meet a ban zone of both lanes: [s, s'] meets (from, to)."""
     out = []
@@ -958,7 +1017,7 @@ def _check_safety(p: Problem, x: _Plan, h: float, k: int, tol: Tolerances) -> li
     (``tau = h``) the node's state is used itself. Occupied lanes are those of the problem
     states ``states[k p]`` and ``states[k (p + 1)]`` (both inside, the latter at the end).
     """
-    pl, veh = p.planning, p.vehicle
+    pl = p.planning
     n_q = pl.substeps
     n_big = x.a.size // k  # planner steps
     eye = np.eye(p.lanes, dtype=bool)
@@ -982,6 +1041,54 @@ def _check_safety(p: Problem, x: _Plan, h: float, k: int, tol: Tolerances) -> li
     v_all = np.concatenate([x.v[:1], v_e.ravel()])
     occ_all = np.concatenate([occ_state[:1], occ.reshape(n_big * n_q, p.lanes)])
     step_all = np.concatenate([[0], ctrl.ravel()])
+    return _gap_violations(p, t_all, s_all, v_all, occ_all, step_all, tol)
+
+
+def _check_safety_timed(p: Problem, x: _Plan, tol: Tolerances) -> list[Violation]:
+    """Gaps of a plan whose steps have their own lengths (:func:`check_timed_plan`).
+
+    The instants are the problem's, ``T_n = t0 + n dt / substeps`` up to the last state's
+    time, and that time itself (CONVENTIONS 15). The ego at ``T_n`` comes from the step
+    ``[t_c, t_c+1]`` that contains it (the earlier one at a state) and its constant
+    acceleration; at a state the state itself and its lanes; strictly inside a step the
+    union of the lanes of both states the step joins (CONVENTIONS 8).
+    """
+    pl = p.planning
+    t_end = float(x.t[-1])
+    h_q = pl.dt / pl.substeps
+    n_q = int(math.floor((t_end - p.t0) / h_q + 1e-9))
+    t_all = p.t0 + h_q * np.arange(n_q + 1, dtype=np.float64)
+    if t_end - t_all[-1] > tol.time:
+        t_all = np.append(t_all, t_end)
+    eye = np.eye(p.lanes, dtype=bool)
+    occ_state = eye[x.lane] | eye[x.to_lane]
+    n = x.a.size
+    nxt = np.clip(np.searchsorted(x.t, t_all, side="left"), 0, n)  # first state at or after
+    at_node = np.abs(x.t[nxt] - t_all) <= 1e-12 * max(1.0, abs(t_end))
+    c = np.clip(nxt - 1, 0, max(n - 1, 0))
+    tau = np.where(at_node, 0.0, t_all - x.t[c])
+    a_c = x.a[c] if n else np.zeros_like(t_all)
+    s_all = np.where(at_node, x.s[nxt], x.s[c] + x.v[c] * tau + 0.5 * a_c * tau * tau)
+    v_all = np.where(at_node, x.v[nxt], x.v[c] + a_c * tau)
+    inside = occ_state[c] | occ_state[np.clip(c + 1, 0, n)]
+    occ_all = np.where(at_node[:, None], occ_state[nxt], inside)
+    step_all = np.where(at_node, np.maximum(nxt - 1, 0), c)
+    return _gap_violations(p, t_all, s_all, v_all, occ_all, step_all, tol)
+
+
+def _gap_violations(
+    p: Problem,
+    t_all: FloatArray,
+    s_all: FloatArray,
+    v_all: FloatArray,
+    occ_all: BoolArray,
+    step_all: NDArray[np.int64],
+    tol: Tolerances,
+) -> list[Violation]:
+    """The safety rule (DESIGN.md "Safety") at the ego's check instants ``t_all`` [s]:
+    stations ``s_all`` [m], speeds ``v_all`` [m/s], occupied lanes ``occ_all`` (n, lanes);
+    a violation is reported once per step (``step_all``), at its worst instant."""
+    pl, veh = p.planning, p.vehicle
     out = []
     for o in p.others:
         s_o, occ_o = other_positions(o, t_all, p.t0, p.lanes)
@@ -1015,13 +1122,15 @@ def _check_safety(p: Problem, x: _Plan, h: float, k: int, tol: Tolerances) -> li
     return out
 
 
-def _check_lights(p: Problem, x: _Plan, h: float) -> list[Violation]:
+def _check_lights(p: Problem, x: _Plan, h_steps: float | FloatArray) -> list[Violation]:
     out = []
+    hs = np.broadcast_to(np.asarray(h_steps, dtype=np.float64), x.a.shape)
     for i in range(x.a.size):
         s, s1 = float(x.s[i]), float(x.s[i + 1])
         for light in p.lights:
             if not s <= light.s < s1:
                 continue
+            h = float(hs[i])
             t_c = float(x.t[i]) + crossing_time(s, float(x.v[i]), float(x.a[i]), light.s, h)
             if light.cycle > 0:
                 phase = (t_c + light.offset) % light.cycle
@@ -1126,9 +1235,10 @@ def _check_cost(
     p: Problem,
     x: _Plan,
     plan: dict[str, Any],
-    h: float,
+    h: float | FloatArray,
     continuous: bool,
     tol: Tolerances,
+    claim_optional: bool = False,
 ) -> tuple[float, float, list[Violation]]:
     steps = dissipated_energy(x.v[:-1], x.a, h, p.vehicle)
     steps = steps + p.planning.lane_change_cost * (x.lc != 0)
@@ -1136,7 +1246,9 @@ def _check_cost(
     total = float(np.sum(steps)) + terminal
     rel = tol.cost_rel_continuous if continuous else tol.cost_rel
     cost = _finite(plan.get("cost"))
-    if cost is None:
+    if cost is None and claim_optional and plan.get("cost") is None:
+        pass  # no claim to compare
+    elif cost is None:
         msg = f"plan.cost: {plan.get('cost')!r} is not a finite number"
         out.append(Violation("format", None, None, msg))
     elif not abs(cost - total) <= rel * max(1.0, abs(total)):
@@ -1246,6 +1358,58 @@ def check_plan(
     out += _check_speed_limits(p, x, v_tol, k)
     out += _check_horizon(p, x, k)
     total, terminal, cost_violations = _check_cost(p, x, plan, h, continuous, tol)
+    out += cost_violations
+    return CheckReport(tuple(out), total, terminal)
+
+
+def check_timed_plan(
+    scenario: dict[str, Any],
+    plan: dict[str, Any],
+    *,
+    tol: Tolerances = Tolerances(),  # noqa: B008 - frozen, immutable default
+) -> CheckReport:
+    """Continuous mode for a plan whose steps have their own lengths (off-lattice plans of
+    other planners: :mod:`verification.trajectory` reads ``sbomp.trajectory/1`` into this).
+
+    ``plan`` holds ``states`` and ``actions`` as in `sbomp.plan/1` (no schema or status
+    needed) with strictly increasing ``t``; each step ``[t_i, t_i+1]`` has its constant
+    acceleration ``actions[i].a``. ``cost`` is optional (compared when given); a
+    ``terminal_cost`` is ignored (V_free of the last state is always recomputed). The rules
+    are those of the continuous mode, with step lengths ``t_i+1 - t_i``: dynamics, bounds and
+    ``v >= 0`` per step, lane changes lasting ``lane_change_steps dt`` seconds
+    (:func:`_check_lane_changes_timed`), bans and lights per step, safety at the problem's
+    instants ``t0 + n dt / substeps`` and at the end (:func:`_check_safety_timed`), speed
+    limits and the horizon rule at every state, the terminal cost at the lattice cell at or
+    below the last state (CONVENTIONS 15, 28).
+    """
+    p = parse_scenario(scenario)
+    if not isinstance(plan, dict):
+        raise CheckerInputError("plan: must be a JSON object")
+    plan = {k: v for k, v in plan.items() if k != "terminal_cost"}
+    x, bad = _plan_arrays(plan, p.lanes)
+    out = list(bad)
+    if x is None:
+        return CheckReport(tuple(out), math.nan, math.nan)
+    if x.s.size < 2:
+        out.append(Violation("format", None, None, "a trajectory needs at least two states"))
+        return CheckReport(tuple(out), math.nan, math.nan)
+    h = np.diff(x.t)
+    short = np.flatnonzero(h <= tol.time)
+    if short.size:
+        i = int(short[0])
+        msg = f"states[{i + 1}].t = {x.t[i + 1]!r} is not after states[{i}].t = {x.t[i]!r}"
+        out.append(Violation("format", i + 1, float(x.t[i + 1]), msg))
+        return CheckReport(tuple(out), math.nan, math.nan)
+    v_tol = tol.speed_continuous
+    out += _check_start(p, x, tol, v_tol)
+    out += _check_dynamics(p, x, h, tol, v_tol)
+    out += _check_lane_changes_timed(p, x, tol)
+    out += _check_bans(p, x, tol)
+    out += _check_safety_timed(p, x, tol)
+    out += _check_lights(p, x, h)
+    out += _check_speed_limits(p, x, v_tol, 1)
+    out += _check_horizon(p, x, 1)
+    total, terminal, cost_violations = _check_cost(p, x, plan, h, True, tol, claim_optional=True)
     out += cost_violations
     return CheckReport(tuple(out), total, terminal)
 
