@@ -124,6 +124,11 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     from verification.checker import main as checker_main
 
+    if args.report:  # the audit of this one plan: C*, J_OCP, report.html (issue 30)
+        from verification.audit_cli import cmd_check_report
+
+        return int(cmd_check_report(args))
+
     argv = [args.scenario, args.plan]
     if args.continuous:
         argv.append("--continuous")
@@ -229,6 +234,14 @@ def build_parser() -> argparse.ArgumentParser:
     pc.add_argument("plan")
     pc.add_argument("--continuous", action="store_true")
     pc.add_argument("--json", default=None)
+    pc.add_argument(
+        "--report",
+        default=None,
+        metavar="OUT",
+        help="audit this plan or trajectory into OUT (report.html, audit.json, summary.md): "
+        "the check, its exact energy, C*, J_OCP and the ratios; exit 1 on a violation",
+    )
+    pc.add_argument("--no-ocp", action="store_true", help="with --report: no OCP reference")
     pc.set_defaults(func=cmd_check)
 
     pr = sub.add_parser("reference", help="CasADi continuous OCP references")

@@ -83,6 +83,15 @@ def register(subparsers: Any) -> None:
         help="self-test of the gate: add a heuristic outside its band (weighted A* with weight "
         "eps + 0.5 claiming eps); the audit must then fail and list it first",
     )
+    p.add_argument(
+        "--plans",
+        default=None,
+        metavar="DIR",
+        help="audit plans produced elsewhere instead of planning: pairs NAME.scenario.json + "
+        "NAME.plan.json (sbomp.plan/1) or NAME.trajectory.json (sbomp.trajectory/1) in DIR; "
+        "per plan the check, its exact energy, C*, J_OCP (unless --no-ocp) and the ratios",
+    )
+    p.add_argument("--no-ocp", action="store_true", help="with --plans: no OCP references")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=cmd_audit)
@@ -92,6 +101,8 @@ def cmd_audit(args: argparse.Namespace) -> int:
     """Run the audit; print the summary's location and the verdict."""
     from verification.audit import AuditConfig, run_audit
 
+    if args.plans is not None:
+        return _external(args, args.plans, None)
     if args.checkpoint is not None and not os.path.exists(args.checkpoint):
         print(f"error: --checkpoint: {args.checkpoint}: no such file", file=sys.stderr)
         return 2
@@ -138,4 +149,56 @@ def cmd_audit(args: argparse.Namespace) -> int:
         print(f"  note: {n}")
     print(f"report: {args.out}/report.html")
     print(f"summary: {args.out}/summary.md   data: {args.out}/audit.json")
+    return 0 if s["ok"] else 1
+
+
+def cmd_check_report(args: argparse.Namespace) -> int:
+    """``sbomp check SCENARIO PLAN --report OUT``: the external audit of one plan."""
+    return _external(args, None, (args.scenario, args.plan), out=args.report)
+
+
+def _external(
+    args: argparse.Namespace,
+    folder: str | None,
+    pair: tuple[str, str] | None,
+    out: str | None = None,
+) -> int:
+    """Audit external plans (verification.external); print the verdict and the ratios."""
+    from verification.external import ExternalOptions, audit_folder, audit_pair
+
+    options = ExternalOptions(
+        with_ocp=not args.no_ocp,
+        ocp_refine=getattr(args, "ocp_refine", 1),
+        jobs=getattr(args, "jobs", 0),
+        fresh=getattr(args, "fresh", False),
+        plots=not getattr(args, "no_plots", False),
+    )
+    out = out or args.out
+    argv = sys.argv[1:] if sys.argv and sys.argv[0].endswith("sbomp") else None
+    stream = None if getattr(args, "quiet", False) else sys.stderr
+    try:
+        if folder is not None:
+            audit = audit_folder(folder, out, options, argv=argv, progress=stream)
+        else:
+            assert pair is not None
+            audit = audit_pair(pair[0], pair[1], out, options, argv=argv, progress=stream)
+    except KeyboardInterrupt:
+        print("interrupted: finished plans are kept; rerun to resume", file=sys.stderr)
+        return 130
+    s = audit["summary"]
+    print(f"audit {'PASS' if s['ok'] else 'FAIL'}: {s['rows']} plans, {s['violations']} violations")
+    for r in audit["rows"]:
+        ocp = r["ocp"] or {}
+        ratio = "–" if r["ratio"] is None else f"{r['ratio']:.4f}"
+        ocp_ratio = "–" if ocp.get("ratio") is None else f"{ocp['ratio']:.4f}"
+        cost = "–" if r["cost"] is None else f"{r['cost'] / 1e3:.3f} kJ"
+        verdict = "INVALID" if r["violations"] else "valid"
+        print(
+            f"  {r['scenario']} ({r['label']}): {verdict}, cost {cost}, cost/C* {ratio}, "
+            f"cost/J_OCP {ocp_ratio}"
+        )
+        for v in r["violations"]:
+            print(f"    [{v['kind']}] {v['message']}")
+    print(f"report: {out}/report.html")
+    print(f"summary: {out}/summary.md   data: {out}/audit.json")
     return 0 if s["ok"] else 1

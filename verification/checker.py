@@ -1437,6 +1437,13 @@ def check_files(
         raise CheckerInputError(f"{scenario_path}: {e}") from None
     if not isinstance(plan, dict):
         raise CheckerInputError(f"{plan_path}: plan: must be a JSON object")
+    if plan.get("schema") == "sbomp.trajectory/1":  # another planner's, off the lattice
+        from verification.trajectory import check_trajectory
+
+        try:
+            return check_trajectory(scenario, plan)
+        except CheckerInputError as e:
+            raise CheckerInputError(f"{plan_path}: {e}") from None
     return check_plan(scenario, plan, continuous=continuous)
 
 
@@ -1447,7 +1454,7 @@ def main(argv: list[str] | None = None) -> int:
         description="Independently re-check a sbomp.plan/1 against its sbomp.scenario/1.",
     )
     parser.add_argument("scenario", help="scenario JSON (sbomp.scenario/1)")
-    parser.add_argument("plan", help="plan JSON (sbomp.plan/1)")
+    parser.add_argument("plan", help="plan JSON (sbomp.plan/1) or trajectory (sbomp.trajectory/1)")
     parser.add_argument("--continuous", action="store_true", help="continuous (OCP) plan")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON to OUT")
     try:
