@@ -242,6 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the check, its exact energy, C*, J_OCP and the ratios; exit 1 on a violation",
     )
     pc.add_argument("--no-ocp", action="store_true", help="with --report: no OCP reference")
+    pc.add_argument("--quiet", action="store_true", help="with --report: no progress line")
     pc.set_defaults(func=cmd_check)
 
     pr = sub.add_parser("reference", help="CasADi continuous OCP references")

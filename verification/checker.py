@@ -555,6 +555,7 @@ def dissipated_energy(v: Any, a: Any, dt: Any, veh: Vehicle) -> FloatArray:
     """
     v = np.asarray(v, dtype=np.float64)
     a = np.asarray(a, dtype=np.float64)
+    dt = np.asarray(dt, dtype=np.float64)
     v1 = v + a * dt
     kinetic = 0.5 * veh.mass * (v1 * v1 - v * v)
     return battery_energy(v, a, dt, veh) + veh.aux_power * dt - kinetic

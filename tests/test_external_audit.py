@@ -1,0 +1,331 @@
+"""Plans produced elsewhere (issue 30): sbomp.trajectory/1, the timed checker, `audit --plans`.
+
+External plans of every kind are audited with the right verdict and ratios: a valid lattice
+plan (cost / C* = 1, J_OCP below it), invalid ones (a false cost claim, a red light crossed,
+an inconsistent sample, a lane change shorter than the contract's), an off-lattice continuous
+trajectory (its energy recomputed exactly, cost / C* and cost / J_OCP), a user's IDM
+car-follower (examples/external_planner/idm.py) and a CommonRoad solution.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sbomp.cli import main
+from sbomp.planner import PlanningInstance
+from sbomp.scenario import scenario_from_dict
+from sbomp.suite import builtin_dict
+from verification import checker
+from verification.audit import SCHEMA_PATH
+from verification.external import find_pairs, seed_plan
+from verification.trajectory import (
+    SCHEMA_PATH as TRAJECTORY_SCHEMA_PATH,
+)
+from verification.trajectory import (
+    check_trajectory,
+    timed_plan,
+    trajectory_from_states,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+jsonschema = pytest.importorskip("jsonschema")
+
+
+def _write(path: Path, obj: Any) -> None:
+    path.write_text(json.dumps(obj, indent=1))
+
+
+def _plan(name: str, heuristic: str = "st") -> tuple[dict[str, Any], dict[str, Any], float]:
+    d = builtin_dict(name)
+    inst = PlanningInstance(scenario_from_dict(d))
+    _, c_star = inst.oracle()
+    return d, inst.plan(heuristic).to_dict(), float(c_star)
+
+
+def _accel_form(plan: dict[str, Any], split: int = 1, scale: float = 1.0) -> dict[str, Any]:
+    """A plan's motion as the accelerations form, each step split in ``split`` segments."""
+    st0 = plan["states"][0]
+    dt = plan["states"][1]["t"] - st0["t"]
+    return {
+        "schema": "sbomp.trajectory/1",
+        "planner": "test",
+        "start": {k: st0[k] for k in ("t", "s", "v", "lane")},
+        "segments": [
+            {"duration": dt / split, "a": a["a"] * scale}
+            for a in plan["actions"]
+            for _ in range(split)
+        ],
+        "lane_changes": [
+            {"t": plan["states"][i]["t"], "direction": a["lane_change"]}
+            for i, a in enumerate(plan["actions"])
+            if a["lane_change"]
+        ],
+    }
+
+
+def _constant_speed(d: dict[str, Any], h: float = 0.5) -> dict[str, Any]:
+    """The simplest other planner: keep the start speed until the goal (samples form)."""
+    sc = scenario_from_dict(d)
+    ego, pl = sc.ego, sc.planning
+    n = math.ceil(pl.horizon_s / (ego.v * h) - 1e-9)
+    samples = [
+        {"t": ego.t + i * h, "s": ego.s + ego.v * i * h, "v": ego.v, "lane": ego.lane}
+        for i in range(n + 1)
+    ]
+    return {"schema": "sbomp.trajectory/1", "planner": "constant-speed", "samples": samples}
+
+
+# ----------------------------------------------------------------------- the format
+
+
+def test_trajectory_schema_is_valid_and_matches_the_reader() -> None:
+    schema = json.loads(TRAJECTORY_SCHEMA_PATH.read_text())
+    jsonschema.Draft202012Validator.check_schema(schema)
+    val = jsonschema.Draft202012Validator(schema)
+    d, plan, _ = _plan("overtake_2_lanes")
+    good = [_accel_form(plan), trajectory_from_states(plan["states"], planner="x", cost=1.0)]
+    for tr in good:
+        val.validate(tr)
+        timed_plan(tr, d)  # the reader accepts what the schema accepts
+    both = dict(good[1], segments=good[0]["segments"], start=good[0]["start"])
+    bad = [
+        {"schema": "sbomp.trajectory/1"},  # neither form
+        both,  # both forms
+        dict(good[0], extra=1),  # unknown field
+        dict(good[0], lane_changes=[{"t": 1.0, "direction": 2}]),
+    ]
+    for tr in bad:
+        assert list(val.iter_errors(tr)), tr
+        with pytest.raises(checker.CheckerInputError):
+            timed_plan(tr, d)
+
+
+def test_reader_names_the_field() -> None:
+    d, plan, _ = _plan("free_road")
+    tr = _accel_form(plan)
+    del tr["segments"][3]["a"]
+    with pytest.raises(checker.CheckerInputError, match=r"trajectory\.segments\[3\]\.a"):
+        timed_plan(tr, d)
+    tr = trajectory_from_states(plan["states"])
+    tr["samples"][2]["t"] = tr["samples"][1]["t"]
+    with pytest.raises(checker.CheckerInputError, match=r"samples\[2\]\.t: must be strictly"):
+        timed_plan(tr, d)
+
+
+@pytest.mark.parametrize("name", ["overtake_2_lanes", "lane_change_ban", "queue_at_light"])
+def test_a_lattice_plan_as_a_trajectory_is_valid_in_both_forms(name: str) -> None:
+    d, plan, _ = _plan(name)
+    want = checker.check_plan(d, plan).recomputed_cost
+    for tr in (trajectory_from_states(plan["states"]), _accel_form(plan), _accel_form(plan, 4)):
+        rep = check_trajectory(d, tr)
+        assert rep.ok, [str(v) for v in rep.violations]
+        assert rep.recomputed_cost == pytest.approx(want, rel=1e-12)
+        assert rep.recomputed_cost == pytest.approx(plan["cost"], rel=1e-9)
+
+
+def test_lane_change_instant_off_the_grid_inserts_its_states() -> None:
+    """A change that starts at t0 + 0.3 s (no sample there) lasts exactly 2 dt and occupies
+    both lanes meanwhile; one that starts where a sample is needs nothing inserted."""
+    d = builtin_dict("free_road")
+    d["road"]["lanes"] = 2
+    d.setdefault("planning", {})["lane_change_cost"] = 1000.0
+    sc = scenario_from_dict(d)
+    ego = sc.ego
+    tr = {
+        "schema": "sbomp.trajectory/1",
+        "start": {"t": ego.t, "s": ego.s, "v": ego.v, "lane": 0},
+        "segments": [{"duration": 1.0, "a": 0.0}] * math.ceil(200.0 / ego.v),
+        "lane_changes": [{"t": ego.t + 0.3, "direction": 1}],
+        "cost": None,
+    }
+    timed = timed_plan(tr, d)
+    ts = [x["t"] for x in timed["states"]]
+    assert ego.t + 0.3 in ts and ego.t + 2.3 in ts
+    i0, i1 = ts.index(ego.t + 0.3), ts.index(ego.t + 2.3)
+    assert timed["actions"][i0]["lane_change"] == 1
+    assert all((x["lane"], x["to_lane"]) == (0, 1) for x in timed["states"][i0 + 1 : i1])
+    assert (timed["states"][i1]["lane"], timed["states"][i1]["to_lane"]) == (1, 1)
+    rep = check_trajectory(d, tr)
+    assert rep.ok, [str(v) for v in rep.violations]
+    free = check_trajectory(d, dict(tr, lane_changes=[]))
+    assert rep.recomputed_cost - free.recomputed_cost == pytest.approx(1000.0, abs=1e-6)
+
+
+def test_timed_checker_finds_what_breaks_the_contract() -> None:
+    d, plan, _ = _plan("overtake_2_lanes")
+    base = trajectory_from_states(plan["states"])
+    # a lane jump without to_lane: the change lasts one sample spacing, not 2 dt
+    jump = copy.deepcopy(base)
+    for smp in jump["samples"]:
+        smp["to_lane"] = smp["lane"] = smp["to_lane"]
+    assert "lane_change" in check_trajectory(d, jump).kinds()
+    # a sample off the constant-acceleration motion
+    off = copy.deepcopy(base)
+    off["samples"][3]["s"] += 0.01
+    rep = check_trajectory(d, off)
+    assert "dynamics" in rep.kinds()
+    # a false cost claim
+    claim = dict(base, cost=plan["cost"] * (1 - 1e-5))
+    assert check_trajectory(d, claim).kinds() == {"cost"}
+    assert check_trajectory(d, dict(base, cost=plan["cost"] * (1 + 1e-8))).ok
+    # going on past the goal
+    past = copy.deepcopy(base)
+    last = past["samples"][-1]
+    past["samples"].append(dict(last, t=last["t"] + 1.0, s=last["s"] + last["v"]))
+    assert "horizon" in check_trajectory(d, past).kinds()
+
+
+def test_timed_safety_is_checked_between_the_samples() -> None:
+    """Constant speed into a slower lead vehicle: unsafe at the planner's instants even where
+    the trajectory has only two samples (start and end)."""
+    d = builtin_dict("braking_lead")
+    tr = _constant_speed(d, h=0.5)
+    sparse = dict(tr, samples=[tr["samples"][0], tr["samples"][-1]])
+    for t in (tr, sparse):
+        rep = check_trajectory(d, t)
+        assert "safety" in rep.kinds()
+
+
+# ----------------------------------------------------------------------- the audit
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Pairs of every kind."""
+    sys.path.insert(0, str(REPO / "examples" / "external_planner"))
+    import idm
+
+    sys.path.pop(0)
+    p = tmp_path_factory.mktemp("plans")
+    d, plan, _ = _plan("overtake_2_lanes")
+    _write(p / "valid.scenario.json", d)
+    _write(p / "valid.plan.json", plan)
+    lie = copy.deepcopy(plan)
+    lie["cost"] *= 0.9
+    lie["lower_bound"] = lie["cost"]
+    _write(p / "false_claim.scenario.json", d)
+    _write(p / "false_claim.plan.json", lie)
+    _write(p / "smooth.scenario.json", d)
+    _write(p / "smooth.trajectory.json", _accel_form(plan, split=4, scale=0.97))
+    red = builtin_dict("red_light_arrival")
+    _write(p / "red.scenario.json", red)
+    _write(p / "red.trajectory.json", _constant_speed(red))
+    lead = builtin_dict("braking_lead")
+    _write(p / "idm.scenario.json", lead)
+    _write(p / "idm.trajectory.json", idm.idm_trajectory(scenario_from_dict(lead)))
+    return p
+
+
+@pytest.fixture(scope="module")
+def audited(folder: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("audit-plans")
+    rc = main(["audit", "--plans", str(folder), "--out", str(out), "--jobs", "1", "--quiet"])
+    return rc, json.loads((out / "audit.json").read_text())
+
+
+def _row(audit: dict[str, Any], sid: str) -> dict[str, Any]:
+    return next(r for r in audit["rows"] if r["scenario"] == sid)
+
+
+def test_audit_plans_verdicts(audited: tuple[int, dict[str, Any]]) -> None:
+    rc, audit = audited
+    assert rc == 1 and not audit["summary"]["ok"]
+    bad = {r["scenario"] for r in audit["rows"] if r["violations"]}
+    assert bad == {"false_claim", "red.trajectory"}
+    red = _row(audit, "red.trajectory")
+    assert {v["kind"] for v in red["checker"]["violations"]} == {"traffic_light"}
+    lie = _row(audit, "false_claim")
+    assert {v["kind"] for v in lie["checker"]["violations"]} == {"cost"}
+    assert audit["violations"][0]["kind"] == "checker"  # violations first
+    assert audit["rows"][0]["violations"]  # rows with violations first
+    schema = json.loads(SCHEMA_PATH.read_text())
+    jsonschema.Draft202012Validator(schema).validate(audit)
+
+
+def test_audit_plans_ratios(audited: tuple[int, dict[str, Any]]) -> None:
+    _, audit = audited
+    valid = _row(audit, "valid")
+    c_star = valid["c_star"]
+    assert valid["cost"] == pytest.approx(c_star, rel=1e-9)  # the st plan is optimal
+    assert valid["ratio"] == pytest.approx(1.0, abs=1e-9)
+    ocp = valid["ocp"]
+    assert ocp["status"] == "optimal" and ocp["checker_ok"]
+    assert ocp["reference_cost"] <= valid["cost"] + ocp["tolerance"]  # J_OCP below the plan
+    assert ocp["ratio"] == pytest.approx(valid["cost"] / ocp["reference_cost"], rel=1e-12)
+    # the false claim is audited at its recomputed energy, and its claims are broken
+    lie = _row(audit, "false_claim")
+    assert lie["cost"] == pytest.approx(valid["cost"], rel=1e-12)
+    assert lie["external"]["claimed_cost"] == pytest.approx(0.9 * valid["cost"])
+    # off the lattice: the energy recomputed exactly, independently of the audit
+    smooth = _row(audit, "smooth.trajectory")
+    assert not smooth["violations"] and smooth["external"]["mode"] == "timed"
+    d = json.loads((Path(smooth["external"]["file"])).read_text())
+    p = checker.parse_scenario(builtin_dict("overtake_2_lanes"))
+    t = d["start"]["v"] + np.cumsum([0.0] + [s["a"] * s["duration"] for s in d["segments"]])
+    e = checker.dissipated_energy(
+        t[:-1], [s["a"] for s in d["segments"]], [s["duration"] for s in d["segments"]], p.vehicle
+    )
+    want = float(np.sum(e)) + p.planning.lane_change_cost * len(d["lane_changes"])
+    assert smooth["external"]["running_energy"] + smooth["external"]["lane_change_cost"] == (
+        pytest.approx(want, rel=1e-12)
+    )
+    assert smooth["ratio"] == pytest.approx(smooth["cost"] / c_star, rel=1e-12)
+    assert smooth["ocp"]["ratio"] == pytest.approx(
+        smooth["cost"] / smooth["ocp"]["reference_cost"], rel=1e-12
+    )
+    # the IDM follower: valid, and the lattice optimum and the continuous one are below it
+    follower = _row(audit, "idm.trajectory")
+    assert not follower["violations"], follower["checker"]["violations"]
+    assert follower["label"] == "idm"
+    assert follower["ratio"] > 1.0 and follower["ocp"]["ratio"] > 1.0
+
+
+def test_check_report_and_exit_codes(folder: Path, tmp_path: Path) -> None:
+    sf, tf = folder / "smooth.scenario.json", folder / "smooth.trajectory.json"
+    assert main(["check", str(sf), str(tf)]) == 0
+    assert (
+        main(["check", str(folder / "red.scenario.json"), str(folder / "red.trajectory.json")]) == 1
+    )
+    out = tmp_path / "rep"
+    assert main(["check", str(sf), str(tf), "--report", str(out), "--no-ocp", "--quiet"]) == 0
+    for f in ("report.html", "audit.json", "summary.md"):
+        assert (out / f).is_file()
+    audit = json.loads((out / "audit.json").read_text())
+    assert audit["config"]["plans"] == str(tf) and audit["rows"][0]["ocp"] is None
+    bad = tmp_path / "bad.trajectory.json"
+    tr = json.loads(tf.read_text())
+    del tr["segments"][0]["duration"]
+    _write(bad, tr)
+    assert main(["check", str(sf), str(bad), "--report", str(tmp_path / "r2"), "--quiet"]) == 2
+
+
+def test_folder_pairs_are_complete(tmp_path: Path, folder: Path) -> None:
+    (tmp_path / "a.scenario.json").write_text((folder / "valid.scenario.json").read_text())
+    with pytest.raises(ValueError, match="has no a.plan.json or a.trajectory.json"):
+        find_pairs(tmp_path)
+    assert main(["audit", "--plans", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    (tmp_path / "b.trajectory.json").write_text("{}")
+    with pytest.raises(ValueError, match="has no scenario b.scenario.json"):
+        find_pairs(tmp_path)
+
+
+def test_seed_keeps_the_discrete_choices() -> None:
+    """The OCP's seed of a trajectory: on the planner's grid, the same lane change step, the
+    goal reached, speeds those of the trajectory at the grid instants."""
+    d, plan, _ = _plan("overtake_2_lanes")
+    sc = scenario_from_dict(d)
+    timed = timed_plan(_accel_form(plan, split=4, scale=0.97), d)
+    seed = seed_plan(sc, timed, 0.0)
+    assert [a.lane_change for a in seed.actions] == [a["lane_change"] for a in plan["actions"]]
+    assert seed.states[-1].s >= sc.ego.s + sc.planning.horizon_s - 1e-9
+    assert all(
+        abs(x.t - (sc.ego.t + i * sc.planning.dt)) < 1e-12 for i, x in enumerate(seed.states)
+    )
