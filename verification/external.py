@@ -31,6 +31,7 @@ import concurrent.futures as cf
 import math
 import multiprocessing
 import os
+import re
 import sys
 import time
 import traceback
@@ -646,8 +647,39 @@ def run_external_audit(
     from verification.report_html import write_report
 
     write_report(audit, out / "report.html")
-    _write_text_atomic(out / "summary.md", summary_markdown(audit))
+    _write_text_atomic(out / "summary.md", external_summary(audit))
     return audit
+
+
+def external_summary(audit: dict[str, Any]) -> str:
+    """``summary.md`` of an external audit: the audit's, with a table of the plans (verdict,
+    cost, C*, J_OCP, the ratios) after its violations."""
+    text = summary_markdown(audit)
+    src = audit["config"].get("plans", "")
+    text = re.sub(r"\nHeuristics [^\n]*\n", f"\nExternal plans from `{src}`.\n", text, count=1)
+    lines = ["## External plans", ""]
+    lines.append(
+        "| plan | planner | kind | verdict | cost kJ | claimed kJ | C* kJ | cost/C* | "
+        "J_OCP kJ | cost/J_OCP |"
+    )
+    lines.append("|" + "---|" * 10)
+
+    def f(x: float | None, scale: float = 1.0, fmt: str = ".3f") -> str:
+        return "–" if x is None else format(x / scale, fmt)
+
+    for r in audit["rows"]:
+        x = r.get("external") or {}
+        ocp = r["ocp"] or {}
+        verdict = ", ".join(dict.fromkeys(v["kind"] for v in r["violations"])) or "valid"
+        lines.append(
+            f"| `{r['scenario']}` | {r['label']} | {x.get('kind', '–')} | {verdict} | "
+            f"{f(r['cost'], 1e3)} | {f(x.get('claimed_cost'), 1e3)} | {f(r['c_star'], 1e3)} | "
+            f"{f(r['ratio'], fmt='.4f')} | {f(ocp.get('reference_cost'), 1e3)} | "
+            f"{f(ocp.get('ratio'), fmt='.4f')} |"
+        )
+    table = "\n".join(lines) + "\n\n"
+    at = text.find("## Heuristics")
+    return text[:at] + table + text[at:] if at >= 0 else text + "\n" + table
 
 
 def audit_folder(

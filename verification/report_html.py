@@ -1,10 +1,15 @@
-"""``report.html`` of an audit: one self-contained page (inline CSS, images as data: URIs).
+"""``report.html`` of an audit: one self-contained page (inline CSS, SVG and script, images as
+data: URIs).
 
-Sections: the verdict, the violations (first, each with the commands and the scenario file
-that reproduce it), the summary table of every row (violating rows first), the plots (realized
-suboptimality against epsilon with the guarantee line, expansions per heuristic, expansions as
-a multiple of the path length, wall time) and the per-scenario s-t diagrams (plan and, with
-``--with-ocp``, the OCP reference overlaid). No external references: no scripts, no links.
+The first screen answers the question at a glance: the verdict, the violations in red (a
+count per kind, each linked to its details), and strip plots per heuristic and epsilon
+(:mod:`verification.report_glance`): cost / C* against its bound, expansions / path length,
+cost / J_OCP. Below: the violations (each with the commands and the scenario file that
+reproduce it), the heuristics table and the table of every row (violating rows first; both
+sortable by a click on a header, the rows' table filterable), the matplotlib plots (realized
+suboptimality against epsilon, expansions, wall time) and the per-scenario s-t diagrams (plan
+and, with an OCP reference, the reference overlaid) in folding sections, open where a
+scenario has a violation. No external references: no links, no fetched scripts.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from verification.audit import group_rows, group_stats, violations_by_row
+from verification.report_glance import ERROR_SCRIPT, TABLE_SCRIPT, filter_bar, glance_svgs
 
 _CSS = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1400px; color: #222; }
@@ -36,6 +42,20 @@ code { font-size: 11px; background: #f6f8fa; padding: 1px 3px; }
 .scen { display: inline-block; width: 49%; vertical-align: top; }
 .scen img { width: 100%; border: 1px solid #ddd; }
 .small { font-size: 12px; color: #555; }
+.glance { display: flex; flex-wrap: wrap; gap: 8px; }
+.glance svg { border: 1px solid #ddd; background: #fff; font-family: system-ui, sans-serif; }
+.alarm { border: 2px solid #cf222e; background: #ffebe9; padding: 0.4em 1em; }
+.alarm a { color: #cf222e; font-weight: bold; }
+.okbox { border: 2px solid #1a7f37; background: #dafbe1; padding: 0.4em 1em; }
+th { cursor: pointer; } th[data-dir=asc]::after { content: " \25B2"; }
+th[data-dir=desc]::after { content: " \25BC"; }
+.filter { font-size: 12px; margin: 0.3em 0; }
+details.scen { display: block; width: auto; border: 1px solid #ddd; margin: 0.3em 0;
+  padding: 0.2em 0.6em; }
+details.scen summary { cursor: pointer; font-weight: bold; }
+details.scen.bad summary { color: #cf222e; }
+details.scen img { max-width: 900px; }
+#script-errors { color: #cf222e; }
 """
 
 
@@ -198,6 +218,7 @@ def _row_html(r: dict[str, Any]) -> str:
         f"<td>{_f(max(adm) if adm else None, fmt='.2e')}</td>",
         f"<td>{_f(ocp.get('reference_cost'), 1e3)}</td>",
         f"<td>{_f(ocp.get('gap'), fmt='.2e')}</td>",
+        f"<td>{_f(_ocp_ratio(r), fmt='.5f')}</td>",
         f'<td class="l">{_e(kinds or r["note"])}</td>',
     ]
     return f'<tr class="{cls}">' + "".join(cells) + "</tr>"
@@ -222,8 +243,95 @@ _HEAD = [
     "guarantee viol.",
     "OCP kJ",
     "OCP gap",
+    "cost/J_OCP",
     "violations / note",
 ]
+
+
+def _ocp_ratio(r: dict[str, Any]) -> float | None:
+    ocp = r["ocp"] or {}
+    if ocp.get("ratio") is not None:
+        return float(ocp["ratio"])
+    j = ocp.get("reference_cost")
+    return r["cost"] / j if j and r["cost"] is not None else None
+
+
+def _external_table(audit: dict[str, Any]) -> list[str]:
+    """External plans (``sbomp audit --plans``): verdict, energy, C*, J_OCP and the ratios."""
+    rows = [r for r in audit["rows"] if r.get("external")]
+    if not rows:
+        return []
+    head = ["plan", "planner", "kind", "checker mode", "verdict", "cost kJ", "claimed kJ"]
+    head += ["C* kJ", "cost/C*", "J_OCP kJ", "cost/J_OCP", "steps", "duration s"]
+    parts = [
+        "<h2>External plans</h2>",
+        '<p class="small">Cost: the energy recomputed exactly (sbomp.model: steps, lane '
+        "changes, V_free of the last state); C*: the lattice optimum (oracle); J_OCP: the "
+        "continuous reference for the same discrete choices.</p>",
+        filter_bar("external"),
+        '<table class="sortable" id="external"><thead><tr>'
+        + "".join(f'<th class="{"l" if i < 5 else ""}">{h}</th>' for i, h in enumerate(head))
+        + "</tr></thead><tbody>",
+    ]
+    for r in rows:
+        x = r["external"]
+        ocp = r["ocp"] or {}
+        verdict = ", ".join(dict.fromkeys(v["kind"] for v in r["violations"])) or "valid"
+        vals = [x["file"], x["planner"], x["kind"], x["mode"], verdict]
+        cells = "".join(f'<td class="l">{_e(v)}</td>' for v in vals)
+        nums = [
+            _f(r["cost"], 1e3),
+            _f(x["claimed_cost"], 1e3),
+            _f(r["c_star"], 1e3),
+            _f(r["ratio"], fmt=".5f"),
+            _f(ocp.get("reference_cost"), 1e3),
+            _f(_ocp_ratio(r), fmt=".5f"),
+            _f(r["path_length"], fmt=".0f"),
+            _f(x["duration"], fmt=".2f"),
+        ]
+        cells += "".join(f"<td>{v}</td>" for v in nums)
+        parts.append(f'<tr class="{"bad" if r["violations"] else ""}">{cells}</tr>')
+    parts.append("</tbody></table>")
+    return parts
+
+
+def _first_screen(audit: dict[str, Any]) -> list[str]:
+    """The answer at a glance: the violations in red (per kind, linked), then the strip plots."""
+    s = audit["summary"]
+    parts = ['<pre id="script-errors" hidden></pre>']
+    if audit["violations"]:
+        kinds = ", ".join(f"{n} {_e(k)}" for k, n in s["violations_by_kind"].items())
+        rows = []
+        for v, group in violations_by_row(audit)[:8]:
+            eps = f" &epsilon;={v['epsilon']:g}" if v["anchor"] is not None else ""
+            what = ", ".join(dict.fromkeys(x["kind"] for x in group))
+            rows.append(
+                f'<li><a href="#v-{_e(v["row"])}">{_e(v["scenario"])} {_e(v["label"])}{eps}</a>'
+                f": {_e(what)}</li>"
+            )
+        more = len(violations_by_row(audit)) - 8
+        parts.append(
+            f'<div class="alarm"><b>{s["violations"]} violations</b> in '
+            f"{s['rows_with_violations']} rows ({kinds}):<ul>{''.join(rows)}</ul>"
+            + (f"<p>… {more} more rows below.</p>" if more > 0 else "")
+            + "</div>"
+        )
+    else:
+        parts.append(
+            f'<div class="okbox">No violation in {s["rows"]} rows over {s["scenarios"]} '
+            "scenarios.</div>"
+        )
+    order = list(group_rows(audit))
+    svgs = glance_svgs(audit, order)
+    if svgs:
+        parts.append('<div class="glance">' + "".join(svgs) + "</div>")
+        parts.append(
+            '<p class="small">Boxes: quartiles and median; whiskers: extremes; dots: rows '
+            "(red: with a violation; hover for the row). cost / C*: the lattice optimum's "
+            "ratio, red dashes the claimed bound epsilon (none for external trajectories, "
+            "which may beat the lattice); cost / J_OCP: against the continuous reference.</p>"
+        )
+    return parts
 
 
 def render_report(audit: dict[str, Any]) -> str:
@@ -235,19 +343,25 @@ def render_report(audit: dict[str, Any]) -> str:
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         f"<title>SBOMP audit: {'PASS' if s['ok'] else 'FAIL'}</title>",
-        f"<style>{_CSS}</style></head><body>",
+        f"<style>{_CSS}</style><script>{ERROR_SCRIPT}</script></head><body>",
         f"<h1>SBOMP audit: {verdict}</h1>",
         '<p class="small">'
         f"Suite <code>{_e(c['suite'])}</code>: {s['scenarios']} scenarios, {s['rows']} rows "
         f"({s['rows_unavailable']} unavailable), <b>{s['violations']} violations</b> in "
         f"{s['rows_with_violations']} rows; {s['seconds']:.1f} s with {c['jobs']} processes. "
-        f"Heuristics {_e(', '.join(c['heuristics']))}; epsilons "
-        f"{_e(', '.join(f'{e:g}' for e in c['epsilons']))}; anchors {_e(', '.join(c['anchors']))}"
-        f"{'; with OCP references' if c['with_ocp'] else ''}. Created {_e(audit['created'])}, "
+        + (
+            f"External plans from <code>{_e(c['plans'])}</code>"
+            if c.get("plans") is not None
+            else f"Heuristics {_e(', '.join(c['heuristics']))}; epsilons "
+            f"{_e(', '.join(f'{e:g}' for e in c['epsilons']))}; anchors "
+            f"{_e(', '.join(c['anchors']))}"
+        )
+        + f"{'; with OCP references' if c['with_ocp'] else ''}. Created {_e(audit['created'])}, "
         f"sbomp {_e(audit['sbomp_version'])}, Python {_e(audit['python'])}.</p>",
     ]
     if audit.get("command"):
         parts.append(f'<p class="small">Command: <code>{_e(audit["command"])}</code></p>')
+    parts += _first_screen(audit)
     parts.append(f'<h2 id="violations">Violations ({s["violations"]})</h2>')
     if not audit["violations"]:
         parts.append(
@@ -266,13 +380,15 @@ def render_report(audit: dict[str, Any]) -> str:
             cmds = "".join(f"<li><code>{_e(x)}</code></li>" for x in v["reproduce"])
             plan = f"; plan file <code>{_e(v['plan_file'])}</code>" if v["plan_file"] else ""
             parts.append(
-                f"<li><b>{_e(v['scenario'])}</b> {_e(v['label'])}{eps}<ul>{msgs}</ul>"
+                f'<li id="v-{_e(v["row"])}"><b>{_e(v["scenario"])}</b> {_e(v["label"])}{eps}'
+                f"<ul>{msgs}</ul>"
                 f'<span class="small">scenario file <code>{_e(v["scenario_file"])}</code>{plan};'
                 f' reproduce:</span><ul class="small">{cmds}</ul></li>'
             )
         parts.append("</ol>")
 
-    parts.append("<h2>Heuristics</h2><table><tr>")
+    parts += _external_table(audit)
+    parts.append('<h2>Heuristics</h2><table class="sortable" id="groups"><thead><tr>')
     head = [
         "heuristic",
         "eps",
@@ -290,7 +406,7 @@ def render_report(audit: dict[str, Any]) -> str:
         "search s",
         "tables s",
     ]
-    parts.append("".join(f"<th>{h}</th>" for h in head) + "</tr>")
+    parts.append("".join(f"<th>{h}</th>" for h in head) + "</tr></thead><tbody>")
     for g, rows in group_rows(audit).items():
         st = group_stats(rows)
         cls = "bad" if st["violations"] else ("na" if st["run"] == 0 else "")
@@ -320,7 +436,7 @@ def render_report(audit: dict[str, Any]) -> str:
             )
             + "</tr>"
         )
-    parts.append("</table>")
+    parts.append("</tbody></table>")
 
     parts.append("<h2>Summary table</h2>")
     parts.append(
@@ -329,16 +445,18 @@ def render_report(audit: dict[str, Any]) -> str:
         "relative excess of the heuristic over h_* (admissible) or over its band / "
         "&epsilon;&middot;h_* (bounded), &le; 0 when it holds.</p>"
     )
+    parts.append(filter_bar("rows"))
     parts.append(
-        "<table><tr>"
+        '<table class="sortable" id="rows"><thead><tr>'
         + "".join(
-            f'<th class="{"l" if i in (0, 1, 3, 18) else ""}">{h}</th>' for i, h in enumerate(_HEAD)
+            f'<th class="{"l" if i in (0, 1, 3, len(_HEAD) - 1) else ""}">{h}</th>'
+            for i, h in enumerate(_HEAD)
         )
-        + "</tr>"
+        + "</tr></thead><tbody>"
     )
     for r in audit["rows"]:
         parts.append(_row_html(r))
-    parts.append("</table>")
+    parts.append("</tbody></table>")
 
     parts.append('<h2>Plots</h2><div class="plots">')
     for title, uri in plots(audit):
@@ -351,7 +469,9 @@ def render_report(audit: dict[str, Any]) -> str:
         bad = sum(len(r["violations"]) for r in audit["rows"] if r["scenario"] == sc["id"])
         desc = _e(sc.get("description") or "")
         parts.append(
-            f'<div class="scen"><h3>{_e(sc["id"])}{" &#9888;" if bad else ""}</h3>'
+            f'<details class="scen{" bad" if bad else ""}"{" open" if bad else ""}>'
+            f"<summary>{_e(sc['id'])}{f' &#9888; {bad} violations' if bad else ''} "
+            f'<span class="small">C* = {_f(sc["c_star"], 1e3)} kJ</span></summary>'
             f'<p class="small">{desc} C* = {_f(sc["c_star"], 1e3)} kJ; oracle '
             f"{_e(sc['oracle_status'])}; plotted plan: {_e(sc.get('plot_plan') or '–')}; "
             f"file <code>{_e(sc['file'])}</code></p>"
@@ -360,7 +480,7 @@ def render_report(audit: dict[str, Any]) -> str:
             parts.append(f'<img alt="s-t diagram of {_e(sc["id"])}" src="{img}">')
         for n in sc["notes"]:
             parts.append(f'<p class="small">{_e(n)}</p>')
-        parts.append("</div>")
+        parts.append("</details>")
 
     if audit["notes"]:
         parts.append("<h2>Notes</h2><ul>")
@@ -369,8 +489,9 @@ def render_report(audit: dict[str, Any]) -> str:
     parts.append(
         '<p class="small">Data: <code>audit.json</code> (schema '
         f"<code>{_e(audit['schema'])}</code>, docs/audit-schema.json); "
-        "<code>summary.md</code>.</p></body></html>"
+        "<code>summary.md</code>.</p>"
     )
+    parts.append(f"<script>{TABLE_SCRIPT}</script></body></html>")
     return "\n".join(parts)
 
 
