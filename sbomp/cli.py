@@ -1,5 +1,5 @@
 """Command-line front end: ``sbomp plan | scenarios | check | reference | import-commonroad |
-dataset | train | audit | simulate``.
+import-commonroad-solution | dataset | train | audit | simulate``.
 
 The top layer: each subcommand imports its package lazily. Bad input (files, fields, options)
 prints ``error: ...`` naming the field and exits with code 2, never a traceback.
@@ -164,6 +164,12 @@ def cmd_import_commonroad(args: argparse.Namespace) -> int:
     return int(cli_import(args.file, args.out))
 
 
+def cmd_import_commonroad_solution(args: argparse.Namespace) -> int:
+    from sbomp.commonroad_solution import cli_import_solution
+
+    return int(cli_import_solution(args.file, args.solution, args.out))
+
+
 # --------------------------------------------------------------------------- parsing
 
 
@@ -258,6 +264,15 @@ def build_parser() -> argparse.ArgumentParser:
     pi.add_argument("file")
     pi.add_argument("--out", required=True)
     pi.set_defaults(func=cmd_import_commonroad)
+
+    pis = sub.add_parser(
+        "import-commonroad-solution",
+        help="a CommonRoad trajectory solution as a sbomp.trajectory/1 on the imported corridor",
+    )
+    pis.add_argument("file", help="the CommonRoad scenario XML")
+    pis.add_argument("solution", help="a CommonRoad solution XML of it")
+    pis.add_argument("--out", required=True, help="writes OUT.scenario.json, OUT.trajectory.json")
+    pis.set_defaults(func=cmd_import_commonroad_solution)
 
     for register in _extra_registrations():
         register(sub)

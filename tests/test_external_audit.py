@@ -329,3 +329,166 @@ def test_seed_keeps_the_discrete_choices() -> None:
     assert all(
         abs(x.t - (sc.ego.t + i * sc.planning.dt)) < 1e-12 for i, x in enumerate(seed.states)
     )
+
+
+# ----------------------------------------------------------------------- CommonRoad solutions
+
+ZAM = REPO.parent / "shared" / "scenarios" / "commonroad" / "ZAM_Tutorial-1_2_T-1.xml"
+
+
+def _solution(
+    xml: Path,
+    out: Path,
+    *,
+    change_at: float | None = None,
+    until: float | None = None,
+    point_mass: bool = False,
+) -> tuple[Any, float]:
+    """A CommonRoad solution written with commonroad-io's own classes: the sbomp optimal plan's
+    longitudinal motion at the scenario's time step, on the lane centrelines (with a lane change
+    0 -> 1 starting at ``change_at``, lateral motion linear over lane_change_steps dt), states
+    up to ``until``. Returns the sbomp scenario and the plan's cost."""
+    pytest.importorskip("commonroad")
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.common.solution import (
+        CommonRoadSolutionWriter,
+        CostFunction,
+        PlanningProblemSolution,
+        Solution,
+        VehicleModel,
+        VehicleType,
+    )
+    from commonroad.scenario.state import KSState, PMState
+    from commonroad.scenario.trajectory import Trajectory
+
+    from sbomp.commonroad import convert_commonroad
+    from sbomp.commonroad_solution import _lane_geometry
+
+    cr, pps = CommonRoadFileReader(str(xml)).open()
+    sc, report = convert_commonroad(cr, pps, source=str(xml))
+    plan = PlanningInstance(sc).plan("st")
+    ref, lane_d = _lane_geometry(cr, report)
+    duration = sc.planning.lane_change_steps * sc.planning.dt
+    t_last = plan.states[-1].t if until is None else until
+    states = []
+    for k in range(round((t_last - sc.ego.t) / cr.dt) + 1):
+        t = sc.ego.t + k * cr.dt
+        i = min(int((t - sc.ego.t) / sc.planning.dt + 1e-9), len(plan.actions) - 1)
+        x, a = plan.states[i], plan.actions[i].a
+        tau = t - x.t
+        s, v = x.s + x.v * tau + 0.5 * a * tau * tau, x.v + a * tau
+        f = 0.0 if change_at is None else min(max((t - change_at) / duration, 0.0), 1.0)
+        lat = (1 - f) * lane_d[0] + f * lane_d[1]
+        sc_ = s - 0.5 * sc.vehicle.length
+        m = max(min(int(np.searchsorted(ref.cum, sc_, side="right")) - 1, len(ref.heading) - 1), 0)
+        h = float(ref.heading[m])
+        px = np.interp(sc_, ref.cum, ref.xy[:, 0]) - math.sin(h) * lat
+        py = np.interp(sc_, ref.cum, ref.xy[:, 1]) + math.cos(h) * lat
+        if point_mass:
+            st = PMState(
+                position=np.array([px, py]),
+                velocity=v * math.cos(h),
+                velocity_y=v * math.sin(h),
+                time_step=k,
+            )
+        else:
+            st = KSState(
+                position=np.array([px, py]),
+                steering_angle=0.0,
+                velocity=v,
+                orientation=h,
+                time_step=k,
+            )
+        states.append(st)
+    model = VehicleModel.PM if point_mass else VehicleModel.KS
+    pps_sol = PlanningProblemSolution(
+        report.planning_problem_id,
+        model,
+        VehicleType.BMW_320i,
+        CostFunction.JB1 if point_mass else CostFunction.SM1,
+        Trajectory(0, states),
+    )
+    sol = Solution(cr.scenario_id, [pps_sol])
+    CommonRoadSolutionWriter(sol).write_to_file(
+        output_path=str(out.parent), filename=out.name, overwrite=True
+    )
+    return sc, float(plan.cost)
+
+
+needs_zam = pytest.mark.skipif(not ZAM.is_file(), reason=f"{ZAM} is not available")
+
+
+@needs_zam
+@pytest.mark.parametrize("point_mass", [False, True])
+def test_commonroad_solution_converts_onto_the_corridor(tmp_path: Path, point_mass: bool) -> None:
+    from sbomp.commonroad_solution import import_solution
+    from sbomp.scenario import scenario_to_dict
+
+    sol = tmp_path / "zam.solution.xml"
+    sc, cost = _solution(ZAM, sol, point_mass=point_mass)
+    sc2, traj, info = import_solution(ZAM, sol)
+    assert sc2 == sc and not info["horizon_fitted"] and info["lane_crossings"] == []
+    assert info["station_error_max"] < 1e-9 and info["lateral_offset_max"] < 1e-9
+    assert info["vehicle_model"] == ("PM" if point_mass else "KS")
+    rep = check_trajectory(scenario_to_dict(sc2), traj)
+    assert rep.ok, [str(v) for v in rep.violations]
+    assert rep.recomputed_cost == pytest.approx(cost, rel=1e-9)  # the plan's own energy
+
+
+@needs_zam
+def test_commonroad_lane_change_and_early_end(tmp_path: Path) -> None:
+    from sbomp.commonroad_solution import import_solution
+    from sbomp.scenario import scenario_to_dict
+
+    sol = tmp_path / "change.solution.xml"
+    sc, cost = _solution(ZAM, sol, change_at=1.0)
+    sc2, traj, info = import_solution(ZAM, sol)
+    assert info["lane_crossings"] == pytest.approx([2.0])  # mid-change: the line is crossed
+    assert traj["lane_changes"] == [{"t": pytest.approx(1.0), "direction": 1}]
+    rep = check_trajectory(scenario_to_dict(sc2), traj)
+    assert rep.ok, [str(v) for v in rep.violations]
+    assert rep.recomputed_cost == pytest.approx(cost + sc.planning.lane_change_cost, rel=1e-9)
+    # into the standing vehicle of lane 1 at once: unsafe
+    bad = tmp_path / "unsafe.solution.xml"
+    _solution(ZAM, bad, change_at=0.0)
+    sc3, traj3, _ = import_solution(ZAM, bad)
+    assert "safety" in check_trajectory(scenario_to_dict(sc3), traj3).kinds()
+    # a solution that ends at 2.5 s: the problem ends there (terminal cost V_free)
+    short = tmp_path / "short.solution.xml"
+    _solution(ZAM, short, until=2.5)
+    sc4, traj4, info4 = import_solution(ZAM, short)
+    assert info4["horizon_fitted"] and sc4.planning.horizon_t == pytest.approx(2.5)
+    rep4 = check_trajectory(scenario_to_dict(sc4), traj4)
+    assert rep4.ok and rep4.terminal_cost > 0
+
+
+@needs_zam
+def test_commonroad_solutions_audited_from_a_folder(tmp_path: Path) -> None:
+    d = tmp_path / "plans"
+    d.mkdir()
+    for name, change in (("good", 1.0), ("unsafe", 0.0)):
+        (d / f"{name}.xml").write_bytes(ZAM.read_bytes())
+        _solution(ZAM, d / f"{name}.solution.xml", change_at=change)
+    out = tmp_path / "audit"
+    assert main(["audit", "--plans", str(d), "--out", str(out), "--jobs", "1", "--quiet"]) == 1
+    audit = json.loads((out / "audit.json").read_text())
+    good = _row(audit, "good.commonroad")
+    unsafe = _row(audit, "unsafe.commonroad")
+    assert not good["violations"] and unsafe["violations"][0]["kind"] == "checker"
+    assert good["external"]["converted_from"]["format"] == "commonroad-solution"
+    assert good["label"] == "commonroad:KS"
+    assert good["ratio"] == pytest.approx(good["cost"] / good["c_star"], rel=1e-12)
+    assert good["ratio"] >= 1.0 - 1e-9  # a lattice-step motion: the lattice optimum is below
+    assert good["ocp"]["ratio"] >= 1.0 - 1e-6
+    assert (out / "converted" / "good.trajectory.json").is_file()
+    rc = main(
+        [
+            "import-commonroad-solution",
+            str(d / "good.xml"),
+            str(d / "good.solution.xml"),
+            "--out",
+            str(tmp_path / "pair"),
+        ]
+    )
+    assert rc == 0 and (tmp_path / "pair.trajectory.json").is_file()
+    assert main(["import-commonroad-solution", str(ZAM), str(d / "nope.xml"), "--out", "x"]) == 2

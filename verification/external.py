@@ -2,7 +2,9 @@
 
 A folder holds pairs ``NAME.scenario.json`` (`sbomp.scenario/1`) + ``NAME.plan.json``
 (`sbomp.plan/1`) or ``NAME.trajectory.json`` (`sbomp.trajectory/1`, docs/trajectory-schema.json;
-both may be given: two rows). For every plan the audit reports
+both may be given: two rows), and CommonRoad pairs ``NAME.xml`` + ``NAME.solution.xml`` (a
+trajectory solution, converted onto the imported corridor by :mod:`sbomp.commonroad_solution`
+into ``OUT/converted/``). For every plan the audit reports
 
 * the independent check: a `sbomp.plan/1` in lattice mode (in the continuous mode when it
   carries ``control_dt``, as the OCP references do), a trajectory in the timed continuous
@@ -59,6 +61,8 @@ from verification.audit import (
 
 SCENARIO_SUFFIX = ".scenario.json"
 PLAN_SUFFIXES = {".plan.json": "plan", ".trajectory.json": "trajectory"}
+#: a CommonRoad scenario NAME.xml and a solution of it NAME.solution.xml (converted)
+SOLUTION_SUFFIX = ".solution.xml"
 #: relative agreement required between the model's and the checker's energy
 ENERGY_AGREEMENT = 1e-9
 
@@ -82,7 +86,7 @@ class ExternalEntry:
     sid: str
     scenario_file: str
     plan_file: str
-    kind: str  # plan | trajectory
+    kind: str  # plan | trajectory | commonroad (a solution XML, converted first)
 
 
 def find_pairs(folder: str | Path) -> list[ExternalEntry]:
@@ -102,6 +106,12 @@ def find_pairs(folder: str | Path) -> list[ExternalEntry]:
             used.add(name)
             sid = _safe_id(name) + ("" if kind == "plan" else ".trajectory")
             out.append(ExternalEntry(sid, str(scenarios[name]), str(p), kind))
+    for p in sorted(d.glob("*" + SOLUTION_SUFFIX)):
+        name = p.name[: -len(SOLUTION_SUFFIX)]
+        xml = d / f"{name}.xml"
+        if not xml.is_file():
+            raise ValueError(f"--plans: {p} has no CommonRoad scenario {name}.xml")
+        out.append(ExternalEntry(_safe_id(name) + ".commonroad", str(xml), str(p), "commonroad"))
     alone = sorted(set(scenarios) - used)
     if alone:
         raise ValueError(
@@ -573,6 +583,12 @@ def run_external_audit(
     t0 = time.perf_counter()
     tasks, results, reused = [], {}, 0
     opt_d = asdict(options)
+    converted = []
+    for e in entries:
+        if e.kind == "commonroad":
+            e = _convert_solution(e, out)
+        converted.append(e)
+    entries = converted
     for e in entries:
         scenario, plan = _read(e.scenario_file), _read(e.plan_file)
         try:
@@ -680,6 +696,20 @@ def external_summary(audit: dict[str, Any]) -> str:
     table = "\n".join(lines) + "\n\n"
     at = text.find("## Heuristics")
     return text[:at] + table + text[at:] if at >= 0 else text + "\n" + table
+
+
+def _convert_solution(e: ExternalEntry, out: Path) -> ExternalEntry:
+    """A CommonRoad pair converted (:mod:`sbomp.commonroad_solution`) into
+    ``OUT/converted/NAME.scenario.json`` + ``NAME.trajectory.json``, audited as those."""
+    from sbomp.commonroad_solution import import_solution
+    from sbomp.scenario import save_scenario, write_json_atomic
+
+    sc, traj, _info = import_solution(e.scenario_file, e.plan_file)
+    name = e.sid[: -len(".commonroad")]
+    base = out / "converted" / name
+    save_scenario(sc, f"{base}.scenario.json")
+    write_json_atomic(f"{base}.trajectory.json", traj)
+    return ExternalEntry(e.sid, f"{base}.scenario.json", f"{base}.trajectory.json", "trajectory")
 
 
 def audit_folder(
