@@ -174,11 +174,11 @@ def solution_trajectory(
     # the accelerations form, from the scenario's start, up to the first terminal state
     s_goal, t_hor = sc.ego.s + pl.horizon_s, sc.ego.t + pl.horizon_t
     segs, s_int, vk = [], [sc.ego.s], float(v[0])
-    for k in range(len(t) - 1):
-        if s_int[-1] >= s_goal - 1e-9 or t[k] >= t_hor - 1e-9:
+    for i in range(len(t) - 1):
+        if s_int[-1] >= s_goal - 1e-9 or t[i] >= t_hor - 1e-9:
             break
-        h = float(t[k + 1] - t[k])
-        acc = (float(v[k + 1]) - vk) / h
+        h = float(t[i + 1] - t[i])
+        acc = (float(v[i + 1]) - vk) / h
         segs.append({"duration": h, "a": acc})
         s_int.append(s_int[-1] + vk * h + 0.5 * acc * h * h)
         vk += acc * h
