@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint verify mutation bench setup clean
+.PHONY: run test lint verify mutation bench setup clean browser
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -26,8 +26,20 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check sbomp ocp_reference verification tests benchmarks
 	$(BIN)/mypy
 
-test: lint
+test: lint browser
 	$(BIN)/python -m pytest -n 2 -q
+
+# Headless Chromium for tests/test_report_browser.py (report.html in a real browser): installed
+# from the Debian package under CI (as root, with apt-get); elsewhere the test is skipped with a
+# message saying how to install it. Never fails the build.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	if [ -n "$$CI" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+			>/dev/null) || echo "browser: apt-get could not install chromium: the browser test is skipped"; \
+	else \
+		echo "browser: no chromium (Debian: apt-get install -y chromium): the browser test is skipped"; \
+	fi
 
 verify: $(STAMP)
 	HYPOTHESIS_PROFILE=thorough $(BIN)/python -m pytest -q -p no:cacheprovider \

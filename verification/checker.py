@@ -60,9 +60,18 @@ the plan's own ``terminal_cost`` when given (only checked to be ``>= 0``); other
 ``V_free`` at the lattice cell at or below the final state in both s and v (an approximation,
 not a proven bound: the final state of a continuous plan is generally off the lattice).
 
+Timed continuous mode (:func:`check_timed_plan`, for the ``sbomp.trajectory/1`` plans of other
+planners, read by :mod:`verification.trajectory`): the steps have their own lengths
+``t_i+1 - t_i``; the rules are the continuous mode's per step, a lane change lasts
+``lane_change_steps dt`` seconds, safety is checked at the problem's instants
+``t0 + n dt / substeps`` and at the last state, speed limits and the horizon at every state
+(CONVENTIONS 27).
+
 Command line::
 
     python -m verification.checker SCENARIO PLAN [--continuous] [--json OUT]
+
+PLAN may be a ``sbomp.trajectory/1`` (checked in the timed continuous mode).
 
 exits 0 for a valid plan, 1 when it has violations, 2 for unreadable or invalid input.
 """
