@@ -13,6 +13,7 @@ test`` installs it under CI: ``make browser``).
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -108,22 +109,66 @@ def _run(browser: str, args: list[str], profile: Path) -> subprocess.CompletedPr
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
 
 
-@pytest.fixture(scope="module")
-def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    """An audit with a planted violation and external plans, one invalid: its report."""
-    suite = tmp_path_factory.mktemp("suite")
+def _planner_audit(tmp: Path) -> tuple[Path, dict[str, Any]]:
+    """An audit of our planner with a planted violation."""
+    suite = tmp / "suite"
+    suite.mkdir()
     write_json_atomic(suite / "overtake_2_lanes.json", builtin_dict("overtake_2_lanes"))
-    out = tmp_path_factory.mktemp("audit")
+    write_json_atomic(suite / "free_road.json", builtin_dict("free_road"))
+    out = tmp / "audit"
     args = ["audit", "--suite", str(suite), "--heuristics", "dp", "st", "weighted"]
     args += ["--epsilons", "1.1", "1.5", "--anchors", "st", "--plant-violation", "--jobs", "1"]
     assert main([*args, "--quiet", "--out", str(out)]) == 1
+    return out / "report.html", json.loads((out / "audit.json").read_text())
+
+
+def _external_audit(tmp: Path) -> tuple[Path, dict[str, Any]]:
+    """An audit of external plans: optimal plans, constant-speed trajectories (valid on the free
+    road, through a red light on red_light_arrival)."""
+    from sbomp.planner import PlanningInstance
+    from sbomp.scenario import scenario_from_dict
+
+    d = tmp / "plans"
+    d.mkdir()
+    for name in ("free_road", "red_light_arrival"):
+        sc = builtin_dict(name)
+        write_json_atomic(d / f"{name}.scenario.json", sc)
+        plan = PlanningInstance(scenario_from_dict(sc)).plan("st").to_dict()
+        write_json_atomic(d / f"{name}.plan.json", plan)
+        v = plan["states"][0]["v"]
+        samples = [
+            {"t": 0.5 * i, "s": plan["states"][0]["s"] + 0.5 * i * v, "v": v, "lane": 0}
+            for i in range(math.ceil(200 / (0.5 * v) - 1e-9) + 1)
+        ]
+        write_json_atomic(
+            d / f"{name}.trajectory.json",
+            {"schema": "sbomp.trajectory/1", "planner": "constant-speed", "samples": samples},
+        )
+    out = tmp / "audit-plans"
+    assert main(["audit", "--plans", str(d), "--out", str(out), "--jobs", "1", "--quiet"]) == 1
     audit = json.loads((out / "audit.json").read_text())
+    assert [r["scenario"] for r in audit["rows"] if r["violations"]] == [
+        "red_light_arrival.trajectory"
+    ]
     return out / "report.html", audit
 
 
-def test_report_in_headless_chromium(report: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+@pytest.fixture(scope="module", params=["planner", "external"])
+def report(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[str, Path, dict[str, Any]]:
+    """The report of an audit with violations: of our planner, or of external plans."""
+    tmp = tmp_path_factory.mktemp(request.param)
+    make = _planner_audit if request.param == "planner" else _external_audit
+    page, audit = make(tmp)
+    return request.param, page, audit
+
+
+def test_report_in_headless_chromium(
+    report: tuple[str, Path, dict[str, Any]], tmp_path: Path
+) -> None:
     browser = _chromium()
-    page, audit = report
+    kind, page, audit = report
     probe_page = tmp_path / "probe.html"
     text = page.read_text(encoding="utf-8")
     assert text.count("</body>") == 1
@@ -139,18 +184,18 @@ def test_report_in_headless_chromium(report: tuple[Path, dict[str, Any]], tmp_pa
     assert "probe_error" not in r, r["probe_error"]
     assert r["script"] == "ok", "the table script did not run to its end"
     assert r["errors"] == [] and not r["error_box"], r
-    assert r["images"] >= 4 and r["broken"] == [], r["broken"]
+    assert r["images"] >= (4 if kind == "planner" else 2) and r["broken"] == [], r["broken"]
     assert r["svgs"] >= 2 and all(w > 100 and h > 100 for w, h in r["svg_sizes"])
-    assert r["red_dots"] >= 1  # the planted row's dot
+    assert r["red_dots"] >= 1  # the violating rows' dots
     assert r["first_row_bad"]  # violations first
     nums = [float(v) for v in r["sorted"] if v not in ("–", "")]
-    assert nums == sorted(nums) and len(nums) >= 4
+    assert nums == sorted(nums) and len(nums) >= 4 - 2 * (kind == "external")
     assert r["visible_bad"] == sum(bool(row["violations"]) for row in audit["rows"]) >= 1
     assert r["visible_none"] == 0 and r["rows"] == len(audit["rows"])
     assert r["details"] == len(audit["scenarios"]) and r["details_open"] >= 1
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    shot = ARTIFACTS / "report-first-screen.png"
+    shot = ARTIFACTS / f"report-first-screen-{kind}.png"
     if shot.exists():
         shot.unlink()
     res = _run(
