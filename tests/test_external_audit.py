@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
 from sbomp.cli import main
 from sbomp.planner import PlanningInstance
@@ -26,6 +28,7 @@ from sbomp.suite import builtin_dict
 from verification import checker
 from verification.audit import SCHEMA_PATH
 from verification.external import find_pairs, seed_plan
+from verification.strategies import scenario_dicts
 from verification.trajectory import (
     SCHEMA_PATH as TRAJECTORY_SCHEMA_PATH,
 )
@@ -172,6 +175,10 @@ def test_timed_checker_finds_what_breaks_the_contract() -> None:
     off["samples"][3]["s"] += 0.01
     rep = check_trajectory(d, off)
     assert "dynamics" in rep.kinds()
+    for delta, bad in ((2e-6, True), (5e-7, False)):  # the position tolerance, 1e-6 m
+        near = copy.deepcopy(base)
+        near["samples"][3]["s"] += delta
+        assert ("dynamics" in check_trajectory(d, near).kinds()) is bad
     # a false cost claim
     claim = dict(base, cost=plan["cost"] * (1 - 1e-5))
     assert check_trajectory(d, claim).kinds() == {"cost"}
@@ -492,3 +499,104 @@ def test_commonroad_solutions_audited_from_a_folder(tmp_path: Path) -> None:
     )
     assert rc == 0 and (tmp_path / "pair.trajectory.json").is_file()
     assert main(["import-commonroad-solution", str(ZAM), str(d / "nope.xml"), "--out", "x"]) == 2
+
+
+# ----------------------------------------------------------------------- a property
+
+
+@st.composite
+def _walks(draw: st.DrawFn) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A scenario and a random walk on its lattice (random accelerations and lane changes,
+    valid or not), up to its first terminal state: a sbomp.plan/1 with its recomputed cost."""
+    d = draw(scenario_dicts(max_vehicles=4, max_layers=6, max_horizon_s=60.0))
+    p = checker.parse_scenario(d)
+    pl, veh = p.planning, p.vehicle
+    m_lo, m_hi = checker.accel_range(p)
+    dv = pl.da * pl.dt
+    ks = [
+        k for k in range(0, 200) if veh.a_min - 1e-9 <= (k * dv - p.v0) / pl.dt <= veh.a_max + 1e-9
+    ]
+    t, s, v, lane, to_lane, progress = p.t0, p.s0, p.v0, p.ego_lane, p.ego_lane, 0
+    states = [{"t": t, "s": s, "v": v, "lane": lane, "to_lane": lane}]
+    actions = []
+    for i in range(60):
+        if s >= p.s0 + pl.horizon_s - 1e-9 or t >= p.t0 + pl.horizon_t - 1e-9:
+            break
+        if i == 0:
+            a = (draw(st.sampled_from(ks)) * dv - p.v0) / pl.dt
+        else:
+            a = draw(st.integers(m_lo, m_hi)) * pl.da
+        if v + a * pl.dt < 0:
+            a = -v / pl.dt  # keep v >= 0: stop (a lattice speed, k = 0)
+        lc = 0
+        if progress == 0 and p.lanes > 1:
+            lc = draw(st.sampled_from((0, 0, 0, -1, 1)))
+            if not 0 <= lane + lc < p.lanes:
+                lc = 0
+        if lc:
+            to_lane, progress = lane + lc, 1
+        elif progress:
+            progress += 1
+        if progress >= pl.lane_change_steps:
+            lane, progress = to_lane, 0
+        s, v, t = s + v * pl.dt + 0.5 * a * pl.dt**2, v + a * pl.dt, t + pl.dt
+        actions.append({"a": a, "lane_change": lc})
+        states.append({"t": t, "s": s, "v": v, "lane": lane, "to_lane": to_lane})
+    plan = {
+        "schema": "sbomp.plan/1",
+        "status": "bounded",
+        "cost": 0.0,
+        "lower_bound": None,
+        "heuristic": "walk",
+        "epsilon": 1.0,
+        "states": states,
+        "actions": actions,
+    }
+    plan["cost"] = checker.check_plan(d, plan).recomputed_cost
+    return d, plan
+
+
+@settings(max_examples=max(10, settings.default.max_examples // 2), deadline=None)
+@given(walk=_walks(), split=st.sampled_from((1, 2, 4)))
+def test_property_timed_mode_is_the_lattice_mode_off_the_grid(
+    walk: tuple[dict[str, Any], dict[str, Any]], split: int
+) -> None:
+    """The timed continuous mode implements the contract's rules as the lattice mode does: on
+    any lattice walk (most of them break some rule) it finds the same kinds of violations
+    (but ``lattice``, which it does not judge) and the same cost, whether the walk is given as
+    samples or as accelerations split into ``split`` segments per step (whose inner states
+    are states too: a speed limit is judged there as well, and a goal reached inside a step
+    must end the finer trajectory)."""
+    d, plan = walk
+    lattice = checker.check_plan(d, plan)
+    if not math.isfinite(lattice.recomputed_cost):
+        return
+    want = lattice.kinds() - {"lattice"}
+    event("violations: " + (", ".join(sorted(want)) or "none"))
+    forms = [trajectory_from_states(plan["states"], cost=plan["cost"])]
+    forms.append(dict(_accel_form(plan, split), cost=plan["cost"]))
+    p = checker.parse_scenario(d)
+    for tr in forms:
+        inner = timed_plan(tr, d)["states"][:-1]
+        if any(
+            x["s"] >= p.s0 + p.planning.horizon_s - 1e-9
+            or x["t"] >= p.t0 + p.planning.horizon_t - 1e-9
+            for x in inner
+        ):
+            # the goal (or the time horizon) falls inside a lattice step: the finer trajectory
+            # would have to stop there (the horizon rule), so it is another motion
+            assert "horizon" in check_trajectory(d, tr).kinds()
+            continue
+        timed = check_trajectory(d, tr)
+        # speed limits are judged at every state of a trajectory: a finer one also at the
+        # states between the lattice's (where the speed is above a limit inside its zone)
+        extra = [v for v in timed.violations if v.kind == "speed_limit"]
+        inner_t = {round(x["t"], 9) for x in inner} - {round(x["t"], 9) for x in plan["states"]}
+        if "speed_limit" not in want and all(round(v.t or 0.0, 9) in inner_t for v in extra):
+            want = want | ({"speed_limit"} if extra else set())
+        assert timed.kinds() == want, (
+            tr.get("samples") is None,
+            [str(v) for v in timed.violations],
+            [str(v) for v in lattice.violations],
+        )
+        assert timed.recomputed_cost == pytest.approx(lattice.recomputed_cost, rel=1e-9, abs=1e-6)

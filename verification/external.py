@@ -419,12 +419,16 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
         if cost is not None and timed["states"]:
             plan_for_plot = _sbomp_plan(_uniform(timed), cost, label)
         if opt.with_ocp and cost is not None and len(timed["states"]) > 1:
-            seed = _seed(entry, obj, sc, timed, mode, ext)
             ref_file = out / "plans" / f"{entry.sid}.ocp.json"
             try:
+                seed = _seed(entry, obj, sc, timed, mode, ext)
                 row["ocp"], overlay = _ocp(sc, scenario, seed, cost, ref_file, opt.ocp_refine, inst)
             except ImportError as e:
                 row["ocp"] = {"status": "unavailable", "message": f"ocp_reference: {e}"}
+            except Exception as e:  # the reference's failure is not the plan's (CONVENTIONS 28)
+                msg = f"OCP reference failed: {type(e).__name__}: {e}"
+                row["ocp"] = {"status": "error", "message": msg}
+                notes.append(f"{label}: {msg}")
         row["violations"] = _violations(entry, obj, row, mode)
     except Exception as e:  # a crash is a finding, not the end of the audit
         row["status"] = "error"
