@@ -152,12 +152,28 @@ def _velocity_at(timed: dict[str, Any], times: Any) -> Any:
     return np.interp(times, t, v)  # v is piecewise linear in t
 
 
-def seed_plan(sc: Any, timed: dict[str, Any], terminal_cost: float) -> Any:
+def _position_at(timed: dict[str, Any], times: Any) -> Any:
+    """Stations [m] of the piecewise-constant-acceleration motion at ``times`` (at constant
+    speed after its end)."""
+    import numpy as np
+
+    t = np.array([x["t"] for x in timed["states"]])
+    s = np.array([x["s"] for x in timed["states"]])
+    v = np.array([x["v"] for x in timed["states"]])
+    a = np.array([x["a"] for x in timed["actions"]] + [0.0])
+    i = np.clip(np.searchsorted(t, times, side="right") - 1, 0, t.size - 1)
+    tau = np.asarray(times) - t[i]
+    return s[i] + v[i] * tau + 0.5 * a[i] * tau * tau
+
+
+def seed_plan(sc: Any, timed: dict[str, Any], terminal_cost: float, match: str = "speed") -> Any:
     """The trajectory on the planner's grid, as the OCP's seed (its discrete choices).
 
-    States at ``t0 + i dt``: each step's acceleration is the speed change over it (clipped to
-    the vehicle's bounds), positions integrated exactly from the start; a lane change starts
-    at the grid step nearest its start instant; the step count is that of the trajectory's
+    States at ``t0 + i dt``; each step's acceleration (clipped to the vehicle's bounds) makes
+    the seed's speed (``match="speed"``) or its station (``"position"``: the instants it
+    crosses stop lines stay close to the trajectory's) at the next grid instant the
+    trajectory's; positions are integrated exactly from the start; a lane change starts at
+    the grid step nearest its start instant; the step count is that of the trajectory's
     duration, extended (at constant speed) or cut where the goal is reached. Its cost is its
     own running cost plus ``terminal_cost`` (the trajectory's).
     """
@@ -174,8 +190,19 @@ def seed_plan(sc: Any, timed: dict[str, Any], terminal_cost: float) -> Any:
     s_goal = sc.ego.s + pl.horizon_s
     reached = states[-1]["s"] >= s_goal - 1e-9
     times = t0 + pl.dt * np.arange(n + 1)
-    vg = _velocity_at(timed, times)
-    a = np.clip(np.diff(vg) / pl.dt, veh.a_min, veh.a_max)
+    if match == "position":
+        sg = _position_at(timed, times)
+        acc: list[float] = []
+        s_i, v_i = float(sc.ego.s), float(sc.ego.v)
+        for i in range(n):
+            x = 2.0 * (float(sg[i + 1]) - s_i - v_i * pl.dt) / pl.dt**2
+            x = min(max(x, veh.a_min, -v_i / pl.dt), veh.a_max)
+            acc.append(x)
+            s_i, v_i = s_i + v_i * pl.dt + 0.5 * x * pl.dt**2, v_i + x * pl.dt
+        a = np.array(acc)
+    else:
+        vg = _velocity_at(timed, times)
+        a = np.clip(np.diff(vg) / pl.dt, veh.a_min, veh.a_max)
     s, v = simulate(sc.ego.s, sc.ego.v, a, pl.dt)
     while reached and s[-1] < s_goal - 1e-9 and a.size < 10 * (n + 1):  # short of the goal
         a = np.append(a, 0.0 if v[-1] > 0.5 else min(veh.a_max, 1.0))
@@ -253,21 +280,27 @@ def _check(entry: ExternalEntry, scenario: dict[str, Any], obj: Any) -> tuple[An
 def _ocp(
     sc: Any,
     scenario: dict[str, Any],
-    seed: Any,
+    seeds: list[tuple[str, Any]],
     cost: float,
     out_file: Path,
     refine: int,
     inst: Any,
 ) -> tuple[dict[str, Any], Any]:
-    """The OCP reference of the seed: its row entry (with ``ratio`` = cost / J_OCP) and its
-    overlay plan (None unless IPOPT converged)."""
+    """The OCP reference of the first seed that gives one (IPOPT converged): its row entry
+    (with ``ratio`` = cost / J_OCP and the seed's name) and its overlay plan (None unless
+    IPOPT converged)."""
     from ocp_reference.reference import compute_reference
     from sbomp.plan import plan_from_dict
     from sbomp.scenario import write_json_atomic
     from verification.checker import check_plan
 
     t = time.perf_counter()
-    ref = compute_reference(sc, seed, refine=refine, instance=inst)
+    name, ref = "", None
+    for candidate, seed in seeds:
+        name, ref = candidate, compute_reference(sc, seed, refine=refine, instance=inst)
+        if ref.ok:
+            break
+    assert ref is not None, "no seed"
     d = ref.to_dict()
     write_json_atomic(out_file, d)
     ok = bool(ref.ok and d.get("states"))
@@ -282,6 +315,7 @@ def _ocp(
         "seconds": time.perf_counter() - t,
         "message": str(ref.message),
         "file": str(out_file),
+        "seed": name,
     }
     return row, plan_from_dict(d) if ok else None
 
@@ -421,8 +455,10 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
         if opt.with_ocp and cost is not None and len(timed["states"]) > 1:
             ref_file = out / "plans" / f"{entry.sid}.ocp.json"
             try:
-                seed = _seed(entry, obj, sc, timed, mode, ext)
-                row["ocp"], overlay = _ocp(sc, scenario, seed, cost, ref_file, opt.ocp_refine, inst)
+                seeds = _seed(entry, obj, sc, timed, mode, ext)
+                row["ocp"], overlay = _ocp(
+                    sc, scenario, seeds, cost, ref_file, opt.ocp_refine, inst
+                )
             except ImportError as e:
                 row["ocp"] = {"status": "unavailable", "message": f"ocp_reference: {e}"}
             except Exception as e:  # the reference's failure is not the plan's (CONVENTIONS 28)
@@ -495,13 +531,17 @@ def _external_fields(
 
 def _seed(
     entry: ExternalEntry, obj: Any, sc: Any, timed: dict[str, Any], mode: str, ext: dict[str, Any]
-) -> Any:
-    """The OCP's seed: a lattice plan itself, anything else resampled on the grid."""
+) -> list[tuple[str, Any]]:
+    """The OCP's seeds, in the order tried: a lattice plan itself; anything else resampled on
+    the grid, matching its speeds, else its stations (CONVENTIONS 28)."""
     from sbomp.plan import plan_from_dict
 
     if mode == "lattice":
-        return plan_from_dict(dict(obj, cost=ext["cost"]))
-    return seed_plan(sc, _uniform(timed), float(ext["terminal_cost"] or 0.0))
+        return [("plan", plan_from_dict(dict(obj, cost=ext["cost"])))]
+    terminal = float(ext["terminal_cost"] or 0.0)
+    return [
+        (match, seed_plan(sc, _uniform(timed), terminal, match)) for match in ("speed", "position")
+    ]
 
 
 def _violations(
