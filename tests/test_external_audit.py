@@ -228,6 +228,8 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     lead = builtin_dict("braking_lead")
     _write(p / "idm.scenario.json", lead)
     _write(p / "idm.trajectory.json", idm.idm_trajectory(scenario_from_dict(lead)))
+    _write(p / "idm_red.scenario.json", red)
+    _write(p / "idm_red.trajectory.json", idm.idm_trajectory(scenario_from_dict(red)))
     return p
 
 
@@ -293,6 +295,12 @@ def test_audit_plans_ratios(audited: tuple[int, dict[str, Any]]) -> None:
     assert not follower["violations"], follower["checker"]["violations"]
     assert follower["label"] == "idm"
     assert follower["ratio"] > 1.0 and follower["ocp"]["ratio"] > 1.0
+    # through a light late in its green: the speed-matching seed crosses it at red, the
+    # station-matching one keeps its window
+    at_light = _row(audit, "idm_red.trajectory")
+    assert not at_light["violations"]
+    assert at_light["ocp"]["status"] == "optimal" and at_light["ocp"]["seed"] == "position"
+    assert valid["ocp"]["seed"] == "plan" and smooth["ocp"]["seed"] == "speed"
 
 
 def test_check_report_and_exit_codes(folder: Path, tmp_path: Path) -> None:
