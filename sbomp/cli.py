@@ -1,5 +1,5 @@
 """Command-line front end: ``sbomp plan | scenarios | check | reference | import-commonroad |
-dataset | train | audit | simulate``.
+import-commonroad-solution | dataset | train | audit | simulate``.
 
 The top layer: each subcommand imports its package lazily. Bad input (files, fields, options)
 prints ``error: ...`` naming the field and exits with code 2, never a traceback.
@@ -174,6 +174,11 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     from verification.checker import main as checker_main
 
+    if args.report:  # the audit of this one plan: C*, J_OCP, report.html (issue 30)
+        from verification.audit_cli import cmd_check_report
+
+        return int(cmd_check_report(args))
+
     argv = [args.scenario, args.plan]
     if args.json:
         output_file(args.json, "--json")
@@ -257,6 +262,12 @@ def add_import_options(p: argparse.ArgumentParser) -> None:
         help="time horizon [s] (default: the latest goal time, else the recording's end, minus t0)",
     )
     p.add_argument("--planning-problem", type=int, default=None, help="default: the lowest id")
+
+
+def cmd_import_commonroad_solution(args: argparse.Namespace) -> int:
+    from sbomp.commonroad_solution import cli_import_solution
+
+    return int(cli_import_solution(args.file, args.solution, args.out))
 
 
 # --------------------------------------------------------------------------- parsing
@@ -368,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pc = sub.add_parser("check", help="re-check a plan independently (exit 0 valid, 1 not)")
     pc.add_argument("scenario", help="scenario JSON (sbomp.scenario/1)")
-    pc.add_argument("plan", help="plan JSON (sbomp.plan/1)")
+    pc.add_argument("plan", help="plan JSON (sbomp.plan/1) or trajectory JSON (sbomp.trajectory/1)")
     pc.add_argument(
         "--continuous",
         action="store_true",
@@ -376,6 +387,15 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: lattice mode)",
     )
     pc.add_argument("--json", default=None, help="write the report as JSON here (default: none)")
+    pc.add_argument(
+        "--report",
+        default=None,
+        metavar="OUT",
+        help="audit this plan or trajectory into OUT (report.html, audit.json, summary.md): "
+        "the check, its exact energy, C*, J_OCP and the ratios; exit 1 on a violation",
+    )
+    pc.add_argument("--no-ocp", action="store_true", help="with --report: no OCP reference")
+    pc.add_argument("--quiet", action="store_true", help="with --report: no progress line")
     pc.set_defaults(func=cmd_check)
 
     pr = sub.add_parser("reference", help="CasADi continuous OCP references")
@@ -408,6 +428,15 @@ def build_parser() -> argparse.ArgumentParser:
     pi.add_argument("--out", required=True, help="the scenario JSON to write")
     add_import_options(pi)
     pi.set_defaults(func=cmd_import_commonroad)
+
+    pis = sub.add_parser(
+        "import-commonroad-solution",
+        help="a CommonRoad trajectory solution as a sbomp.trajectory/1 on the imported corridor",
+    )
+    pis.add_argument("file", help="the CommonRoad scenario XML")
+    pis.add_argument("solution", help="a CommonRoad solution XML of it")
+    pis.add_argument("--out", required=True, help="writes OUT.scenario.json, OUT.trajectory.json")
+    pis.set_defaults(func=cmd_import_commonroad_solution)
 
     for register in _extra_registrations():
         register(sub)
