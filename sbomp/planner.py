@@ -211,6 +211,30 @@ class PlanningInstance:
         plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
         return plan
 
+    def plan_order_table(
+        self,
+        order_table: np.ndarray,
+        *,
+        anchor: str = "dp",
+        epsilon: float = 1.0,
+        options: SearchOptions | None = None,
+        label: str = "table",
+    ) -> Plan:
+        """A* ordered by ``order_table`` as it is (not clamped to a band: a heuristic under
+        test, :mod:`verification.heuristic_check`), ``anchor``'s admissible table pruning dead
+        ends and certifying the lower bound; the plan's status is ``bounded`` (``epsilon`` is
+        the claim it records)."""
+        if anchor not in ANCHORS:
+            raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
+        if order_table.shape != self.shape or order_table.dtype != np.float64:
+            raise ValueError(f"order_table: float64 of shape {self.shape} required")
+        options = options or SearchOptions()
+        res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
+        plan = self._to_plan(res, label, float(epsilon), False, seconds)
+        plan.stats["table_seconds"] = self.heuristic_build_seconds("table", anchor)
+        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
+        return plan
+
     def search(
         self,
         h_order: Any,
