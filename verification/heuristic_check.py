@@ -197,7 +197,7 @@ class Finding:
     ``state`` where it is worst (None for the searches: the start is the counterexample),
     ``details`` the values there (h, h_*, anchor, edge cost, plan cost, C*...)."""
 
-    property: str
+    name: str
     ok: bool
     value: float
     bound: float
@@ -251,7 +251,7 @@ class PropertyOutcome:
     """One property over all scenarios: ``scenarios`` checked, ``largest`` violation measure
     seen (``Finding.value``; -inf when no state was checked), and the counterexample."""
 
-    property: str
+    name: str
     ok: bool
     scenarios: int
     largest: float
@@ -277,7 +277,7 @@ class HeuristicReport:
 
     def outcome(self, name: str) -> PropertyOutcome:
         for o in self.outcomes:
-            if o.property == name:
+            if o.name == name:
                 return o
         raise KeyError(name)
 
@@ -293,7 +293,7 @@ class HeuristicReport:
         for o in self.outcomes:
             verdict = "ok" if o.ok else "FAILED"
             lines.append(
-                f"  {o.property}: {verdict} on {o.scenarios} scenario(s), largest "
+                f"  {o.name}: {verdict} on {o.scenarios} scenario(s), largest "
                 f"{o.largest:.6g} (bound {o.bound:.6g})"
             )
             if o.counterexample is not None:
@@ -520,7 +520,9 @@ def _as_dict(x: Any) -> dict[str, Any]:
         return scenario_to_dict(x)
     if isinstance(x, dict):
         return x
-    raise HeuristicError(f"scenarios: the strategy must draw scenario dicts or Scenarios, got {x!r}")
+    raise HeuristicError(
+        f"scenarios: the strategy must draw scenario dicts or Scenarios, got {x!r}"
+    )
 
 
 def _search_property(
@@ -533,7 +535,7 @@ def _search_property(
     shrink: bool,
 ) -> PropertyOutcome:
     """hypothesis' search for a scenario breaking ``prop``, shrunk; the outcome."""
-    seen = {"n": 0, "largest": -math.inf, "bound": math.nan}
+    seen: dict[str, Any] = {"n": 0, "largest": -math.inf, "bound": math.nan}
 
     def fails(x: Any) -> bool:
         d = _as_dict(x)
@@ -644,7 +646,9 @@ def check_heuristic(
     def runner(p: str) -> Callable[[PlanningInstance, np.ndarray], Finding]:
         return functools.partial(_run_on, p, eps, anchor, options)
 
-    if isinstance(h, np.ndarray) and (scenarios is None or isinstance(scenarios, st.SearchStrategy)):
+    if isinstance(h, np.ndarray) and (
+        scenarios is None or isinstance(scenarios, st.SearchStrategy)
+    ):
         raise HeuristicError("scenarios: a table heuristic needs its own scenario, not a strategy")
     outcomes: list[PropertyOutcome] = []
     if scenarios is None or isinstance(scenarios, st.SearchStrategy):

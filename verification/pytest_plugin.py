@@ -83,7 +83,7 @@ def sbomp_check(request: pytest.FixtureRequest, tmp_path: Path) -> Callable[...,
             saved = []
             for o in report.failures:
                 if o.counterexample is not None:
-                    saved.append(o.counterexample.save(tmp_path / f"{o.property}.scenario.json"))
+                    saved.append(o.counterexample.save(tmp_path / f"{o.name}.scenario.json"))
             where = "".join(f"\n  counterexample scenario: {p}" for p in saved)
             pytest.fail(f"{report}{where}", pytrace=False)
         return report
