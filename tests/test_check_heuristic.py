@@ -360,3 +360,25 @@ def test_plugin_fails_a_users_test_with_the_counterexample(tmp_path: Path) -> No
 def test_entry_point_is_declared() -> None:
     meta = tomllib.loads((REPO / "pyproject.toml").read_text())
     assert meta["project"]["entry-points"]["pytest11"] == {"sbomp": "verification.pytest_plugin"}
+
+
+@pytest.mark.parametrize("prop", ["admissibility", "band"])
+def test_tolerances_pinned_from_both_sides(prop: str) -> None:
+    """h_* itself (admissibility) or eps h_DP (the band's top), raised at one reachable state
+    by 0.5 / 2 times the relative tolerance 1e-9: accepted / rejected there."""
+    inst = PlanningInstance(builtin_scenario("queue_at_light"))
+    h_star = inst.oracle()[0]
+    if prop == "admissibility":
+        base, kw = np.array(h_star), {}
+    else:
+        base, kw = 1.5 * np.asarray(inst.table("dp")), {"epsilon": 1.5, "anchor": "dp"}
+    reach = reachable_states(inst.lattice) & np.isfinite(h_star) & np.isfinite(base)
+    cell = tuple(int(v[len(v) // 2]) for v in np.nonzero(reach))
+    for factor, ok in ((0.0, True), (0.5, True), (2.0, False)):
+        table = base.copy()
+        table[cell] += factor * 1e-9 * max(abs(base[cell]), 1.0)
+        out = check_heuristic(table, inst, properties=[prop], **kw).outcome(prop)
+        assert out.ok == ok, (factor, out.largest)
+        if not ok:
+            s = out.counterexample.finding.state  # type: ignore[union-attr]
+            assert s is not None and (s.i, s.lane, s.c, s.j, s.k) == cell

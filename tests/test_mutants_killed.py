@@ -365,3 +365,31 @@ def test_ego_speed_within_v_max() -> None:
     assert bad(d) == ""
     d["ego"]["v"] = 10.0 + 1e-6
     assert "ego.v: must be <= vehicle.v_max" in bad(d)
+
+
+def test_audit_guarantee_scales_bounded_rows_by_their_epsilon() -> None:
+    """A bounded row's admissibility is eps-admissibility (h / eps <= h_*), its band
+    [h_A, eps h_A]; an admissible row's is h <= h_* itself."""
+    from sbomp.graph import reachable_states
+    from verification.audit import AuditConfig, RowSpec, _Context, _guarantee
+
+    sc = builtin_scenario("queue_at_light")
+    inst = PlanningInstance(sc)
+    h_star, c_star = inst.oracle()
+    ctx = _Context(
+        scenario_to_dict(sc),
+        "q",
+        Path("."),
+        AuditConfig(),
+        inst,
+        h_star=h_star,
+        c_star=c_star,
+        reach=reachable_states(inst.lattice),
+    )
+    h_dp = np.asarray(inst.table("dp"))
+    g = _guarantee(ctx, RowSpec("weighted", "dp", 1.5), 1.5 * h_dp)
+    assert g["checked"] and g["admissibility"] <= 1e-9 and g["band"] <= 1e-9
+    assert _guarantee(ctx, RowSpec("weighted", "dp", 1.5), 1.6 * h_dp)["band"] > 0.05
+    assert _guarantee(ctx, RowSpec("weighted", "dp", 1.5), 1.01 * 1.5 * h_star)["admissibility"] > 0
+    assert _guarantee(ctx, RowSpec("st"), np.asarray(inst.table("st")))["admissibility"] <= 1e-9
+    assert _guarantee(ctx, RowSpec("dp"), 1.5 * h_dp)["admissibility"] > 0.01

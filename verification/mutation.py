@@ -1,16 +1,20 @@
-"""Mutation check of the verification suite: plant known defects in the planner, one at a time,
-and require the test suite to catch every one (issue 4 item 5).
+"""Mutation check of the verification suite: plant known defects, one at a time, and require
+the test suite to catch every one (issue 4 item 5, widened by issue 30 item 4).
 
-For each mutant of :data:`MUTANTS`, the working tree is copied to a temporary folder (without
-``.venv``, ``.git`` and caches), the mutant's exact text replacement is applied to one planner
-file of the copy (a replacement that does not match exactly ``count`` times is reported
-``not applied``, a failure of the check), and pytest runs the selected tests against the copy:
-``PYTHONPATH`` points at the copy (checked: ``sbomp`` must be imported from it), and
-``NUMBA_CACHE_DIR`` at a fresh folder, so that no kernel compiled from the original sources is
-reused (numba's on-disk cache does not track changes in the functions a kernel inlines).
-pytest stops at the first failure (``-x``); the mutant is *caught* when a test fails, and the
-first failing test is reported. The hypothesis profile is ``ci`` (derandomized), so a run is
-reproducible.
+For each mutant of :data:`MUTANTS` (the planner's search, and :data:`OUTSIDE_THE_SEARCH`: the
+checker, the audit, the OCP reference, scenario validation, the heuristic check and more of
+the planner), the working tree is copied to a temporary folder (without ``.venv``, ``.git``
+and caches), the mutant's exact text replacement is applied to one file of the copy (a
+replacement that does not match exactly ``count`` times is reported ``not applied``, a
+failure of the check), and pytest runs the mutant's test files (:attr:`Mutant.tests`, its
+catchers first; default :data:`DEFAULT_SELECTION`; or the files given on the command line)
+against the copy: ``PYTHONPATH`` points at the copy (checked: ``sbomp`` must be imported from
+it), and ``NUMBA_CACHE_DIR`` at a fresh folder, so that no kernel compiled from the original
+sources is reused (numba's on-disk cache does not track changes in the functions a kernel
+inlines). pytest stops at the first failure (``-x``); the mutant is *caught* when a test
+fails, and the first failing test is reported. The hypothesis profile is ``ci``
+(derandomized), so a run is reproducible. The baseline runs every file any selected mutant
+runs, unmutated: each must pass.
 
 Command line::
 
@@ -63,7 +67,8 @@ TIMEOUT = 1800
 
 @dataclass(frozen=True)
 class Mutant:
-    """A planted defect: replace ``old`` by ``new`` in ``path`` (``count`` occurrences)."""
+    """A planted defect: replace ``old`` by ``new`` in ``path`` (``count`` occurrences);
+    ``tests``: the test files it runs against (its catchers first; default the planner's)."""
 
     name: str
     description: str
@@ -71,6 +76,241 @@ class Mutant:
     old: str
     new: str
     count: int = 1
+    #: the test files run against it, its catchers first (empty: :data:`DEFAULT_SELECTION`)
+    tests: tuple[str, ...] = ()
+
+
+#: test files of the mutants outside the planner's search (issue 30), their catchers first
+KILLED = "tests/test_mutants_killed.py"
+CHECKER_TESTS = (KILLED, "tests/test_checker.py")
+AUDIT_TESTS = (KILLED, "tests/test_audit.py")
+OCP_TESTS = ("tests/test_ocp_reference.py",)
+SCENARIO_TESTS = (KILLED, "tests/test_scenario.py")
+PLANNER_TESTS = (KILLED, *DEFAULT_SELECTION)
+HEURISTIC_CHECK_TESTS = ("tests/test_check_heuristic.py",)
+
+#: every package that makes a claim is itself checked: the checker, the audit, the OCP
+#: reference, scenario validation, the heuristic check, and the planner's parts that the
+#: search-side mutants above left out
+OUTSIDE_THE_SEARCH: tuple[Mutant, ...] = (
+    Mutant(
+        "checker-cost-tolerance-1000x",
+        "checker's lattice-mode cost tolerance loosened 1000x (1e-9 -> 1e-6 relative)",
+        "verification/checker.py",
+        "    cost_rel: float = 1e-9\n",
+        "    cost_rel: float = 1e-6\n",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "checker-continuous-cost-tolerance-100x",
+        "checker's continuous-mode cost tolerance loosened 100x (1e-6 -> 1e-4 relative)",
+        "verification/checker.py",
+        "    cost_rel_continuous: float = 1e-6\n",
+        "    cost_rel_continuous: float = 1e-4\n",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "checker-position-tolerance-100x",
+        "checker's position tolerance loosened 100x (1e-6 -> 1e-4 m)",
+        "verification/checker.py",
+        "    position: float = 1e-6\n",
+        "    position: float = 1e-4\n",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "checker-behind-other-length",
+        "checker's 'behind' rule subtracts the other vehicle's length, not the ego's",
+        "verification/checker.py",
+        "gap_b = s_all - veh.length - s_o",
+        "gap_b = s_all - o.length - s_o",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "checker-ahead-ego-length",
+        "checker's 'ahead' rule subtracts the ego's length, not the other vehicle's",
+        "verification/checker.py",
+        "gap_a = s_o - o.length - s_all",
+        "gap_a = s_o - veh.length - s_all",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "checker-yellow-crossable",
+        "checker lets a light be crossed in its yellow phase",
+        "verification/checker.py",
+        "if not phase < light.green:",
+        "if not phase < light.green + light.yellow:",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "checker-lower-bound-unchecked",
+        "checker accepts a lower bound above the plan's cost",
+        "verification/checker.py",
+        "elif lb > cost + rel * max(1.0, abs(cost)):",
+        "elif lb > cost + 1e9:",
+        tests=CHECKER_TESTS,
+    ),
+    Mutant(
+        "audit-gate-planted-weight",
+        "audit compares a row's cost / C* with its planted weight, not its claimed epsilon",
+        "verification/audit.py",
+        "    eps = spec.epsilon\n    c_star = ctx.c_star\n",
+        "    eps = spec.weight or spec.epsilon\n    c_star = ctx.c_star\n",
+        tests=AUDIT_TESTS,
+    ),
+    Mutant(
+        "audit-certificate-gate-1000x",
+        "audit's lower bound <= C* gate loosened 1000x (1e-9 -> 1e-6 relative)",
+        "verification/audit.py",
+        "lb > c_star * (1 + REL_TOL) + ABS_TOL",
+        "lb > c_star * (1 + 1e-6) + ABS_TOL",
+        tests=AUDIT_TESTS,
+    ),
+    Mutant(
+        "audit-band-gate-1000x",
+        "audit's band gate loosened 1000x (1e-9 -> 1e-6 relative)",
+        "verification/audit.py",
+        'if g["band"] is not None and g["band"] > REL_TOL:',
+        'if g["band"] is not None and g["band"] > 1e-6:',
+        tests=AUDIT_TESTS,
+    ),
+    Mutant(
+        "audit-admissibility-unscaled",
+        "audit checks a bounded row for h <= h_* instead of h <= eps h_*",
+        "verification/audit.py",
+        "scaled = table if not spec.bounded else table / spec.epsilon",
+        "scaled = table",
+        tests=AUDIT_TESTS,
+    ),
+    Mutant(
+        "ocp-regen-efficiency-swapped",
+        "OCP reference's drive/regen split uses the drive efficiency for regeneration",
+        "ocp_reference/ocp.py",
+        "split = 1.0 / p.drive_efficiency - p.regen_efficiency",
+        "split = 1.0 / p.drive_efficiency - p.drive_efficiency",
+        tests=OCP_TESTS,
+    ),
+    Mutant(
+        "ocp-headway-dropped",
+        "OCP reference's gap to a vehicle ahead without the time headway",
+        "ocp_reference/ocp.py",
+        "ahead = rear_other - s_e - (pl.gap_min + pl.time_headway * v_e)",
+        "ahead = rear_other - s_e - pl.gap_min",
+        tests=OCP_TESTS,
+    ),
+    Mutant(
+        "ocp-aux-power-dropped",
+        "OCP reference's objective without the auxiliary power",
+        "ocp_reference/ocp.py",
+        "self.cost = battery + p.aux_power * n * h",
+        "self.cost = battery + 0.0 * n * h",
+        tests=OCP_TESTS,
+    ),
+    Mutant(
+        "ocp-terminal-bound-losses-doubled",
+        "OCP reference's closed-form terminal bound counts the drive losses twice",
+        "ocp_reference/ocp.py",
+        "    c_d = 1.0 / p.drive_efficiency - 1.0\n",
+        "    c_d = 2.0 * (1.0 / p.drive_efficiency - 1.0)\n",
+        count=2,
+        tests=OCP_TESTS,
+    ),
+    Mutant(
+        "scenario-yellow-overruns-cycle",
+        "scenario validation accepts a yellow phase running past the cycle",
+        "sbomp/scenario.py",
+        "_require(0 <= yellow <= cycle - green,",
+        "_require(0 <= yellow <= cycle,",
+        tests=SCENARIO_TESTS,
+    ),
+    Mutant(
+        "scenario-overlap-half-metre",
+        "scenario validation accepts vehicles overlapping at t0 by up to half a metre",
+        "sbomp/scenario.py",
+        "min(hi_a, hi_b) - max(lo_a, lo_b) > 1e-9",
+        "min(hi_a, hi_b) - max(lo_a, lo_b) > 0.5",
+        tests=SCENARIO_TESTS,
+    ),
+    Mutant(
+        "scenario-sample-times-equal",
+        "scenario validation accepts two samples of a trajectory at the same time",
+        "sbomp/scenario.py",
+        "_require(ts.t > samples[-1].t,",
+        "_require(ts.t >= samples[-1].t,",
+        tests=SCENARIO_TESTS,
+    ),
+    Mutant(
+        "scenario-ego-above-v-max",
+        "scenario validation accepts an ego faster than its v_max",
+        "sbomp/scenario.py",
+        "_require(ego.v <= vehicle.v_max + 1e-9,",
+        "_require(ego.v <= 2 * vehicle.v_max + 1e-9,",
+        tests=SCENARIO_TESTS,
+    ),
+    Mutant(
+        "mb-speeds-from-station-step",
+        "h_MB's speeds computed from the station step instead of the speed step",
+        "sbomp/heuristics.py",
+        "v = (L.dv * np.arange(L.n_k))[None, :]",
+        "v = (L.ds * np.arange(L.n_k))[None, :]",
+        tests=PLANNER_TESTS,
+    ),
+    Mutant(
+        "lattice-yellow-crossable",
+        "the planner's lights may be crossed in their yellow phase",
+        "sbomp/lattice.py",
+        "light_green=np.array([tl.green for tl in lights], dtype=f64)",
+        "light_green=np.array([tl.green + tl.yellow for tl in lights], dtype=f64)",
+        tests=PLANNER_TESTS,
+    ),
+    Mutant(
+        "cost-reported-as-lower-bound",
+        "a plan reports its certified lower bound as its cost",
+        "sbomp/planner.py",
+        "return Plan(status, cost, lower, name, eps,",
+        "return Plan(status, lower, lower, name, eps,",
+        tests=PLANNER_TESTS,
+    ),
+    Mutant(
+        "ml-band-upper-clamp-dropped",
+        "h_ML's estimate not clamped to eps h_A from above",
+        "sbomp/learning/heuristic.py",
+        "return min(max(h, h_a), V.eps * h_a), True",
+        "return max(h, h_a), True",
+        tests=PLANNER_TESTS,
+    ),
+    Mutant(
+        "heuristic-check-admissibility-1000x",
+        "check_heuristic's admissibility tolerance loosened 1000x (1e-9 -> 1e-6 relative)",
+        "verification/heuristic_check.py",
+        "    ok = viol <= REL_TOL\n    d = _values(inst, table, where)\n    what",
+        "    ok = viol <= 1e-6\n    d = _values(inst, table, where)\n    what",
+        tests=HEURISTIC_CHECK_TESTS,
+    ),
+    Mutant(
+        "heuristic-check-band-lower-side",
+        "check_heuristic's band test forgets the lower side h >= h_A",
+        "verification/audit.py",
+        "excess = np.maximum(h0 - epsilon * a0, a0 - h0)",
+        "excess = h0 - epsilon * a0",
+        tests=HEURISTIC_CHECK_TESTS,
+    ),
+    Mutant(
+        "heuristic-check-search-unbounded",
+        "check_heuristic's search properties do not compare the cost with eps C*",
+        "verification/heuristic_check.py",
+        "    within = math.isinf(c_star) or r <=",
+        "    within = True or r <=",
+        tests=HEURISTIC_CHECK_TESTS,
+    ),
+    Mutant(
+        "heuristic-check-consistency-unscaled",
+        "check_heuristic's consistency test ignores epsilon (h(n) <= c + h(n'))",
+        "verification/heuristic_check.py",
+        "inst.lattice, vfree, np.ascontiguousarray(table / epsilon), h_star",
+        "inst.lattice, vfree, np.ascontiguousarray(table), h_star",
+        tests=HEURISTIC_CHECK_TESTS,
+    ),
+)
 
 
 MUTANTS: tuple[Mutant, ...] = (
@@ -208,6 +448,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "if incons[n0]:",
         "if False:",
     ),
+    *OUTSIDE_THE_SEARCH,
 )
 
 
@@ -312,6 +553,20 @@ def run_mutant(
     return Outcome(name, desc, "error", first, secs, tail)
 
 
+def selection_of(
+    mutant: Mutant | None, given: Sequence[str], mutants: Sequence[Mutant] = MUTANTS
+) -> list[str]:
+    """The test files run against ``mutant``: ``given`` when not empty, else its own tests
+    (or :data:`DEFAULT_SELECTION`); for the baseline (None) every file any of ``mutants``
+    runs, so that each selection is known to pass unmutated."""
+    if given:
+        return list(given)
+    if mutant is not None:
+        return list(mutant.tests or DEFAULT_SELECTION)
+    files = [f for m in mutants for f in (m.tests or DEFAULT_SELECTION)]
+    return list(dict.fromkeys(files))
+
+
 def table(outcomes: Sequence[Outcome]) -> str:
     """A Markdown table of the outcomes."""
     rows = ["| mutant | description | result | caught by | s |", "|---|---|---|---|---:|"]
@@ -329,11 +584,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the outcomes as JSON")
     ap.add_argument("--no-baseline", action="store_true", help="skip the unmutated run")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
-    ap.add_argument("selection", nargs="*", default=list(DEFAULT_SELECTION))
+    ap.add_argument(
+        "selection",
+        nargs="*",
+        default=[],
+        help="test files run against every mutant (default: each mutant's own tests)",
+    )
     args = ap.parse_args(argv)
     if args.list:
         for m in MUTANTS:
-            print(f"{m.name:32s} {m.path:22s} {m.description}")
+            print(f"{m.name:40s} {m.path:32s} {m.description}")
         return 0
     mutants = [m for m in MUTANTS if args.only is None or m.name in args.only]
     unknown = set(args.only or ()) - {m.name for m in MUTANTS}
@@ -347,7 +607,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         jobs += mutants
         outcomes: list[Outcome] = []
         with cf.ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            futures = {pool.submit(run_mutant, m, work, args.selection): m for m in jobs}
+            futures = {
+                pool.submit(run_mutant, m, work, selection_of(m, args.selection, mutants)): m
+                for m in jobs
+            }
             for fut in cf.as_completed(futures):
                 o = fut.result()
                 outcomes.append(o)
@@ -355,7 +618,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     order: dict[str, int] = {m.name: i for i, m in enumerate(MUTANTS)}
     outcomes.sort(key=lambda o: order.get(o.name, -1))
     print()
-    print(f"selection: {' '.join(args.selection)} (HYPOTHESIS_PROFILE=ci, pytest -x)")
+    shown = " ".join(args.selection) or "each mutant's own tests (--list; baseline: all of them)"
+    print(f"selection: {shown} (HYPOTHESIS_PROFILE=ci, pytest -x)")
     print(table(outcomes))
     base = [o for o in outcomes if o.name == "baseline"]
     caught = sum(o.status == "caught" for o in outcomes)
