@@ -8,6 +8,7 @@ here from the oracle; the project's own heuristics must pass their claims.
 from __future__ import annotations
 
 import importlib.metadata
+import json
 import os
 import subprocess
 import sys
@@ -23,7 +24,7 @@ import verification
 from sbomp.graph import reachable_states
 from sbomp.model import min_energy_per_metre
 from sbomp.planner import PlanningInstance
-from sbomp.scenario import Scenario
+from sbomp.scenario import Scenario, scenario_from_dict
 from sbomp.suite import builtin_scenario
 from verification import strategies
 from verification.heuristic_check import (
@@ -95,6 +96,9 @@ def test_planted_inadmissible_heuristic_is_found_and_shrunk() -> None:
     assert cx.finding.details["h"] == pytest.approx(h) and cx.finding.value > 0
     assert "h_*" in str(report) and "FAILED" in str(report)
     assert report.worst is cx
+    d = json.loads(json.dumps(report.to_dict()))
+    assert d["ok"] is False and d["outcomes"][0]["counterexample"]["finding"]["state"]["i"] == s.i
+    assert scenario_from_dict(d["outcomes"][0]["counterexample"]["scenario"]) == cx.scenario
 
 
 def test_planted_band_violation_is_found_and_shrunk() -> None:

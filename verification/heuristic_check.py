@@ -52,7 +52,7 @@ import math
 import random as _random
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -206,13 +206,36 @@ class Finding:
     details: dict[str, Any] = field(default_factory=dict)
 
     @property
+    def margin(self) -> float:
+        """(value - bound) / max(|bound|, 1), within +-1e12: > 0 where the bound is broken
+        (what the hypothesis search maximises, so that it moves towards violations)."""
+        if math.isnan(self.value):
+            return 1e12
+        m = (self.value - self.bound) / max(abs(self.bound), 1.0)
+        return float(min(max(m, -1e12), 1e12))
+
+    @property
     def excess(self) -> float:
-        """How far the bound is broken, relative (what the hypothesis search maximises)."""
-        if self.ok:
-            return 0.0
-        if math.isinf(self.value):
-            return 1e300
-        return (self.value - self.bound) / max(abs(self.bound), 1.0)
+        """How far the bound is broken, relative (0 where it holds; ranks counterexamples)."""
+        return 0.0 if self.ok else max(self.margin, 0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready object (non-finite numbers as strings)."""
+        return {
+            "name": self.name,
+            "ok": self.ok,
+            "value": _json_num(self.value),
+            "bound": _json_num(self.bound),
+            "message": self.message,
+            "state": None if self.state is None else asdict(self.state),
+            "details": {k: _json_num(v) for k, v in self.details.items()},
+        }
+
+
+def _json_num(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return repr(x)
+    return x
 
 
 @dataclass(frozen=True)
@@ -280,6 +303,31 @@ class HeuristicReport:
             if o.name == name:
                 return o
         raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as a JSON-ready object (counterexamples with their scenario objects)."""
+        return {
+            "epsilon": self.epsilon,
+            "anchor": self.anchor,
+            "ok": self.ok,
+            "outcomes": [
+                {
+                    "name": o.name,
+                    "ok": o.ok,
+                    "scenarios": o.scenarios,
+                    "largest": _json_num(o.largest),
+                    "bound": _json_num(o.bound),
+                    "counterexample": None
+                    if o.counterexample is None
+                    else {
+                        "shrunk": o.counterexample.shrunk,
+                        "scenario": o.counterexample.scenario_dict,
+                        "finding": o.counterexample.finding.to_dict(),
+                    },
+                }
+                for o in self.outcomes
+            ],
+        }
 
     @property
     def worst(self) -> Counterexample | None:
@@ -544,7 +592,7 @@ def _search_property(
         seen["n"] += 1
         seen["largest"] = max(seen["largest"], f.value)
         seen["bound"] = f.bound
-        target(min(f.excess, 1e12), label=prop)
+        target(f.margin, label=prop)
         return not f.ok
 
     phases = [Phase.generate, Phase.target] + ([Phase.shrink] if shrink else [])
