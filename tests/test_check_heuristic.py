@@ -114,8 +114,10 @@ def test_planted_band_violation_is_found_and_shrunk() -> None:
     assert not out.ok
     cx = out.counterexample
     assert cx is not None and cx.shrunk
-    # an obstacle is needed to lift h_* above 1.2 h_DP; shrunk to one of them on one lane
-    assert small(cx.scenario) == 1, cx.scenario
+    # shrunk: at most one lane, vehicle or light more than the least scenario, short horizons
+    # (h_* > 1.2 h_DP needs something V_free ignores: an obstacle, or the time horizon)
+    assert small(cx.scenario) <= 1, cx.scenario
+    assert cx.scenario.planning.horizon_s <= 10.0 and cx.scenario.planning.horizon_t <= 3.0
     inst = PlanningInstance(cx.scenario)
     s = cx.finding.state
     assert s is not None

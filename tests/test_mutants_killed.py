@@ -309,6 +309,16 @@ def test_checker_cost_tolerance_pinned_from_both_sides(continuous: bool) -> None
         assert got == (set() if ok else {"cost"}), (factor, got)
 
 
+def test_lower_bound_above_the_cost_pinned() -> None:
+    """lower_bound <= cost (1 + 1e-9): accepted at 0.5e-9 above, rejected at 2e-9."""
+    sc = road()
+    plan = cruise_plan(sc)
+    cost = plan["cost"]
+    for factor, ok in ((0.0, True), (0.5, True), (2.0, False)):
+        got = kinds(sc, dict(plan, lower_bound=cost * (1.0 + factor * COST_REL)))
+        assert got == (set() if ok else {"cost"}), (factor, got)
+
+
 def test_lower_bound_reported_as_the_cost_is_caught() -> None:
     """A bounded plan's cost is its own cost, never its certified lower bound: the planner's
     plans price exactly (checker, 1e-9), their lower bound is strictly below on some, and a
@@ -359,6 +369,37 @@ def test_h_mb_speeds_are_speed_indices_times_dv(dt: float) -> None:
     paid = (kinetic >= rolling_work) & (dist > 0)
     assert paid.any() and (~paid & (dist > 0)).any()
     assert np.allclose(h[paid], (base * (1 - 1e-12) + 0 * v)[paid], rtol=1e-12, atol=0.0)
+
+
+# ----------------------------------------------------------------------------- OCP reference
+
+
+def test_ocp_objective_prices_regeneration_with_its_own_efficiency() -> None:
+    """With drive and regen efficiencies that differ (the built-in suite has them equal), the
+    OCP's objective at a braking plan is the plan's cost to 1e-9, and its step energy is the
+    planner's on every lattice step."""
+    from dataclasses import replace
+
+    from ocp_reference.ocp import LongitudinalOCP, relaxed_step_energy
+    from ocp_reference.reference import free_path
+    from ocp_reference.structure import build_structure
+    from ocp_reference.trajectory import trajectory_from_plan
+
+    base = builtin_scenario("stop_and_go")
+    sc = replace(base, vehicle=replace(base.vehicle, drive_efficiency=0.9, regen_efficiency=0.5))
+    inst = PlanningInstance(sc)
+    plan = inst.plan("dp")
+    assert any(a.a < 0 for a in plan.actions)  # it brakes: regeneration is priced
+    seed = trajectory_from_plan(plan)
+    goal = seed.s[-1] >= inst.lattice.s_goal - 1e-9
+    tail = None if goal else free_path(inst, seed.s[-1], seed.v[-1], seed.t[-1], 0)
+    st, shortfall = build_structure(sc, seed, refine=1, tail=tail)
+    assert shortfall == 0.0
+    assert LongitudinalOCP(sc, st).objective_at(st.seed, tail) == pytest.approx(plan.cost, rel=1e-9)
+    L = inst.lattice
+    k, col = np.nonzero(np.isfinite(L.cost_table))
+    relaxed = relaxed_step_energy(k * L.dv, (L.m_lo + col) * L.da, L.dt, sc.vehicle, 2)
+    np.testing.assert_allclose(relaxed, L.cost_table[k, col], rtol=1e-9, atol=1e-9)
 
 
 # ----------------------------------------------------------------------------- h_ML's band

@@ -84,7 +84,7 @@ class Mutant:
 KILLED = "tests/test_mutants_killed.py"
 CHECKER_TESTS = (KILLED, "tests/test_checker.py")
 AUDIT_TESTS = (KILLED, "tests/test_audit.py")
-OCP_TESTS = ("tests/test_ocp_reference.py",)
+OCP_TESTS = ("tests/test_ocp_reference.py", KILLED)
 SCENARIO_TESTS = (KILLED, "tests/test_scenario.py")
 PLANNER_TESTS = (KILLED, *DEFAULT_SELECTION)
 HEURISTIC_CHECK_TESTS = ("tests/test_check_heuristic.py",)
