@@ -20,8 +20,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
             per_shard=args.per_shard,
             small_fraction=args.small_fraction,
         )
+        from sbomp.sweep import engine_from_args
+
+        engine = engine_from_args(args, workers=args.workers)
         try:
-            m = generate(cfg, args.out, workers=args.workers, progress=not args.quiet)
+            m = generate(cfg, args.out, engine=engine, progress=not args.quiet)
         except KeyboardInterrupt:
             print(
                 f"interrupted: complete shards kept in {args.out}; run again to resume",
@@ -33,7 +36,12 @@ def cmd_dataset(args: argparse.Namespace) -> int:
             f"{args.out}: {c['scenarios']} scenarios in {c['shards']} shards, {c['rows']} rows "
             f"({c['dead_ends']} labelled dead ends), config {m['config_hash']}"
         )
-        return 0
+        from sbomp.sweep import SweepReport
+
+        print(SweepReport.from_dict(m["runs"][-1]).line())
+        for f in m["failures"]:
+            print(f"  shard {f['shard']} failed ({f['kind']}): {f['error']}", file=sys.stderr)
+        return 1 if m["failures"] else 0
     if args.action == "report":
         rep = label_distance(args.data)
         print(json.dumps(rep, indent=1))
@@ -106,7 +114,15 @@ def register(sub: Any) -> None:
     pd.add_argument("--scenarios", type=int, default=100, help="generate: random scenarios")
     pd.add_argument("--seed", type=int, default=0)
     pd.add_argument("--mode", choices=["paper", "exact"], default="exact")
-    pd.add_argument("--workers", type=int, default=1)
+    pd.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="generate: local processes, or the workers of a local Dask cluster",
+    )
+    from sbomp.sweep import add_engine_arguments
+
+    add_engine_arguments(pd)
     pd.add_argument("--per-shard", type=int, default=4, help="scenarios per shard file")
     pd.add_argument(
         "--small-fraction",

@@ -27,11 +27,9 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
 import sys
 import tempfile
-import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -399,40 +397,6 @@ def _plain(x: Any) -> Any:
 # ------------------------------------------------------------------------------ generation
 
 
-class Progress:
-    """A one-line progress bar on stderr (no dependencies)."""
-
-    def __init__(
-        self, total: int, done: int = 0, label: str = "shards", width: int = 30, stream: Any = None
-    ) -> None:
-        self.total, self.done, self.label, self.width = total, done, label, width
-        self.stream = stream if stream is not None else sys.stderr
-        self.t0 = time.perf_counter()
-        self.start_done = done
-        self.draw()
-
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        self.draw()
-
-    def draw(self) -> None:
-        frac = self.done / self.total if self.total else 1.0
-        bar = "#" * int(round(frac * self.width))
-        el = time.perf_counter() - self.t0
-        new = self.done - self.start_done
-        eta = el / new * (self.total - self.done) if new > 0 else math.nan
-        eta_s = f"{eta:5.0f}s" if math.isfinite(eta) else "    ?"
-        self.stream.write(
-            f"\r[{bar:<{self.width}}] {self.done}/{self.total} {self.label}  "
-            f"{el:6.1f}s elapsed  ETA {eta_s}"
-        )
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
-
-
 def _worker(args: tuple[dict[str, Any], str, int]) -> dict[str, Any]:
     cfg_d, out, shard = args
     return write_shard(DatasetConfig.from_dict(cfg_d), Path(out), shard)
@@ -460,10 +424,21 @@ def _check_manifest(cfg: DatasetConfig, out: Path) -> None:
 
 
 def write_manifest(
-    cfg: DatasetConfig, out: Path, entries: Iterable[dict[str, Any]]
+    cfg: DatasetConfig,
+    out: Path,
+    entries: Iterable[dict[str, Any]],
+    *,
+    failures: Iterable[dict[str, Any]] = (),
+    runs: Iterable[dict[str, Any]] = (),
 ) -> dict[str, Any]:
-    """Write ``manifest.json`` atomically from the shard entries; returns it."""
+    """Write ``manifest.json`` atomically from the shard entries; returns it.
+
+    ``failures``: the shards whose task failed in the last run (shard, seeds, kind, error);
+    ``runs``: one entry per generation run (engine, versions, tasks, retries, failures,
+    CPU-seconds, wall seconds: the only fields that differ between engines and reruns).
+    """
     from sbomp.scenario import write_json_atomic
+    from sbomp.sweep import versions
 
     shards = sorted(entries, key=lambda e: e["shard"])
     done = {e["shard"] for e in shards}
@@ -478,13 +453,30 @@ def write_manifest(
         "config": cfg.to_dict(),
         "config_hash": cfg.hash(),
         "representation_hash": cfg.representation.hash(),
+        "versions": versions(),
         "seeds": [cfg.scenario_seed(n) for n in range(cfg.scenarios)],
         "complete": done == set(range(cfg.n_shards)),
         "counts": counts,
         "shards": shards,
+        "failures": sorted(failures, key=lambda f: f["shard"]),
+        "runs": list(runs),
     }
     write_json_atomic(out / MANIFEST, manifest)
     return manifest
+
+
+def _existing_shard(cfg: DatasetConfig, path: Path) -> dict[str, Any]:
+    """The manifest entry of a shard already on disk (DatasetError when it is foreign)."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        there = f.attrs.get("config_hash")
+    there = _plain(there)
+    if there != cfg.hash():
+        raise DatasetError(
+            f"out: {path} belongs to a dataset with configuration {there}, not {cfg.hash()}"
+        )
+    return shard_summary(path)
 
 
 def generate(
@@ -492,61 +484,79 @@ def generate(
     out: str | Path,
     *,
     workers: int = 1,
+    engine: Any = None,
     progress: bool = True,
     max_new_shards: int | None = None,
     on_shard: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Generate (or resume) a dataset in ``out``; returns the manifest.
 
-    Shards already in ``out`` are kept (they were written whole); a dataset of another
-    configuration there is refused (:class:`DatasetError`). ``max_new_shards`` stops after
-    that many new shards (as an interruption would). Runs ``workers`` processes.
+    One task per missing shard, run by ``engine`` (a :class:`sbomp.sweep.EngineConfig`;
+    default: ``workers`` local processes). Each task writes its shard atomically under ``out``
+    (which every worker must see: :meth:`sbomp.sweep.Sweep.check_shared`), from the shard's own
+    seeds, so a retried or resumed task writes the same bytes. Shards already in ``out`` are
+    kept (they were written whole); a dataset of another configuration there is refused
+    (:class:`DatasetError`). A shard whose task fails is listed in the manifest's
+    ``failures`` (with its error) and the others go on; a rerun retries it.
+    ``max_new_shards`` stops after that many new shards (as an interruption would).
     """
+    from sbomp.sweep import EngineConfig, Sweep, Task
+
+    if engine is None:
+        engine = EngineConfig("local", workers=max(1, workers))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_manifest(cfg, out)
+    old_runs: list[dict[str, Any]] = []
+    if (out / MANIFEST).exists():
+        old_runs = list(load_manifest(out).get("runs", []))
     _clean_temporaries(out)
     entries = {}
     for s in range(cfg.n_shards):
         p = shard_path(out, s)
         if p.exists():
-            entries[s] = shard_summary(p)
-    write_manifest(cfg, out, entries.values())
+            entries[s] = _existing_shard(cfg, p)
+    write_manifest(cfg, out, entries.values(), runs=old_runs)
     pending = [s for s in range(cfg.n_shards) if s not in entries]
     if max_new_shards is not None:
         pending = pending[:max_new_shards]
-    bar = Progress(cfg.n_shards, len(entries)) if progress else None
+    tasks = [Task(f"shard-{s:05d}", (cfg.to_dict(), str(out), s)) for s in pending]
+    failures: list[dict[str, Any]] = []
+    sweep = Sweep(
+        engine,
+        total=cfg.n_shards,
+        reused=len(entries),
+        label="shards",
+        progress=sys.stderr if progress else None,
+        pending=len(pending),
+    )
 
-    def results() -> Iterator[dict[str, Any]]:
-        if workers <= 1 or len(pending) <= 1:
-            for s in pending:
-                yield write_shard(cfg, out, s)
-            return
-        ctx = mp.get_context("spawn")
-        pool = ctx.Pool(min(workers, len(pending)))
-        try:
-            yield from pool.imap_unordered(_worker, [(cfg.to_dict(), str(out), s) for s in pending])
-            pool.close()
-        except BaseException:
-            pool.terminate()
-            raise
-        finally:
-            pool.join()
-            _clean_temporaries(out)
+    def run_record() -> dict[str, Any]:
+        from sbomp.sweep import versions
+
+        rec = {"engine": engine.engine, "address": engine.address, "versions": versions()}
+        return {**rec, **sweep.report.to_dict()}
 
     try:
-        for entry in results():
-            entries[entry["shard"]] = entry
-            write_manifest(cfg, out, entries.values())
-            if on_shard is not None:
-                on_shard(entry)
-            if bar is not None:
-                bar.update()
+        if tasks:
+            sweep.check_shared(out)
+        for o in sweep.run(_worker, tasks):
+            shard = int(o.key.split("-")[1])
+            if o.ok:
+                entries[shard] = o.value
+            else:
+                seeds = [cfg.scenario_seed(n) for n in cfg.shard_scenarios(shard)]
+                failures.append({"shard": shard, "seeds": seeds, "kind": o.kind, "error": o.error})
+            write_manifest(cfg, out, entries.values(), failures=failures, runs=old_runs)
+            if on_shard is not None and o.ok:
+                on_shard(o.value)
     finally:
-        if bar is not None:
-            bar.close()
+        sweep.close()
         _clean_temporaries(out)
-    return write_manifest(cfg, out, entries.values())
+        manifest = write_manifest(
+            cfg, out, entries.values(), failures=failures, runs=[*old_runs, run_record()]
+        )
+    return manifest
 
 
 # --------------------------------------------------------------------------------- reading

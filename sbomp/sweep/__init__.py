@@ -1,0 +1,360 @@
+"""One executor interface for the sweeps (datasets, audits, OCP references): ``--engine``.
+
+A *sweep* is a list of independent :class:`Task` objects (one per dataset shard, one per audit
+or reference scenario), each run by a module-level function ``fn(payload) -> value``. The sweep's
+code hands its tasks to :class:`Sweep` and receives one :class:`Outcome` per task, in the order
+they finish; it does not know which engine runs them:
+
+* ``local`` (the default, nothing to install): a pool of ``workers`` spawned processes on this
+  machine (``concurrent.futures.ProcessPoolExecutor``), or the driver process itself when one
+  worker (or one task) is asked for;
+* ``dask`` (the optional extra ``pip install -e '.[distributed]'``): Dask's ``distributed``
+  scheduler, either a running cluster (``--address tcp://HOST:8786``, started with
+  ``dask scheduler`` and ``dask worker``) or, without an address, a local cluster of
+  ``workers`` single-threaded worker processes started for the sweep.
+
+Guarantees the sweeps build on (docs/CONVENTIONS.md, issue 31):
+
+* a task's function raising an exception is a failure *of its input*: the outcome carries the
+  error and its traceback, nothing is retried (it would fail the same way), the sweep goes on;
+* a task whose worker died (a machine failure) is rerun on another worker by the engine (Dask's
+  scheduler does so up to ``distributed.scheduler.allowed-failures`` times, then reports it as a
+  machine failure); the outcome counts the retries. The local pool cannot tell which queued
+  task a dead process held, so there a dead worker fails the unfinished tasks (a rerun resumes);
+* tasks write their output under the sweep's output folder, which must therefore be visible at
+  the same path to the driver and every worker (a shared file system on a cluster; any folder on
+  one machine): :meth:`Sweep.check_shared` proves it before the first task is sent;
+* the CPU-seconds of an outcome are the thread CPU time of the task's function on its worker
+  (``time.thread_time``: the task runs on one thread, so the worker's other threads, e.g. Dask's
+  event loop, are not counted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import socket
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from sbomp.sweep.progress import SweepProgress
+
+ENGINES = ("local", "dask")
+#: what an outcome's ``kind`` says: done, failed because of its input, lost to the machine
+OK, INPUT, MACHINE = "ok", "input", "machine"
+
+
+class EngineError(ValueError):
+    """An engine that cannot run the sweep (missing extra, unreachable cluster, storage not
+    shared, version mismatch); the message names the option."""
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Which engine runs a sweep.
+
+    engine: ``local`` or ``dask``; address: the Dask scheduler (``tcp://HOST:PORT`` or a
+    scheduler file ``*.json``); None starts a local cluster; workers: local processes, or the
+    worker processes of the local Dask cluster (0: the CPU count).
+    """
+
+    engine: str = "local"
+    address: str | None = None
+    workers: int = 0
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise EngineError(f"--engine: must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        if self.address is not None and self.engine == "local":
+            raise EngineError("--address: only with a distributed engine (--engine dask)")
+        if self.workers < 0:
+            raise EngineError(f"--workers: must be >= 0, got {self.workers}")
+
+    def resolved_workers(self, tasks: int | None = None) -> int:
+        n = self.workers or os.cpu_count() or 1
+        return max(1, min(n, tasks)) if tasks is not None else n
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of a sweep: a stable ``key`` (unique in the sweep) and a picklable payload."""
+
+    key: str
+    payload: Any
+
+
+@dataclass
+class Outcome:
+    """What became of a task: ``kind`` is ``ok`` (``value`` set), ``input`` (the function
+    raised: ``error`` and ``traceback``) or ``machine`` (its workers died)."""
+
+    key: str
+    kind: str
+    value: Any = None
+    error: str | None = None
+    traceback: str | None = None
+    retries: int = 0
+    cpu_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    worker: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.kind == OK
+
+
+@dataclass
+class SweepReport:
+    """The cost and the fate of a sweep's tasks (``failures``: key, kind and error of each)."""
+
+    engine: str
+    address: str | None
+    workers: int
+    total: int = 0
+    reused: int = 0
+    tasks: int = 0
+    done: int = 0
+    retries: int = 0
+    failures: list[dict[str, Any]] = field(default_factory=list)
+    cpu_seconds: float = 0.0
+    wall_seconds: float = 0.0
+
+    def add(self, o: Outcome) -> None:
+        self.retries += o.retries
+        self.cpu_seconds += o.cpu_seconds
+        if o.ok:
+            self.done += 1
+        else:
+            self.failures.append({"key": o.key, "kind": o.kind, "error": o.error})
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SweepReport:
+        """The report of a manifest's run entry (its other keys ignored)."""
+        return cls(**{f.name: d[f.name] for f in fields(cls) if f.name in d})
+
+    def line(self) -> str:
+        where = f" at {self.address}" if self.address else ""
+        return (
+            f"sweep on {self.engine}{where} ({self.workers} workers): {self.total} tasks, "
+            f"{self.reused} reused, {self.done} run, {self.retries} retries, "
+            f"{len(self.failures)} failures, {self.cpu_seconds:.1f} CPU-s, "
+            f"{self.wall_seconds:.1f} s"
+        )
+
+
+def versions() -> dict[str, str]:
+    """Versions of what a task's output depends on (recorded in manifests; compared between the
+    driver and the workers)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("sbomp", "numpy", "numba", "scipy", "h5py", "casadi"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def run_attempt(fn: Callable[[Any], Any], payload: Any) -> dict[str, Any]:
+    """Run one attempt of a task on a worker: its value, or the error its input raised, with
+    its CPU and wall seconds and where it ran. Never raises (a raise here would be mistaken
+    for a machine failure)."""
+    c0, w0 = time.thread_time(), time.perf_counter()
+    out: dict[str, Any] = {"worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        out["value"] = fn(payload)
+        out["ok"] = True
+    except Exception as e:
+        out.update(ok=False, error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
+    out["cpu"] = time.thread_time() - c0
+    out["wall"] = time.perf_counter() - w0
+    return out
+
+
+def outcome_of(key: str, att: dict[str, Any], retries: int = 0) -> Outcome:
+    return Outcome(
+        key=key,
+        kind=OK if att["ok"] else INPUT,
+        value=att.get("value"),
+        error=att.get("error"),
+        traceback=att.get("traceback"),
+        retries=retries,
+        cpu_seconds=float(att["cpu"]),
+        wall_seconds=float(att["wall"]),
+        worker=att["worker"],
+    )
+
+
+class Engine:
+    """What an engine provides to :class:`Sweep` (see :mod:`sbomp.sweep.local` and
+    :mod:`sbomp.sweep.dask_engine`)."""
+
+    name = "engine"
+    address: str | None = None
+    workers = 1
+
+    def map_unordered(self, fn: Callable[[Any], Any], tasks: list[Task]) -> Iterator[Outcome]:
+        raise NotImplementedError
+
+    def worker_view(self, probe: Path) -> dict[str, dict[str, Any]]:
+        """Per worker: whether it sees the file ``probe`` and its :func:`versions`."""
+        return {"driver": {"sees": probe.exists(), "versions": versions()}}
+
+    def close(self) -> None:
+        pass
+
+
+def open_engine(cfg: EngineConfig, tasks: int | None = None) -> Engine:
+    """Start (or connect to) the engine of ``cfg``; ``tasks`` caps a local pool's size."""
+    if cfg.engine == "local":
+        from sbomp.sweep.local import LocalEngine
+
+        return LocalEngine(cfg.resolved_workers(tasks))
+    from sbomp.sweep.dask_engine import DaskEngine
+
+    return DaskEngine(cfg)
+
+
+def probe_worker(path: str) -> dict[str, Any]:
+    """Run on a worker: does it see ``path``, and which versions does it run."""
+    return {"sees": os.path.exists(path), "versions": versions()}
+
+
+class Sweep:
+    """Runs a sweep's tasks on an engine with a progress bar; collects :class:`SweepReport`.
+
+    Use as a context manager (the engine is closed at the end, a local Dask cluster stopped)::
+
+        with Sweep(engine_cfg, total=n, reused=k, label="shards") as sw:
+            sw.check_shared(out)
+            for outcome in sw.run(fn, tasks):
+                ...
+        print(sw.report.line())
+    """
+
+    def __init__(
+        self,
+        cfg: EngineConfig,
+        *,
+        total: int,
+        reused: int = 0,
+        label: str = "tasks",
+        progress: Any = None,
+        describe: Callable[[Outcome], str] | None = None,
+        pending: int | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.t0 = time.perf_counter()  # the engine's start-up is part of the sweep's cost
+        self.engine = open_engine(cfg, pending)
+        self.report = SweepReport(
+            cfg.engine, self.engine.address, self.engine.workers, total=total, reused=reused
+        )
+        self.label, self.describe = label, describe
+        self.bar = SweepProgress(total, reused, label, progress) if progress is not None else None
+
+    def __enter__(self) -> Sweep:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.report.wall_seconds = time.perf_counter() - self.t0
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+        self.engine.close()
+
+    def check_shared(self, out: str | Path) -> None:
+        """Prove that every worker sees the output folder ``out`` and runs the driver's
+        versions (EngineError naming ``--out`` or the package otherwise)."""
+        out = Path(out)
+        probe = out / f".sweep-probe-{uuid.uuid4().hex}"
+        probe.write_text("probe\n")
+        try:
+            view = self.engine.worker_view(probe.resolve())
+        finally:
+            probe.unlink(missing_ok=True)
+        mine = versions()
+        for worker, v in view.items():
+            if not v["sees"]:
+                raise EngineError(
+                    f"--out: {out.resolve()} is not visible from worker {worker}; the output "
+                    "folder must be on storage shared by the driver and every worker, at the "
+                    "same path"
+                )
+            diff = {
+                k: (mine[k], v["versions"].get(k)) for k in mine if v["versions"].get(k) != mine[k]
+            }
+            if diff:
+                detail = ", ".join(f"{k} {a} here, {b} there" for k, (a, b) in diff.items())
+                raise EngineError(f"--engine: worker {worker} runs other versions ({detail})")
+
+    def run(self, fn: Callable[[Any], Any], tasks: Iterable[Task]) -> Iterator[Outcome]:
+        """Yield the outcome of every task as it finishes (machine and input failures
+        included), updating the progress bar and the report."""
+        todo = list(tasks)
+        keys = [t.key for t in todo]
+        if len(set(keys)) != len(keys):
+            raise ValueError("tasks: keys must be unique")
+        self.report.tasks += len(todo)
+        for o in self.engine.map_unordered(fn, todo):
+            self.report.add(o)
+            if self.bar is not None:
+                note = self.describe(o) if self.describe is not None else ""
+                if not o.ok:
+                    note = f"{o.key} FAILED ({o.kind}): {o.error}"
+                self.bar.update(note, retries=self.report.retries)
+            yield o
+        self.report.wall_seconds = time.perf_counter() - self.t0
+
+
+# ------------------------------------------------------------------- command-line options
+
+
+def add_engine_arguments(p: argparse.ArgumentParser, *, workers_flag: str | None = None) -> None:
+    """``--engine local|dask`` and ``--address ADDR`` (the sweeps' common options)."""
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="local",
+        help="who runs the tasks: local processes (default) or a Dask cluster "
+        "(pip install -e '.[distributed]')",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="dask: the scheduler (tcp://HOST:8786 or a scheduler file); default: start a "
+        "local cluster of --workers/--jobs single-threaded workers",
+    )
+
+
+def engine_from_args(args: argparse.Namespace, workers: int) -> EngineConfig:
+    return EngineConfig(engine=args.engine, address=args.address, workers=workers)
+
+
+__all__ = [
+    "ENGINES",
+    "Engine",
+    "EngineConfig",
+    "EngineError",
+    "Outcome",
+    "Sweep",
+    "SweepReport",
+    "Task",
+    "add_engine_arguments",
+    "engine_from_args",
+    "open_engine",
+    "run_attempt",
+    "versions",
+]

@@ -1,0 +1,158 @@
+"""``--engine dask``: the tasks on a Dask ``distributed`` cluster (the optional extra).
+
+``--address tcp://HOST:PORT`` (or a scheduler file ``*.json``) connects to a running cluster
+(``dask scheduler`` on one machine, ``dask worker ADDRESS --nthreads 1`` on each); without an
+address a local cluster of ``workers`` single-threaded worker processes is started for the sweep
+and stopped after it.
+
+Fault tolerance is the scheduler's: a task whose worker dies (or leaves) is rerun on another
+worker; a task whose workers died ``distributed.scheduler.allowed-failures`` + 1 times
+(default 4) is reported as a machine failure (``KilledWorker``). The retries are counted by a
+small scheduler plugin installed for the sweep (every time a task leaves the ``processing``
+state other than by finishing), so the count includes workers retired gracefully, which the
+scheduler's own ``suspicious`` counter leaves out.
+"""
+
+from __future__ import annotations
+
+import logging
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from sbomp.sweep import (
+    MACHINE,
+    Engine,
+    EngineConfig,
+    EngineError,
+    Outcome,
+    Task,
+    outcome_of,
+    probe_worker,
+    run_attempt,
+)
+
+#: how long to wait for the first worker of a running cluster [s]
+WORKER_TIMEOUT = 60.0
+
+
+def _install_counter(name: str, dask_scheduler: Any = None) -> None:
+    """Run on the scheduler: a plugin counting, per task key, the attempts that did not end in
+    ``memory`` or ``erred`` (worker died or left). Shipped by value (:func:`_ship_by_value`)."""
+    from distributed.diagnostics.plugin import SchedulerPlugin
+
+    class _RetryCounter(SchedulerPlugin):
+        def __init__(self) -> None:
+            self.counts: dict[str, int] = {}
+
+        def transition(self, key: Any, start: str, finish: str, *args: Any, **kw: Any) -> None:
+            if start == "processing" and finish not in ("memory", "erred"):
+                self.counts[str(key)] = self.counts.get(str(key), 0) + 1
+
+    dask_scheduler.add_plugin(_RetryCounter(), name=name)
+
+
+def _pop_count(name: str, key: str, dask_scheduler: Any = None) -> int:
+    plugin = dask_scheduler.plugins.get(name)
+    return int(plugin.counts.pop(key, 0)) if plugin is not None else 0
+
+
+def _remove_counter(name: str, dask_scheduler: Any = None) -> None:
+    if name in dask_scheduler.plugins:
+        dask_scheduler.remove_plugin(name=name)
+
+
+class DaskEngine(Engine):
+    """A Dask client of a running cluster (``cfg.address``) or of a local cluster."""
+
+    name = "dask"
+
+    def __init__(self, cfg: EngineConfig) -> None:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as e:
+            raise EngineError(
+                f"--engine: dask needs the optional extra: pip install -e '.[distributed]' ({e})"
+            ) from None
+        _ship_by_value()
+        self.cluster = None
+        try:
+            if cfg.address is None:
+                self.cluster = LocalCluster(
+                    n_workers=cfg.resolved_workers(),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
+                self.client = Client(self.cluster)
+            elif cfg.address.endswith(".json"):
+                self.client = Client(scheduler_file=cfg.address, timeout=30)
+            else:
+                self.client = Client(cfg.address, timeout=30)
+            self.client.wait_for_workers(1, timeout=WORKER_TIMEOUT)
+        except (OSError, TimeoutError) as e:
+            self.close()
+            raise EngineError(f"--address: cannot use the Dask cluster {cfg.address}: {e}") from e
+        self.address = cfg.address if cfg.address is not None else None
+        info = self.client.scheduler_info()
+        self.workers = int(sum(w.get("nthreads", 1) for w in info["workers"].values()))
+        self.plugin = f"sbomp-sweep-retries-{uuid.uuid4().hex[:12]}"
+        self.client.run_on_scheduler(_install_counter, self.plugin)
+
+    def worker_view(self, probe: Path) -> dict[str, dict[str, Any]]:
+        return dict(self.client.run(probe_worker, str(probe)))
+
+    def retries_of(self, key: str) -> int:
+        return int(self.client.run_on_scheduler(_pop_count, self.plugin, key))
+
+    def map_unordered(self, fn: Callable[[Any], Any], tasks: list[Task]) -> Iterator[Outcome]:
+        from distributed import as_completed
+
+        token = uuid.uuid4().hex[:8]
+        futures = {}
+        for t in tasks:
+            key = f"sbomp-sweep-{token}-{t.key}"
+            futures[self.client.submit(run_attempt, fn, t.payload, key=key, pure=False)] = t
+        remaining = set(futures)
+        try:
+            for fut in as_completed(list(futures)):
+                task = futures[fut]
+                remaining.discard(fut)
+                retries = self.retries_of(str(fut.key))
+                if fut.status == "error":
+                    e = fut.exception()
+                    o = Outcome(
+                        task.key, MACHINE, error=f"{type(e).__name__}: {e}", retries=retries
+                    )
+                else:
+                    o = outcome_of(task.key, fut.result(), retries)
+                fut.release()
+                yield o
+        finally:
+            if remaining:
+                self.client.cancel(list(remaining))
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            try:
+                if getattr(self, "plugin", None):
+                    client.run_on_scheduler(_remove_counter, self.plugin)
+            except Exception:  # the cluster may be gone already
+                pass
+            client.close()
+            self.client = None
+        if self.cluster is not None:
+            self.cluster.close()
+            self.cluster = None
+
+
+def _ship_by_value() -> None:
+    """The scheduler may not have sbomp installed: its helpers here travel by value."""
+    import sys
+
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
