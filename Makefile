@@ -13,7 +13,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	# CPU build of torch first (a bare requirement would pull a multi-GB CUDA build)
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev,commonroad]'
+	$(BIN)/pip install -q -e '.[dev,commonroad,distributed]'
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -137,6 +137,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_reference(args: argparse.Namespace) -> int:
     from ocp_reference.cli import run_reference
+    from sbomp.sweep import engine_from_args
 
     return int(
         run_reference(
@@ -146,6 +147,9 @@ def cmd_reference(args: argparse.Namespace) -> int:
             out_dir=args.out,
             refine=args.refine,
             enumerate_combinations=args.enumerate,
+            engine=engine_from_args(args, workers=args.jobs),
+            progress=None if args.quiet else sys.stderr,
+            fresh=args.fresh,
         )
     )
 
@@ -238,6 +242,17 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True)
     pr.add_argument("--refine", type=int, default=1)
     pr.add_argument("--enumerate", action="store_true")
+    pr.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="local processes, or the workers of a local Dask cluster",
+    )
+    pr.add_argument("--fresh", action="store_true", help="recompute every reference (no resume)")
+    pr.add_argument("--quiet", action="store_true", help="no progress line")
+    from sbomp.sweep import add_engine_arguments
+
+    add_engine_arguments(pr)
     pr.set_defaults(func=cmd_reference)
 
     pi = sub.add_parser("import-commonroad", help="convert a CommonRoad XML to a scenario")

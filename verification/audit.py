@@ -20,7 +20,8 @@ that did not finish or disagrees with the oracle on feasibility, or an error. Vi
 listed first everywhere (``audit.json``, ``summary.md``, ``report.html``), each with the
 commands and the scenario file that reproduce it, and make the audit exit with code 1.
 
-Scenarios run in parallel processes; each scenario's result is written atomically to
+Scenarios run as the tasks of a sweep (:mod:`sbomp.sweep`: local processes or a Dask
+cluster, ``--engine``); each scenario's result is written atomically to
 ``OUT/rows/<scenario>.json`` under a key (hash of the scenario and of the options), and a rerun
 with the same key reuses it (resumable). ``audit.json`` follows ``docs/audit-schema.json``
 (schema ``sbomp.audit/1``).
@@ -28,11 +29,9 @@ with the same key reuses it (resumable). ``audit.json`` follows ``docs/audit-sch
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
 import json
 import math
-import multiprocessing
 import os
 import re
 import sys
@@ -932,20 +931,6 @@ def audit_scenario(task: dict[str, Any]) -> dict[str, Any]:
 # ============================================================================ the run
 
 
-def _progress(done: int, total: int, t0: float, last: str, stream: Any) -> None:
-    width = 24
-    fill = int(width * done / max(total, 1))
-    bar = "#" * fill + "." * (width - fill)
-    line = f"audit [{bar}] {done}/{total} scenarios  {time.perf_counter() - t0:6.1f} s  {last}"
-    if getattr(stream, "isatty", lambda: False)():
-        stream.write("\r" + line[:120].ljust(120))
-        if done == total:
-            stream.write("\n")
-    else:
-        stream.write(line + "\n")
-    stream.flush()
-
-
 def _load_existing(path: Path, key: str) -> dict[str, Any] | None:
     try:
         with open(path) as f:
@@ -963,9 +948,13 @@ def run_audit(
     *,
     argv: Sequence[str] | None = None,
     progress: Any = sys.stderr,
+    engine: Any = None,
 ) -> dict[str, Any]:
     """Run the audit, write ``audit.json``, ``summary.md`` and ``report.html`` under ``out``
-    and return the audit object (``summary.ok`` is False when any violation was found)."""
+    and return the audit object (``summary.ok`` is False when any violation was found).
+
+    One task per scenario on ``engine`` (a :class:`sbomp.sweep.EngineConfig`; default:
+    ``config.jobs`` local processes)."""
     from sbomp.scenario import write_json_atomic
 
     config.validate()
@@ -995,9 +984,6 @@ def run_audit(
             }
         )
     total = len(suite)
-    done = reused
-    if progress is not None and reused:
-        _progress(done, total, t0, f"(reused {reused} finished scenarios)", progress)
     jobs = config.jobs or min(os.cpu_count() or 1, max(len(tasks), 1))
     # longest first (lanes, then vehicles): balances the workers
     tasks.sort(
@@ -1006,34 +992,29 @@ def run_audit(
             -len(t["scenario"].get("others", [])),
         )
     )
-    if jobs <= 1 or len(tasks) <= 1:
-        for task in tasks:
-            res = audit_scenario(task)
-            results[task["sid"]] = res
-            done += 1
-            if progress is not None:
-                _progress(done, total, t0, _last(res), progress)
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = {pool.submit(audit_scenario, task): task for task in tasks}
-            try:
-                for fut in cf.as_completed(futures):
-                    task = futures[fut]
-                    try:
-                        res = fut.result()
-                    except Exception as e:  # the worker itself died
-                        res = _crashed(task, e)
-                    results[task["sid"]] = res
-                    done += 1
-                    if progress is not None:
-                        _progress(done, total, t0, _last(res), progress)
-            except KeyboardInterrupt:
-                for f in futures:
-                    f.cancel()
-                raise
+    from sbomp.sweep import EngineConfig, Sweep, Task
+
+    engine = engine or EngineConfig("local", workers=jobs)
+    by_sid = {t["sid"]: t for t in tasks}
+    with Sweep(
+        engine,
+        total=total,
+        reused=reused,
+        label="scenarios",
+        progress=progress,
+        describe=lambda o: _last(o.value),
+        pending=len(tasks),
+    ) as sweep:
+        if tasks:
+            sweep.check_shared(out)
+        for o in sweep.run(audit_scenario, [Task(t["sid"], t) for t in tasks]):
+            # a failed task (its input raised, or its workers died) is a finding, not the end
+            results[o.key] = o.value if o.ok else _crashed(by_sid[o.key], o.error or o.kind)
+    jobs = sweep.report.workers or jobs
     ordered = [results[e.sid] for e in suite]
     audit = _assemble(config, out, ordered, argv, time.perf_counter() - t0, reused, jobs)
+    audit["config"]["engine"] = engine.engine
+    audit["summary"]["sweep"] = sweep.report.to_dict()
     problems = validate_audit(audit)
     if problems:  # never expected: the writer and the schema are tested together
         audit["notes"].append("audit.json does not validate: " + "; ".join(problems[:5]))
@@ -1056,9 +1037,10 @@ def _last(res: dict[str, Any]) -> str:
     return f"{res['scenario']['id']}" + (f" ({n} violations)" if n else "")
 
 
-def _crashed(task: dict[str, Any], e: BaseException) -> dict[str, Any]:
-    """The result of a scenario whose worker process failed."""
-    msg = f"worker failed: {type(e).__name__}: {e}"
+def _crashed(task: dict[str, Any], error: str) -> dict[str, Any]:
+    """The result of a scenario whose task failed (``error``: what it raised, or why its
+    worker died)."""
+    msg = f"worker failed: {error}"
     sid = task["sid"]
     info = {
         "id": sid,

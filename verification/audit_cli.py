@@ -62,8 +62,15 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--ocp-refine", type=int, default=1, help="OCP control intervals per step")
     p.add_argument(
-        "--jobs", type=int, default=0, help="parallel processes (default: min(cores, scenarios))"
+        "--jobs",
+        type=int,
+        default=0,
+        help="parallel processes, or the workers of a local Dask cluster "
+        "(default: min(cores, scenarios))",
     )
+    from sbomp.sweep import add_engine_arguments
+
+    add_engine_arguments(p)
     p.add_argument("--fresh", action="store_true", help="recompute every scenario (no resume)")
     p.add_argument("--no-reopen", action="store_true", help="A* without reopening closed nodes")
     p.add_argument("--max-expansions", type=int, default=20_000_000)
@@ -118,9 +125,18 @@ def cmd_audit(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         ml_check=args.ml_check,
     )
+    from sbomp.sweep import engine_from_args
+
+    engine = engine_from_args(args, workers=args.jobs)
     argv = sys.argv[1:] if sys.argv and sys.argv[0].endswith("sbomp") else None
     try:
-        audit = run_audit(config, args.out, argv=argv, progress=None if args.quiet else sys.stderr)
+        audit = run_audit(
+            config,
+            args.out,
+            argv=argv,
+            progress=None if args.quiet else sys.stderr,
+            engine=engine,
+        )
     except KeyboardInterrupt:
         print("interrupted: finished scenarios are kept; rerun to resume", file=sys.stderr)
         return 130
@@ -130,6 +146,9 @@ def cmd_audit(args: argparse.Namespace) -> int:
         f"audit {verdict}: {s['scenarios']} scenarios, {s['rows']} rows, "
         f"{s['violations']} violations, {s['seconds']:.1f} s"
     )
+    from sbomp.sweep import SweepReport
+
+    print(SweepReport.from_dict(s["sweep"]).line())
     for v in audit["violations"][:5]:
         print(f"  [{v['kind']}] {v['scenario']} {v['label']} eps={v['epsilon']:g}: {v['message']}")
     if len(audit["violations"]) > 5:

@@ -253,14 +253,21 @@ class Sweep:
         describe: Callable[[Outcome], str] | None = None,
         pending: int | None = None,
     ) -> None:
-        self.cfg = cfg
+        self.cfg, self.pending = cfg, pending
         self.t0 = time.perf_counter()  # the engine's start-up is part of the sweep's cost
-        self.engine = open_engine(cfg, pending)
-        self.report = SweepReport(
-            cfg.engine, self.engine.address, self.engine.workers, total=total, reused=reused
-        )
+        self._engine: Engine | None = None
+        self.report = SweepReport(cfg.engine, cfg.address, 0, total=total, reused=reused)
         self.label, self.describe = label, describe
         self.bar = SweepProgress(total, reused, label, progress) if progress is not None else None
+
+    @property
+    def engine(self) -> Engine:
+        """The engine, started (or connected to) on first use: a sweep with nothing left to
+        run starts none."""
+        if self._engine is None:
+            self._engine = open_engine(self.cfg, self.pending)
+            self.report.workers = self._engine.workers
+        return self._engine
 
     def __enter__(self) -> Sweep:
         return self
@@ -273,7 +280,9 @@ class Sweep:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-        self.engine.close()
+        if self._engine is not None:
+            self._engine.close()
+            self._engine = None
 
     def check_shared(self, out: str | Path) -> None:
         """Prove that every worker sees the output folder ``out`` and runs the driver's
@@ -308,6 +317,8 @@ class Sweep:
         if len(set(keys)) != len(keys):
             raise ValueError("tasks: keys must be unique")
         self.report.tasks += len(todo)
+        if not todo:
+            return
         for o in self.engine.map_unordered(fn, todo):
             self.report.add(o)
             if self.bar is not None:

@@ -8,9 +8,9 @@ and stopped after it.
 Fault tolerance is the scheduler's: a task whose worker dies (or leaves) is rerun on another
 worker; a task whose workers died ``distributed.scheduler.allowed-failures`` + 1 times
 (default 4) is reported as a machine failure (``KilledWorker``). The retries are counted by a
-small scheduler plugin installed for the sweep (every time a task leaves the ``processing``
-state other than by finishing), so the count includes workers retired gracefully, which the
-scheduler's own ``suspicious`` counter leaves out.
+small scheduler plugin installed for the sweep (a task's attempts are its transitions into
+``processing``), so the count includes workers retired gracefully and results lost before the
+driver fetched them, which the scheduler's own ``suspicious`` counter leaves out.
 """
 
 from __future__ import annotations
@@ -38,24 +38,26 @@ WORKER_TIMEOUT = 60.0
 
 
 def _install_counter(name: str, dask_scheduler: Any = None) -> None:
-    """Run on the scheduler: a plugin counting, per task key, the attempts that did not end in
-    ``memory`` or ``erred`` (worker died or left). Shipped by value (:func:`_ship_by_value`)."""
+    """Run on the scheduler: a plugin counting, per task key, the attempts (transitions into
+    ``processing``): more than one means a worker died or left while running the task or
+    before its result was fetched. Shipped by value (:func:`_ship_by_value`)."""
     from distributed.diagnostics.plugin import SchedulerPlugin
 
-    class _RetryCounter(SchedulerPlugin):
+    class _AttemptCounter(SchedulerPlugin):
         def __init__(self) -> None:
             self.counts: dict[str, int] = {}
 
         def transition(self, key: Any, start: str, finish: str, *args: Any, **kw: Any) -> None:
-            if start == "processing" and finish not in ("memory", "erred"):
+            if finish == "processing":
                 self.counts[str(key)] = self.counts.get(str(key), 0) + 1
 
-    dask_scheduler.add_plugin(_RetryCounter(), name=name)
+    dask_scheduler.add_plugin(_AttemptCounter(), name=name)
 
 
 def _pop_count(name: str, key: str, dask_scheduler: Any = None) -> int:
     plugin = dask_scheduler.plugins.get(name)
-    return int(plugin.counts.pop(key, 0)) if plugin is not None else 0
+    attempts = int(plugin.counts.pop(key, 1)) if plugin is not None else 1
+    return max(attempts - 1, 0)
 
 
 def _remove_counter(name: str, dask_scheduler: Any = None) -> None:
