@@ -347,3 +347,88 @@ def test_cli_dataset_on_a_local_dask_cluster(
     assert "sweep on dask (2 workers): 5 tasks, 0 reused, 5 run, 0 retries, 0 failures" in text
     m = load_manifest(out)
     assert m["complete"] and m["runs"][-1]["engine"] == "dask"
+
+
+# ------------------------------------------------------------------- streamed training
+
+
+def _rep(data: Path) -> Any:
+    from sbomp.learning.representation import RepresentationConfig
+
+    return RepresentationConfig.from_dict(load_manifest(data)["config"]["representation"])
+
+
+def _val_scen(data: Path, val_fraction: float = 0.4) -> Any:
+    import numpy as np
+
+    n = load_manifest(data)["counts"]["scenarios"]
+    return np.random.default_rng(0).permutation(n)[: int(round(val_fraction * n))]
+
+
+def test_the_feature_cache_holds_the_in_memory_rows(local_dataset: Path) -> None:
+    import numpy as np
+
+    from sbomp.learning.stream import build_cache
+    from sbomp.learning.train import FEATURE_KEYS, load_features
+
+    rep = _rep(local_dataset)
+    mem = load_features(local_dataset, rep)
+    cache = build_cache(local_dataset, rep, 3.0)
+    again = build_cache(local_dataset, rep, 3.0)  # reused, not rebuilt
+    assert [s.path.stat().st_mtime_ns for s in again["dp"]] == [
+        s.path.stat().st_mtime_ns for s in cache["dp"]
+    ]
+    for a in ("dp", "st"):
+        assert len(cache[a]) == N_SHARDS
+        parts = [s.load() for s in cache[a]]
+        for k in FEATURE_KEYS:
+            assert np.array_equal(np.concatenate([p[k] for p in parts]), mem[a][k]), (a, k)
+        assert sum(s.certified for s in cache[a]) == int(mem[a]["certified"][0])
+
+
+def test_the_stream_yields_every_training_row_once_per_epoch(local_dataset: Path) -> None:
+    import numpy as np
+
+    from sbomp.learning.stream import _split, build_cache, normalisation, shard_batches
+
+    shards = build_cache(local_dataset, _rep(local_dataset), 3.0)["dp"]
+    val = _val_scen(local_dataset)
+    train_x = np.concatenate([s.load()["X"][_split(s.load(), val)[0]] for s in shards])
+    sizes = sorted((len(_split(s.load(), val)[0]) for s in shards), reverse=True)
+    stream = shard_batches(shards, val, batch_size=64, window=2, seed=5)
+
+    def epoch(e: int) -> Any:
+        stream.epoch = e
+        return np.concatenate([x.numpy() for x, _y, _d, _c in stream])
+
+    e1, e1_again, e2 = epoch(1), epoch(1), epoch(2)
+    assert np.array_equal(e1, e1_again) and not np.array_equal(e1, e2)
+    for got in (e1, e2):  # the same rows, each once
+        assert np.array_equal(np.unique(got, axis=0), np.unique(train_x, axis=0))
+        assert len(got) == len(train_x)
+    assert stream.max_rows_held <= sizes[0] + sizes[1]  # two shards at a time
+    mean, std, n = normalisation(shards, val)
+    assert n == len(train_x)
+    np.testing.assert_allclose(mean, train_x.astype(np.float64).mean(0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(std, train_x.astype(np.float64).std(0, ddof=1), rtol=1e-9, atol=1e-9)
+
+
+def test_streamed_training_is_deterministic_and_sees_the_same_rows(
+    local_dataset: Path, tmp_path: Path
+) -> None:
+    from sbomp.learning.heuristic import load_checkpoint
+    from sbomp.learning.train import TrainConfig, train
+
+    cfg = TrainConfig(epochs=2, patience=2, val_fraction=0.4)
+    mem = train(local_dataset, tmp_path / "mem.pt", cfg, progress=False)
+    a = train(local_dataset, tmp_path / "a.pt", cfg, progress=False, stream=True, window=2)
+    b = train(local_dataset, tmp_path / "b.pt", cfg, progress=False, stream=True, window=2)
+    ja, jb = (json.loads(Path(r["json"]).read_text()) for r in (a, b))
+    assert ja["weights"] == jb["weights"] and ja["train"]["stream_window_shards"] == 2
+    jm = json.loads(Path(mem["json"]).read_text())
+    assert "stream_window_shards" not in jm["train"]
+    for anchor in ("dp", "st"):
+        for k in ("rows_train", "rows_val", "rows_certified"):
+            assert a["metrics"][anchor][k] == mem["metrics"][anchor][k], (anchor, k)
+        assert a["metrics"][anchor]["streamed"]["window_shards"] == 2
+    load_checkpoint(str(tmp_path / "a.json"))  # the planner reads it

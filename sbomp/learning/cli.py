@@ -92,7 +92,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         m = load_manifest(args.data)
         rep = replace(RepresentationConfig.from_dict(m["config"]["representation"]), walks=False)
-    result = train(args.data, args.out, cfg, progress=not args.quiet, representation=rep)
+    result = train(
+        args.data,
+        args.out,
+        cfg,
+        progress=not args.quiet,
+        representation=rep,
+        stream=args.stream,
+        window=args.window_shards,
+    )
     for anchor, m in result["metrics"].items():
         if "val_mae_ratio" not in m:
             print(f"{anchor}: no rows to train on ({m['rows_certified']} certified)")
@@ -164,6 +172,18 @@ def register(sub: Any) -> None:
         "--no-walks",
         action="store_true",
         help="situation features only (no anchor walks, no certificates)",
+    )
+    pt.add_argument(
+        "--stream",
+        action="store_true",
+        help="read the dataset shard by shard (datasets larger than memory; features cached "
+        "in DATA/features-*/); batches shuffled within windows of shards",
+    )
+    pt.add_argument(
+        "--window-shards",
+        type=int,
+        default=8,
+        help="--stream: shards held (and shuffled together) at a time",
     )
     pt.add_argument("--quiet", action="store_true")
     pt.set_defaults(func=cmd_train)

@@ -114,44 +114,68 @@ def scenario_context(
     return inst, S, A
 
 
+#: the per-row arrays of the model's rows (see :func:`load_features`)
+FEATURE_KEYS = ("X", "excess", "dead", "scenario", "h_a", "e_scale", "u_min", "h_star")
+
+
+def scenario_features(
+    scen: dict[str, Any], sid: int, rep: RepresentationConfig, r_max: float = 3.0
+) -> dict[str, Any] | None:
+    """Per anchor, the model rows of one stored scenario (``sid``: its index in the dataset)
+    and the number of rows its walks certify: ``{anchor: ({key: array}, certified)}``; None
+    for a scenario without a grid or rows."""
+    from sbomp.learning.features import EXCESS_CAP, batch_features, feature_names
+
+    rows = scen["rows"]
+    if scen["grid"] is None or rows["i"].size == 0:
+        return None
+    n_f = len(feature_names(rep))
+    idx = np.stack([rows[c].astype(np.int64) for c in ("i", "lane", "c", "j", "k")], axis=1)
+    idx = np.ascontiguousarray(idx)
+    out: dict[str, Any] = {}
+    for a in ("dp", "st"):
+        inst, S, A = scenario_context(scen["attrs"], scen["grid"], rep, a)
+        X, h_a, _h_dp, u_min = batch_features(S, inst.lattice, A, idx, n_f)
+        ok = np.isfinite(h_a) & (h_a > 0.0)
+        cert = ok & (u_min <= h_a * (1.0 + 1e-9))
+        use = ok & ~cert
+        label = rows["label"][use]
+        dead = ~np.isfinite(label)
+        ha = h_a[use]
+        excess = np.where(dead, 0.0, np.minimum(label, r_max * ha) - ha) / A.e_scale
+        d = {
+            "X": X[use],
+            "excess": np.clip(excess, 0.0, EXCESS_CAP).astype(np.float32),
+            "dead": dead,
+            "scenario": np.full(int(use.sum()), sid),
+            "h_a": ha,
+            "e_scale": np.full(int(use.sum()), A.e_scale),
+            "u_min": u_min[use],
+            "h_star": label,
+        }
+        out[a] = (d, int(cert.sum()))
+    return out
+
+
 def load_features(
     data: str | Path, rep: RepresentationConfig, r_max: float = 3.0
 ) -> dict[str, dict[str, np.ndarray]]:
     """Per anchor, the rows the model is asked about (finite anchor, not certified):
     X float32 [n, F], excess target (h_* - h_A) / e_scale (capped at r_max h_A), dead (bool),
-    scenario id, h_A, e_scale, U_min [J]; and ``certified`` counts."""
-    from sbomp.learning.features import EXCESS_CAP, batch_features, feature_names
-
-    keys = ("X", "excess", "dead", "scenario", "h_a", "e_scale", "u_min", "h_star")
-    out: dict[str, dict[str, list[np.ndarray]]] = {a: {k: [] for k in keys} for a in ("dp", "st")}
+    scenario id, h_A, e_scale, U_min [J]; and ``certified`` counts. The whole dataset in
+    memory (:mod:`sbomp.learning.stream` streams it instead)."""
+    out: dict[str, dict[str, list[np.ndarray]]] = {
+        a: {k: [] for k in FEATURE_KEYS} for a in ("dp", "st")
+    }
     n_cert = {"dp": 0, "st": 0}
-    n_f = len(feature_names(rep))
     for sid, scen in enumerate(iter_scenarios(data)):
-        rows = scen["rows"]
-        if scen["grid"] is None or rows["i"].size == 0:
+        per = scenario_features(scen, sid, rep, r_max)
+        if per is None:
             continue
-        idx = np.stack([rows[c].astype(np.int64) for c in ("i", "lane", "c", "j", "k")], axis=1)
-        idx = np.ascontiguousarray(idx)
-        for a in ("dp", "st"):
-            inst, S, A = scenario_context(scen["attrs"], scen["grid"], rep, a)
-            X, h_a, _h_dp, u_min = batch_features(S, inst.lattice, A, idx, n_f)
-            ok = np.isfinite(h_a) & (h_a > 0.0)
-            cert = ok & (u_min <= h_a * (1.0 + 1e-9))
-            n_cert[a] += int(cert.sum())
-            use = ok & ~cert
-            label = rows["label"][use]
-            dead = ~np.isfinite(label)
-            ha = h_a[use]
-            excess = np.where(dead, 0.0, np.minimum(label, r_max * ha) - ha) / A.e_scale
-            d = out[a]
-            d["X"].append(X[use])
-            d["excess"].append(np.clip(excess, 0.0, EXCESS_CAP).astype(np.float32))
-            d["dead"].append(dead)
-            d["scenario"].append(np.full(int(use.sum()), sid))
-            d["h_a"].append(ha)
-            d["e_scale"].append(np.full(int(use.sum()), A.e_scale))
-            d["u_min"].append(u_min[use])
-            d["h_star"].append(label)
+        for a, (d, cert) in per.items():
+            n_cert[a] += cert
+            for k in FEATURE_KEYS:
+                out[a][k].append(d[k])
     res: dict[str, dict[str, np.ndarray]] = {}
     for a, d in out.items():
         if not d["X"]:
@@ -265,14 +289,7 @@ def _train_head(
     va_t = torch.from_numpy(va)
 
     def loss_of(idx: torch.Tensor) -> torch.Tensor:
-        z, logit = head(X[idx])
-        live = 1.0 - dead[idx]
-        raw = torch.relu(z)
-        err = pinball(y[idx] - torch.minimum(raw, cap[idx]), tau)
-        err = err + cfg.raw_weight * pinball(y[idx] - raw, tau)
-        l1 = (err * live).sum() / live.sum().clamp_min(1.0)
-        bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, dead[idx])
-        return l1 + cfg.dead_weight * bce
+        return batch_loss(head, X[idx], y[idx], dead[idx], cap[idx], tau, cfg)
 
     def val_loss() -> float:
         with torch.no_grad():
@@ -340,6 +357,22 @@ def _train_head(
     return {"metrics": out, "history": history}
 
 
+def batch_loss(head: Any, X: Any, y: Any, dead: Any, cap: Any, tau: float, cfg: TrainConfig) -> Any:
+    """The training loss of a batch (tensors): the pinball loss of the capped estimate (plus
+    ``raw_weight`` times that of the uncapped one) over the live rows, plus ``dead_weight``
+    times the dead-end cross-entropy over all rows."""
+    import torch
+
+    z, logit = head(X)
+    live = 1.0 - dead
+    raw = torch.relu(z)
+    err = pinball(y - torch.minimum(raw, cap), tau)
+    err = err + cfg.raw_weight * pinball(y - raw, tau)
+    l1 = (err * live).sum() / live.sum().clamp_min(1.0)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, dead)
+    return l1 + cfg.dead_weight * bce
+
+
 def pinball(e: Any, tau: float) -> Any:
     """Twice the pinball (quantile) loss of residuals e = y - y_hat: |e| at tau = 0.5; above
     0.5 an under-prediction costs more than an over-prediction (tau / (1 - tau) times)."""
@@ -359,11 +392,15 @@ def train(
     *,
     progress: bool = True,
     representation: RepresentationConfig | None = None,
+    stream: bool = False,
+    window: int = 8,
 ) -> dict[str, Any]:
     """Train both anchors' heads on a dataset and write the checkpoint (+ JSON twin).
 
     ``representation`` overrides the dataset's for the feature-only fields (the grid fields
-    :data:`GRID_FIELDS` and the longest look-ahead must be the dataset's).
+    :data:`GRID_FIELDS` and the longest look-ahead must be the dataset's). ``stream`` reads
+    the dataset shard by shard, ``window`` shards in memory at a time (for datasets larger
+    than memory: :mod:`sbomp.learning.stream` says what differs from the in-memory path).
     """
     import torch
 
@@ -394,23 +431,38 @@ def train(
     torch.use_deterministic_algorithms(True)
     from sbomp.learning.model import HMLNet, ModelConfig
 
-    feats = load_features(data, rep, cfg.r_max)
     mcfg = ModelConfig(len(feature_names(rep)), cfg.hidden, cfg.r_max)
     model = HMLNet(mcfg)
     rng = np.random.default_rng(cfg.seed)
-    n_scen = int(feats["dp"]["n_scenarios"][0])
-    val_scen = rng.permutation(n_scen)[: int(round(cfg.val_fraction * n_scen))]
     metrics, history = {}, {}
-    for a in ("dp", "st"):
-        d = feats[a]
-        is_val = np.isin(d["scenario"], val_scen)
-        res = _train_head(
-            model, a, d, np.flatnonzero(~is_val), np.flatnonzero(is_val), cfg, progress
-        )
-        metrics[a] = res["metrics"]
-        history[a] = res["history"]
+    if stream:
+        from sbomp.learning.stream import build_cache, train_head_stream
+
+        if window < 1:
+            raise ValueError(f"window: must be >= 1, got {window}")
+        shards = build_cache(data, rep, cfg.r_max, progress=progress)
+        if any(sum(s.rows for s in shards[a]) == 0 for a in shards):
+            raise ValueError(f"data: {data} has no scenario with rows")
+        n_scen = int(manifest["counts"]["scenarios"])
+        val_scen = rng.permutation(n_scen)[: int(round(cfg.val_fraction * n_scen))]
+        for a in ("dp", "st"):
+            res = train_head_stream(model, a, shards[a], val_scen, cfg, window, progress)
+            metrics[a] = res["metrics"]
+            history[a] = res["history"]
+    else:
+        feats = load_features(data, rep, cfg.r_max)
+        n_scen = int(feats["dp"]["n_scenarios"][0])
+        val_scen = rng.permutation(n_scen)[: int(round(cfg.val_fraction * n_scen))]
+        for a in ("dp", "st"):
+            d = feats[a]
+            is_val = np.isin(d["scenario"], val_scen)
+            res = _train_head(
+                model, a, d, np.flatnonzero(~is_val), np.flatnonzero(is_val), cfg, progress
+            )
+            metrics[a] = res["metrics"]
+            history[a] = res["history"]
     support = data_support(data)
-    meta = {
+    meta: dict[str, Any] = {
         "format": CHECKPOINT_FORMAT,
         "representation": rep.to_dict(),
         "representation_hash": rep.hash(),
@@ -426,6 +478,8 @@ def train(
         "support": support,
         "metrics": metrics,
     }
+    if stream:  # (absent from in-memory checkpoints, which stay as they were)
+        meta["train"]["stream_window_shards"] = window
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     weights = model.export()

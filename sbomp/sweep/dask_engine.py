@@ -78,7 +78,8 @@ class DaskEngine(Engine):
                 f"--engine: dask needs the optional extra: pip install -e '.[distributed]' ({e})"
             ) from None
         _ship_by_value()
-        self.cluster = None
+        self.cluster: Any = None
+        self.client: Any = None
         try:
             if cfg.address is None:
                 self.cluster = LocalCluster(

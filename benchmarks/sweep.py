@@ -1,0 +1,189 @@
+"""Sweep benchmark: one dataset and one audit on every engine (``python benchmarks/sweep.py``).
+
+Runs, in one process and one run, an exact-mode dataset of ``--scenarios`` (default 200, shards
+of ``--per-shard`` scenarios, one task per shard) and an audit of ``--audit-scenarios``
+(default 100, ``random:N:SEED``, one task per scenario) with ``--engine local`` and
+``--engine dask`` (a local Dask cluster of single-threaded worker processes, started inside the
+timed call) at 1 and 2 CPUs, and prints one table:
+
+* wall [s]: the whole sweep, engine start-up and the workers' first import included;
+* CPU-s: the tasks' thread CPU time on the workers (``SweepReport.cpu_seconds``);
+* overhead/task [ms]: (wall x CPUs - CPU-s) / tasks, the worker-slot time not spent computing
+  (start-up, scheduling, transfers, idle tails; on a shared machine also the CPU other
+  processes took);
+* vs local: wall / the local pool's wall at the same CPUs (target at 2 CPUs: <= 1.15);
+* identical: the outputs equal the first run's byte for byte (dataset shards) or with timings
+  dropped (audit row files).
+
+Then a projection of a 1 M-scenario dataset on a 64-CPU cluster from the scenarios per second per
+CPU measured here with Dask at 2 CPUs (linear scaling: the tasks are independent and each
+returns a few hundred bytes to the driver; the scheduler's ~1 ms per task is far below a
+shard's seconds).
+
+Use ``--scenarios 40 --audit-scenarios 20`` for a quick run; timings on a machine shared with
+other work are noisy (the table says how many CPUs the machine has and its load average).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from sbomp.learning.dataset import DatasetConfig, generate
+from sbomp.sweep import EngineConfig
+from verification.audit import AuditConfig, run_audit
+
+RUNS = (("local", 1), ("dask", 1), ("local", 2), ("dask", 2))
+
+
+def _strip(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items() if "seconds" not in k}
+    if isinstance(x, list):
+        return [_strip(v) for v in x]
+    return x
+
+
+def _dataset_bytes(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(out.glob("shard-*.h5"))}
+
+
+def _audit_rows(out: Path) -> dict[str, Any]:
+    rows = {}
+    for p in sorted((out / "rows").glob("*.json")):
+        text = p.read_text().replace(str(out), "OUT")
+        rows[p.name] = _strip(json.loads(text))
+    return rows
+
+
+def _row(kind: str, engine: str, cpus: int, wall: float, rep: dict[str, Any]) -> dict[str, Any]:
+    tasks = max(int(rep["tasks"]), 1)
+    return {
+        "sweep": kind,
+        "engine": engine,
+        "cpus": cpus,
+        "tasks": int(rep["tasks"]),
+        "wall": wall,
+        "cpu": float(rep["cpu_seconds"]),
+        "overhead_ms": 1e3 * (wall * cpus - float(rep["cpu_seconds"])) / tasks,
+        "retries": int(rep["retries"]),
+        "failures": len(rep["failures"]),
+    }
+
+
+def bench_dataset(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
+    cfg = DatasetConfig(
+        scenarios=args.scenarios, seed=args.seed, mode="exact", per_shard=args.per_shard
+    )
+    rows, first = [], None
+    for engine, cpus in RUNS:
+        out = root / f"dataset-{engine}-{cpus}"
+        t = time.perf_counter()
+        m = generate(cfg, out, engine=EngineConfig(engine, workers=cpus), progress=False)
+        wall = time.perf_counter() - t
+        row = _row("dataset", engine, cpus, wall, m["runs"][-1])
+        content = _dataset_bytes(out)
+        first = first or content
+        row["identical"] = content == first
+        rows.append(row)
+        print(f"  dataset {engine} x{cpus}: {wall:.1f} s", file=sys.stderr)
+    return rows
+
+
+def bench_audit(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
+    cfg = AuditConfig(
+        suite=f"random:{args.audit_scenarios}:{args.seed}",
+        heuristics=tuple(args.heuristics),
+        plots=False,
+        max_seconds=60.0,
+    )
+    rows, first = [], None
+    for engine, cpus in RUNS:
+        out = root / f"audit-{engine}-{cpus}"
+        t = time.perf_counter()
+        audit = run_audit(cfg, out, progress=None, engine=EngineConfig(engine, workers=cpus))
+        wall = time.perf_counter() - t
+        row = _row("audit", engine, cpus, wall, audit["summary"]["sweep"])
+        content = _audit_rows(out)
+        first = first or content
+        row["identical"] = content == first
+        rows.append(row)
+        print(f"  audit {engine} x{cpus}: {wall:.1f} s", file=sys.stderr)
+    return rows
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    local = {(r["sweep"], r["cpus"]): r["wall"] for r in rows if r["engine"] == "local"}
+    head = (
+        f"{'sweep':8} {'engine':6} {'CPUs':>4} {'tasks':>5} {'wall s':>8} {'CPU-s':>8} "
+        f"{'ovh/task ms':>11} {'vs local':>8} {'retries':>7} {'fail':>4} {'identical':>9}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        ratio = r["wall"] / local[(r["sweep"], r["cpus"])]
+        lines.append(
+            f"{r['sweep']:8} {r['engine']:6} {r['cpus']:>4} {r['tasks']:>5} {r['wall']:>8.1f} "
+            f"{r['cpu']:>8.1f} {r['overhead_ms']:>11.0f} {ratio:>8.3f} {r['retries']:>7} "
+            f"{r['failures']:>4} {str(r['identical']):>9}"
+        )
+    return "\n".join(lines)
+
+
+def projection(rows: list[dict[str, Any]], scenarios: int, per_shard: int) -> str:
+    r = next(
+        r for r in rows if r["sweep"] == "dataset" and r["engine"] == "dask" and r["cpus"] == 2
+    )
+    per_cpu = scenarios / (r["wall"] * r["cpus"])
+    cpu_only = scenarios / r["cpu"] if r["cpu"] > 0 else float("nan")
+    hours = 1e6 / (per_cpu * 64) / 3600
+    return (
+        f"projection: {per_cpu:.3f} scenarios/s per CPU measured (Dask, 2 CPUs, wall; "
+        f"{cpu_only:.3f} from the tasks' CPU-s alone) -> 1 000 000 scenarios "
+        f"({1_000_000 // per_shard} tasks of {per_shard}) on 64 CPUs: {hours:.1f} h "
+        f"({1e6 / (cpu_only * 64) / 3600:.1f} h at the CPU-s rate)"
+    )
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenarios", type=int, default=200, help="dataset scenarios")
+    p.add_argument("--per-shard", type=int, default=4, help="dataset scenarios per task")
+    p.add_argument("--audit-scenarios", type=int, default=100)
+    p.add_argument("--heuristics", nargs="+", default=["dp", "mb", "st", "ml"])
+    p.add_argument("--seed", type=int, default=31)
+    p.add_argument("--keep", default=None, help="keep the outputs in this folder")
+    args = p.parse_args()
+    root = Path(args.keep or tempfile.mkdtemp(prefix="sbomp-sweep-bench-"))
+    if root.exists() and args.keep:
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    # JIT warm-up in the driver (the workers load numba's cache on their first task)
+    generate(DatasetConfig(scenarios=1, seed=99, per_shard=1), root / "warm", progress=False)
+    try:
+        rows = bench_dataset(args, root)
+        if args.audit_scenarios > 0:
+            rows += bench_audit(args, root)
+    finally:
+        if not args.keep:
+            shutil.rmtree(root, ignore_errors=True)
+    load = os.getloadavg()
+    print(
+        f"sweep benchmark: dataset {args.scenarios} exact-mode scenarios in shards of "
+        f"{args.per_shard}; audit random:{args.audit_scenarios}:{args.seed} "
+        f"({' '.join(args.heuristics)}); machine: {os.cpu_count()} CPUs, load average "
+        f"{load[0]:.1f} {load[1]:.1f} {load[2]:.1f} after the run"
+    )
+    print(table(rows))
+    print(projection(rows, args.scenarios, args.per_shard))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
