@@ -432,3 +432,35 @@ def test_streamed_training_is_deterministic_and_sees_the_same_rows(
             assert a["metrics"][anchor][k] == mem["metrics"][anchor][k], (anchor, k)
         assert a["metrics"][anchor]["streamed"]["window_shards"] == 2
     load_checkpoint(str(tmp_path / "a.json"))  # the planner reads it
+
+
+def test_a_worker_without_the_output_folder_or_with_other_sources_is_refused(
+    tmp_path: Path,
+) -> None:
+    from sbomp.sweep import Engine, versions
+
+    class Remote(Engine):
+        def __init__(self, view: dict[str, Any]) -> None:
+            self.view = view
+
+        def worker_view(self, probe: Path) -> dict[str, dict[str, Any]]:
+            assert probe.exists()  # the driver wrote it
+            return self.view
+
+    mine = versions()
+    cases = [
+        ({"tcp://b:1": {"sees": False, "versions": mine}}, "--out: .* not visible"),
+        (
+            {"tcp://b:1": {"sees": True, "versions": dict(mine, sbomp_sources="0" * 16)}},
+            "--engine: worker tcp://b:1 runs other versions .*sbomp_sources",
+        ),
+    ]
+    for view, message in cases:
+        sw = Sweep(EngineConfig(), total=1)
+        sw._engine = Remote(view)
+        with pytest.raises(EngineError, match=message):
+            sw.check_shared(tmp_path)
+        assert not list(tmp_path.glob(".sweep-probe-*"))  # the probe is removed
+    sw = Sweep(EngineConfig(), total=1)
+    sw._engine = Remote({"tcp://b:1": {"sees": True, "versions": mine}})
+    sw.check_shared(tmp_path)

@@ -18,9 +18,12 @@ Storage: ``DIR/shard-NNNNN.h5`` (HDF5, one per ``per_shard`` consecutive scenari
 written to a temporary name and renamed, so a shard is whole or absent) holding, per scenario,
 the situation grid once (``/scenarios/<n>/grid``, with the scenario JSON and the instance
 scalars as attributes) and the node rows as columns (``/nodes/<column>``, ``scenario`` indexing
-the scenario group). ``DIR/manifest.json`` records the configuration and its hash, the seeds
-and the counts. Generation skips shards that exist, so an interrupted run resumes; the result
-is the same as an uninterrupted run with the same configuration.
+the scenario group). ``DIR/manifest.json`` records the configuration and its hash, the seeds,
+the counts, the versions, the failed shards (with their errors) and one entry per generation
+run (engine, tasks, retries, failures, CPU-seconds). Generation is a sweep (:mod:`sbomp.sweep`,
+``--engine local|dask``) of one task per missing shard; shards that exist are kept, so an
+interrupted run resumes; the result is the same, byte for byte, as an uninterrupted run with
+the same configuration on any engine.
 """
 
 from __future__ import annotations

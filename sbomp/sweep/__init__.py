@@ -153,10 +153,13 @@ class SweepReport:
 
 def versions() -> dict[str, str]:
     """Versions of what a task's output depends on (recorded in manifests; compared between the
-    driver and the workers)."""
+    driver and the workers): Python, the packages, and the hash of sbomp's sources (an edited
+    checkout has the version number of the release it came from)."""
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {"python": platform.python_version()}
+    import sbomp
+
+    out = {"python": platform.python_version(), "sbomp_sources": sbomp._sources_hash()}
     for name in ("sbomp", "numpy", "numba", "scipy", "h5py", "casadi"):
         try:
             out[name] = version(name)
