@@ -15,6 +15,10 @@ timed call) at 1 and 2 CPUs, and prints one table:
 * identical: the outputs equal the first run's byte for byte (dataset shards) or with timings
   dropped (audit row files).
 
+The local engine at 1 CPU runs the tasks in the (warm) driver process; every other run starts
+worker processes, which load numba's cache and import the planner first (a few seconds each:
+part of their overhead, as it is for a user).
+
 Then a projection of a 1 M-scenario dataset on a 64-CPU cluster from the scenarios per second per
 CPU measured here with Dask at 2 CPUs (linear scaling: the tasks are independent and each
 returns a few hundred bytes to the driver; the scheduler's ~1 ms per task is far below a
@@ -104,6 +108,9 @@ def bench_audit(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
         plots=False,
         max_seconds=60.0,
     )
+    from verification.audit import warm_up
+
+    warm_up(cfg)  # the driver's kernels (the local engine at 1 CPU runs in the driver)
     rows, first = [], None
     for engine, cpus in RUNS:
         out = root / f"audit-{engine}-{cpus}"

@@ -122,15 +122,16 @@ class Cluster:
             _wait(lambda: not any(c.processing().values()), "the workers to finish")
 
     def stop(self) -> None:
-        for p in [*self.workers.values(), self.scheduler]:
-            if p.poll() is None:
-                p.terminate()
-        for p in [*self.workers.values(), self.scheduler]:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        for group in (list(self.workers.values()), [self.scheduler]):  # workers first
+            for p in group:
+                if p.poll() is None:
+                    p.terminate()
+            for p in group:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
         self.log.close()
 
 
@@ -142,8 +143,20 @@ def _wait(cond: Any, what: str, timeout: float = 90.0) -> None:
         time.sleep(0.1)
 
 
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    """A cluster the tests share (none of them changes it)."""
+    pytest.importorskip("distributed")
+    c = Cluster(tmp_path_factory.mktemp("cluster"))
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
 @pytest.fixture()
-def cluster(tmp_path: Path) -> Iterator[Cluster]:
+def own_cluster(tmp_path: Path) -> Iterator[Cluster]:
+    """A cluster of the test's own (it kills a worker)."""
     pytest.importorskip("distributed")
     c = Cluster(tmp_path)
     try:
@@ -190,8 +203,9 @@ def test_dataset_on_the_cluster_equals_the_local_one(
 
 @pytest.mark.distributed
 def test_a_worker_killed_mid_sweep_changes_nothing_but_the_retries(
-    cluster: Cluster, local_dataset: Path, tmp_path: Path
+    own_cluster: Cluster, local_dataset: Path, tmp_path: Path
 ) -> None:
+    cluster = own_cluster
     out = tmp_path / "killed"
     killed: list[str] = []
 
@@ -464,3 +478,48 @@ def test_a_worker_without_the_output_folder_or_with_other_sources_is_refused(
     sw = Sweep(EngineConfig(), total=1)
     sw._engine = Remote({"tcp://b:1": {"sees": True, "versions": mine}})
     sw.check_shared(tmp_path)
+
+
+# ----------------------------------------------------------------------------- references
+
+
+def _reference_content(out: Path) -> dict[str, Any]:
+    def clean(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items() if "seconds" not in k}
+        if isinstance(x, list):
+            return [clean(v) for v in x]
+        return x
+
+    return {p.name: clean(json.loads(p.read_text())) for p in sorted(out.glob("*.reference.json"))}
+
+
+def _references(out: Path, eng: EngineConfig | None = None) -> tuple[int, str]:
+    import io
+
+    from ocp_reference.cli import run_reference
+
+    text = io.StringIO()
+    code = run_reference(
+        scenario="builtin:receding_vehicle", out_dir=str(out), stream=text, engine=eng
+    )
+    return code, text.getvalue()
+
+
+@pytest.mark.distributed
+def test_references_on_the_cluster_equal_the_local_ones_and_resume(
+    cluster: Cluster, tmp_path: Path
+) -> None:
+    code, _ = _references(tmp_path / "local")
+    assert code == 0
+    eng = EngineConfig("dask", address=cluster.address)
+    code, text = _references(tmp_path / "dask", eng)
+    assert code == 0 and "sweep on dask" in text and "1 run" in text
+    assert _reference_content(tmp_path / "local") == _reference_content(tmp_path / "dask")
+    f = tmp_path / "dask" / "receding_vehicle.reference.json"
+    before = f.stat().st_mtime_ns
+    code, text = _references(tmp_path / "dask", eng)
+    assert code == 0 and f.stat().st_mtime_ns == before and "1 reused, 0 run" in text
+    m = json.loads((tmp_path / "dask" / "reference-manifest.json").read_text())
+    assert m["scenarios"][0]["key"] == json.loads(f.read_text())["key"]
+    assert m["run"]["engine"] == "dask" and m["failures"] == []

@@ -54,7 +54,8 @@ def _install_counter(name: str, dask_scheduler: Any = None) -> None:
     dask_scheduler.add_plugin(_AttemptCounter(), name=name)
 
 
-def _pop_count(name: str, key: str, dask_scheduler: Any = None) -> int:
+def _pop_retries(name: str, key: str, dask_scheduler: Any = None) -> int:
+    """Run on the scheduler: the retries of a finished task (its attempts - 1), forgotten."""
     plugin = dask_scheduler.plugins.get(name)
     attempts = int(plugin.counts.pop(key, 1)) if plugin is not None else 1
     return max(attempts - 1, 0)
@@ -86,7 +87,7 @@ class DaskEngine(Engine):
                     n_workers=cfg.resolved_workers(),
                     threads_per_worker=1,
                     processes=True,
-                    dashboard_address=None,
+                    dashboard_address=":0",  # any free port (8787 may be taken)
                     silence_logs=logging.ERROR,
                 )
                 self.client = Client(self.cluster)
@@ -108,7 +109,7 @@ class DaskEngine(Engine):
         return dict(self.client.run(probe_worker, str(probe)))
 
     def retries_of(self, key: str) -> int:
-        return int(self.client.run_on_scheduler(_pop_count, self.plugin, key))
+        return int(self.client.run_on_scheduler(_pop_retries, self.plugin, key))
 
     def map_unordered(self, fn: Callable[[Any], Any], tasks: list[Task]) -> Iterator[Outcome]:
         from distributed import as_completed
