@@ -196,6 +196,8 @@ def test_interrupted_generation_resumes_to_the_same_dataset(tmp_path: Path) -> N
     (a / ".shard-00001.h5.half.tmp").write_bytes(b"half-written")  # as a kill would leave
     m_a = generate(cfg, a, workers=2, progress=False)  # resume, in parallel
     m_b = generate(cfg, b, workers=1, progress=False)  # uninterrupted
+    # equal but for the runs (engine, workers, cost: one entry per generation run)
+    assert len(m_a.pop("runs")) == 2 and len(m_b.pop("runs")) == 1
     assert m_a["complete"] and m_a == m_b
     assert not list(a.glob("*.tmp")) and not list(a.glob(".*tmp"))
     for entry in m_b["shards"]:
