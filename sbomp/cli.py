@@ -194,6 +194,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_reference(args: argparse.Namespace) -> int:
     from ocp_reference.cli import run_reference
+    from sbomp.sweep import engine_from_args
 
     return int(
         run_reference(
@@ -203,6 +204,9 @@ def cmd_reference(args: argparse.Namespace) -> int:
             out_dir=args.out,
             refine=args.refine,
             enumerate_combinations=args.enumerate,
+            engine=engine_from_args(args, workers=args.jobs),
+            progress=None if args.quiet else sys.stderr,
+            fresh=args.fresh,
         )
     )
 
@@ -421,6 +425,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="also solve up to 8 other light windows and vehicle orders (and step counts) and "
         "keep the cheapest converged reference (default: off, the seed plan's structure only)",
     )
+    pr.add_argument(
+        "--jobs",
+        type=int_at_least(1),
+        default=1,
+        help="--suite: local processes, or the workers of a local Dask cluster, >= 1 (default: 1)",
+    )
+    pr.add_argument("--fresh", action="store_true", help="recompute every reference (no resume)")
+    pr.add_argument("--quiet", action="store_true", help="no progress line")
+    from sbomp.sweep import add_engine_arguments
+
+    add_engine_arguments(pr)
     pr.set_defaults(func=cmd_reference)
 
     pi = sub.add_parser("import-commonroad", help="convert a CommonRoad XML to a scenario")

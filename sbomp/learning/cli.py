@@ -20,8 +20,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
             per_shard=args.per_shard,
             small_fraction=args.small_fraction,
         )
+        from sbomp.sweep import engine_from_args
+
+        engine = engine_from_args(args, workers=args.workers)
         try:
-            m = generate(cfg, args.out, workers=args.workers, progress=not args.quiet)
+            m = generate(cfg, args.out, engine=engine, progress=not args.quiet)
         except KeyboardInterrupt:
             print(
                 f"interrupted: complete shards kept in {args.out}; run again to resume",
@@ -33,7 +36,12 @@ def cmd_dataset(args: argparse.Namespace) -> int:
             f"{args.out}: {c['scenarios']} scenarios in {c['shards']} shards, {c['rows']} rows "
             f"({c['dead_ends']} labelled dead ends), config {m['config_hash']}"
         )
-        return 0
+        from sbomp.sweep import SweepReport
+
+        print(SweepReport.from_dict(m["runs"][-1]).line())
+        for f in m["failures"]:
+            print(f"  shard {f['shard']} failed ({f['kind']}): {f['error']}", file=sys.stderr)
+        return 1 if m["failures"] else 0
     if args.action == "report":
         rep = label_distance(args.data)
         print(json.dumps(rep, indent=1))
@@ -84,7 +92,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         m = load_manifest(args.data)
         rep = replace(RepresentationConfig.from_dict(m["config"]["representation"]), walks=False)
-    result = train(args.data, args.out, cfg, progress=not args.quiet, representation=rep)
+    result = train(
+        args.data,
+        args.out,
+        cfg,
+        progress=not args.quiet,
+        representation=rep,
+        stream=args.stream,
+        window=args.window_shards,
+    )
     for anchor, m in result["metrics"].items():
         if "val_mae_ratio" not in m:
             print(f"{anchor}: no rows to train on ({m['rows_certified']} certified)")
@@ -128,8 +144,11 @@ def register(sub: Any) -> None:
         "--workers",
         type=int_at_least(1),
         default=1,
-        help="generate: parallel worker processes, >= 1 (default: 1)",
+        help="generate: local processes, or the workers of a local Dask cluster, >= 1 (default: 1)",
     )
+    from sbomp.sweep import add_engine_arguments
+
+    add_engine_arguments(pd)
     pd.add_argument(
         "--per-shard",
         type=int_at_least(1),
@@ -209,6 +228,18 @@ def register(sub: Any) -> None:
         "--no-walks",
         action="store_true",
         help="situation features only (no anchor walks, no certificates; default: with walks)",
+    )
+    pt.add_argument(
+        "--stream",
+        action="store_true",
+        help="read the dataset shard by shard (datasets larger than memory; features cached "
+        "in DATA/features-*/); batches shuffled within windows of shards",
+    )
+    pt.add_argument(
+        "--window-shards",
+        type=int_at_least(1),
+        default=8,
+        help="--stream: shards held (and shuffled together) at a time, >= 1 (default: 8)",
     )
     pt.add_argument("--quiet", action="store_true", help="no progress line")
     pt.set_defaults(func=cmd_train)
