@@ -356,29 +356,8 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
     sc = scenario_from_dict(scenario)
     sfile = out / "scenarios" / f"{entry.sid}.json"
     save_scenario(sc, sfile)
-    notes: list[str] = []
-    info: dict[str, Any] = {
-        "id": entry.sid,
-        "name": sc.name,
-        "description": sc.description,
-        "source": entry.scenario_file,
-        "file": str(sfile),
-        "key": task["key"],
-        "lanes": sc.road.lanes,
-        "others": len(sc.others),
-        "lights": len(sc.traffic_lights),
-        "c_star": None,
-        "oracle_status": "not computed",
-        "oracle_seconds": None,
-        "lattice_seconds": None,
-        "reachable_states": None,
-        "start_safe": None,
-        "plot": None,
-        "plot_plan": None,
-        "notes": notes,
-        "seconds": None,
-        "warm_up_seconds": 0.0,
-    }
+    info = _scenario_info(entry, sc, sfile, task["key"])
+    notes: list[str] = info["notes"]
     obj = task["plan"]
     label = _label(entry, obj)
     claimed_eps = _num(obj.get("epsilon")) if isinstance(obj, dict) else None
@@ -432,16 +411,7 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
         n_steps = len(timed["actions"])
         row["path_length"] = n_steps if timed["states"] else None
         if entry.kind == "plan":
-            row["lower_bound"] = _num(obj.get("lower_bound"))
-            stats = obj.get("stats") or {}
-            for key in ("expanded", "generated", "reopened"):
-                x = stats.get(key)
-                if isinstance(x, int | float) and not isinstance(x, bool) and x >= 0:
-                    row[key] = int(x)
-            if row["expanded"] is not None and n_steps:
-                row["expansions_per_step"] = row["expanded"] / n_steps
-            if isinstance(stats.get("seconds"), int | float):
-                row["search_seconds"] = float(stats["seconds"])
+            _plan_claims(row, obj, n_steps)
         if cost is not None and c_star is not None:
             row["ratio"] = cost / c_star if c_star > 0 else (1.0 if cost == 0 else None)
         lb = row["lower_bound"]
@@ -478,6 +448,46 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
     result = {"schema": AUDIT_SCHEMA, "key": task["key"], "scenario": info, "rows": [row]}
     write_json_atomic(out / "rows" / f"{entry.sid}.json", result)
     return result
+
+
+def _scenario_info(entry: ExternalEntry, sc: Any, sfile: Path, key: str) -> dict[str, Any]:
+    """The audit's scenario object of an external plan (oracle fields filled in later)."""
+    return {
+        "id": entry.sid,
+        "name": sc.name,
+        "description": sc.description,
+        "source": entry.scenario_file,
+        "file": str(sfile),
+        "key": key,
+        "lanes": sc.road.lanes,
+        "others": len(sc.others),
+        "lights": len(sc.traffic_lights),
+        "c_star": None,
+        "oracle_status": "not computed",
+        "oracle_seconds": None,
+        "lattice_seconds": None,
+        "reachable_states": None,
+        "start_safe": None,
+        "plot": None,
+        "plot_plan": None,
+        "notes": [],
+        "seconds": None,
+        "warm_up_seconds": 0.0,
+    }
+
+
+def _plan_claims(row: dict[str, Any], obj: dict[str, Any], n_steps: int) -> None:
+    """A `sbomp.plan/1`'s own numbers into its row: lower bound, search statistics."""
+    row["lower_bound"] = _num(obj.get("lower_bound"))
+    stats = obj.get("stats") or {}
+    for key in ("expanded", "generated", "reopened"):
+        x = stats.get(key)
+        if isinstance(x, int | float) and not isinstance(x, bool) and x >= 0:
+            row[key] = int(x)
+    if row["expanded"] is not None and n_steps:
+        row["expansions_per_step"] = row["expanded"] / n_steps
+    if isinstance(stats.get("seconds"), int | float):
+        row["search_seconds"] = float(stats["seconds"])
 
 
 def _label(entry: ExternalEntry, obj: Any) -> str:
