@@ -59,6 +59,31 @@ def _dataset_bytes(out: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(out.glob("shard-*.h5"))}
 
 
+def _shard_differences(
+    first: dict[str, bytes], content: dict[str, bytes], out: Path, root: Path
+) -> list[str]:
+    """The shards whose bytes differ from the first run's, each with 'content equal' or
+    'content differs' (the decoded arrays and attributes)."""
+    import numpy as np
+
+    from sbomp.learning.dataset import read_shard
+
+    ref = root / "dataset-local-1"
+    notes = []
+    for name in sorted(set(first) | set(content)):
+        if first.get(name) == content.get(name):
+            continue
+        if name not in first or name not in content:
+            notes.append(f"{name}: missing")
+            continue
+        a, b = read_shard(ref / name), read_shard(out / name)
+        same = all(
+            np.array_equal(a["nodes"][k], b["nodes"][k], equal_nan=True) for k in a["nodes"]
+        ) and [s["attrs"] for s in a["scenarios"]] == [s["attrs"] for s in b["scenarios"]]
+        notes.append(f"{name}: content {'equal' if same else 'differs'}")
+    return notes
+
+
 def _audit_rows(out: Path) -> dict[str, Any]:
     rows = {}
     for p in sorted((out / "rows").glob("*.json")):
@@ -96,6 +121,8 @@ def bench_dataset(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
         content = _dataset_bytes(out)
         first = first or content
         row["identical"] = content == first
+        if not row["identical"]:  # say which shards, and whether their decoded content differs
+            row["differs"] = _shard_differences(first, content, out, root)
         rows.append(row)
         print(f"  dataset {engine} x{cpus}: {wall:.1f} s", file=sys.stderr)
     return rows
@@ -108,9 +135,11 @@ def bench_audit(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
         plots=False,
         max_seconds=60.0,
     )
-    from verification.audit import warm_up
+    import dataclasses
 
-    warm_up(cfg)  # the driver's kernels (the local engine at 1 CPU runs in the driver)
+    # the driver's kernels (the local engine at 1 CPU runs in the driver)
+    warm = dataclasses.replace(cfg, suite=f"random:3:{args.seed + 1}", jobs=1)
+    run_audit(warm, root / "audit-warm", progress=None)
     rows, first = [], None
     for engine, cpus in RUNS:
         out = root / f"audit-{engine}-{cpus}"
@@ -171,8 +200,10 @@ def main() -> int:
     if root.exists() and args.keep:
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
-    # JIT warm-up in the driver (the workers load numba's cache on their first task)
-    generate(DatasetConfig(scenarios=1, seed=99, per_shard=1), root / "warm", progress=False)
+    # JIT warm-up in the driver (the workers load numba's cache on their first task): both
+    # lattices of the dataset, and (bench_audit) a small audit with the benchmark's rows
+    warm = DatasetConfig(scenarios=4, seed=99, per_shard=4, small_fraction=0.5)
+    generate(warm, root / "warm", progress=False)
     try:
         rows = bench_dataset(args, root)
         if args.audit_scenarios > 0:
@@ -188,6 +219,9 @@ def main() -> int:
         f"{load[0]:.1f} {load[1]:.1f} {load[2]:.1f} after the run"
     )
     print(table(rows))
+    for r in rows:
+        for note in r.get("differs", []):
+            print(f"  {r['sweep']} {r['engine']} x{r['cpus']}: {note}")
     print(projection(rows, args.scenarios, args.per_shard))
     return 0
 
