@@ -314,8 +314,26 @@ def register(sub: Any) -> None:
     p.add_argument("scenario", help="the CommonRoad XML the plan's scenario was imported from")
     p.add_argument("plan", help="the plan (sbomp.plan/1 JSON)")
     p.add_argument("--out", required=True, help="the solution XML to write")
-    p.add_argument("--planning-problem", type=int, default=None, help="default: the lowest id")
-    p.add_argument("--vehicle-model", choices=VEHICLE_MODELS, default=DEFAULT_VEHICLE_MODEL)
-    p.add_argument("--vehicle-type", default=DEFAULT_VEHICLE_TYPE, help="default BMW_320i")
-    p.add_argument("--cost-function", default=DEFAULT_COST_FUNCTION, help="default SM1")
+    p.add_argument(
+        "--planning-problem",
+        type=int,
+        default=None,
+        help="the planning problem's id (default: the lowest id)",
+    )
+    p.add_argument(
+        "--vehicle-model",
+        choices=VEHICLE_MODELS,
+        default=DEFAULT_VEHICLE_MODEL,
+        help=f"CommonRoad vehicle model of the states (default: {DEFAULT_VEHICLE_MODEL})",
+    )
+    p.add_argument(
+        "--vehicle-type",
+        default=DEFAULT_VEHICLE_TYPE,
+        help=f"CommonRoad vehicle type (default: {DEFAULT_VEHICLE_TYPE})",
+    )
+    p.add_argument(
+        "--cost-function",
+        default=DEFAULT_COST_FUNCTION,
+        help=f"CommonRoad cost function id (default: {DEFAULT_COST_FUNCTION})",
+    )
     p.set_defaults(func=cli_export)
