@@ -269,8 +269,10 @@ class PlanningInstance:
     ) -> Plan:
         """A* ordered by ``order_table`` as it is (not clamped to a band: a heuristic under
         test, :mod:`verification.heuristic_check`), ``anchor``'s admissible table pruning dead
-        ends and certifying the lower bound; the plan's status is ``bounded`` (``epsilon`` is
-        the claim it records)."""
+        ends and certifying the lower bound; the plan's status is ``bounded``. Its ``epsilon``
+        is the claim it can prove: the given ``epsilon``, or the certified ratio cost / lower
+        bound where that is larger (an order table outside a band proves no more; the checker
+        judges ``cost <= epsilon * lower_bound``, CONVENTIONS 27)."""
         if anchor not in ANCHORS:
             raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
         if order_table.shape != self.shape or order_table.dtype != np.float64:
@@ -278,6 +280,8 @@ class PlanningInstance:
         options = options or SearchOptions()
         res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
         plan = self._to_plan(res, label, float(epsilon), False, seconds)
+        if plan.status == "bounded" and 0.0 < plan.lower_bound < plan.cost < np.inf:
+            plan = replace(plan, epsilon=max(plan.epsilon, plan.cost / plan.lower_bound))
         plan.stats["table_seconds"] = self.heuristic_build_seconds("table", anchor)
         plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
         return plan

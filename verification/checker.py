@@ -1461,7 +1461,7 @@ def check_timed_plan(
     out += _check_horizon(p, x, 1)
     total, terminal, cost_violations = _check_cost(p, x, plan, h, True, tol, claim_optional=True)
     out += cost_violations
-    return CheckReport(tuple(out), total, terminal)
+    return CheckReport(tuple(out), total, terminal, int(x.s.size))
 
 
 def _read_json(path: str | Path, what: str) -> Any:
