@@ -617,12 +617,13 @@ def parse_json_text(text: str | bytes, where: str) -> Any:
     ``where`` and the field's JSON path)."""
     suspect = [False]  # a duplicate key or a non-finite number seen: find its path
 
-    def pairs(items: list[tuple[str, Any]]) -> _Pairs:
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        if len({k for k, _ in items}) == len(items):
+            return dict(items)  # a plain dict: what callers keep (pickled checkpoints too)
         out = _Pairs(items)
-        if len(out) != len(items):
-            seen: set[str] = set()
-            out.duplicates = tuple(k for k, _ in items if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-            suspect[0] = True
+        seen: set[str] = set()
+        out.duplicates = tuple(k for k, _ in items if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+        suspect[0] = True
         return out
 
     def number(literal: str) -> float:  # NaN, Infinity, -Infinity and every decimal number

@@ -226,8 +226,8 @@ OUTSIDE_THE_SEARCH: tuple[Mutant, ...] = (
         "scenario-overlap-half-metre",
         "scenario validation accepts vehicles overlapping at t0 by up to half a metre",
         "sbomp/scenario.py",
-        "min(hi_a, hi_b) - max(lo_a, lo_b) > 1e-9",
-        "min(hi_a, hi_b) - max(lo_a, lo_b) > 0.5",
+        "min(front, boxes[b][3]) - lo_b > 1e-9",
+        "min(front, boxes[b][3]) - lo_b > 0.5",
         tests=SCENARIO_TESTS,
     ),
     Mutant(
