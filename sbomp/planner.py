@@ -238,7 +238,8 @@ class PlanningInstance:
         if seconds <= options.max_seconds:
             return None
         stats = {"expanded": 0, "generated": 0, "reopened": 0, "nodes": 0, "seconds": 0.0}
-        stats["table_estimate_seconds"] = seconds
+        stats.update(table_estimate_seconds=seconds, table_seconds=0.0, wall_seconds=0.0)
+        stats["lattice_seconds"] = self.build_seconds["lattice"]
         eps = 1.0 if heuristic in ADMISSIBLE else float(epsilon)
         return Plan("budget", float("inf"), 0.0, heuristic, eps, (), (), stats)
 
