@@ -577,20 +577,17 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
         raise
 
 
-class _Pairs(dict):  # type: ignore[type-arg]
-    """A JSON object as parsed, remembering keys that occurred more than once."""
-
-    duplicates: tuple[str, ...] = ()
-
-
-def _first_bad_value(obj: Any) -> str | None:
-    """``PATH: rule`` for the first duplicated key or non-finite number (NaN, Infinity or an
-    overflowing literal such as 1e400) in a parsed document, or None (an iterative walk)."""
+def _first_bad_value(
+    obj: Any, duplicates: dict[int, tuple[tuple[str, ...], dict[str, Any]]]
+) -> str | None:
+    """``PATH: rule`` for the first duplicated key (``duplicates``: by ``id`` of the object
+    that had them) or non-finite number (NaN, Infinity or an overflowing literal such as
+    1e400) in a parsed document, or None (an iterative walk)."""
     stack: list[tuple[str, Any]] = [("", obj)]
     while stack:
         path, x = stack.pop()
         if isinstance(x, dict):
-            dups = getattr(x, "duplicates", ())
+            dups = duplicates[id(x)][0] if id(x) in duplicates else ()
             if dups:
                 return f"{path}.{dups[0]}: duplicate key" if path else f"{dups[0]}: duplicate key"
             stack.extend((f"{path}.{k}" if path else str(k), v) for k, v in reversed(x.items()))
@@ -616,12 +613,15 @@ def parse_json_text(text: str | bytes, where: str) -> Any:
     longer than Python's digit limit and non-finite numbers are refused (ScenarioError naming
     ``where`` and the field's JSON path)."""
     suspect = [False]  # a duplicate key or a non-finite number seen: find its path
+    # by id of the (plain: it may be pickled) dict, kept alive so that no id is reused
+    duplicates: dict[int, tuple[tuple[str, ...], dict[str, Any]]] = {}
 
-    def pairs(items: list[tuple[str, Any]]) -> _Pairs:
-        out = _Pairs(items)
+    def pairs(items: list[tuple[str, Any]]) -> dict[str, Any]:
+        out = dict(items)
         if len(out) != len(items):
             seen: set[str] = set()
-            out.duplicates = tuple(k for k, _ in items if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+            dups = tuple(k for k, _ in items if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+            duplicates[id(out)] = (dups, out)
             suspect[0] = True
         return out
 
@@ -647,7 +647,7 @@ def parse_json_text(text: str | bytes, where: str) -> Any:
         raise ScenarioError(f"{where}: not valid JSON (not UTF-8 text)") from None
     except ValueError as e:  # int_max_str_digits
         raise ScenarioError(f"{where}: not valid JSON (a number is too long: {e})") from None
-    bad = _first_bad_value(obj) if suspect[0] else None
+    bad = _first_bad_value(obj, duplicates) if suspect[0] else None
     if bad is not None:
         raise ScenarioError(f"{where}: {bad}")
     return obj

@@ -340,6 +340,28 @@ def test_audit_workers_die_with_their_parent(tmp_path: Path) -> None:
     assert not left, f"workers {left} outlived their parent by 5 s"
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_interrupted_dataset_workers_leave_no_tracebacks(tmp_path: Path) -> None:
+    p = subprocess.Popen(
+        [PY, "-m", "sbomp.cli", "dataset", "generate", "--scenarios", "400", "--workers", "2"]
+        + ["--per-shard", "1", "--quiet", "--out", str(tmp_path / "data")],
+        env=env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    deadline = time.time() + 60
+    while time.time() < deadline and len(_children(p.pid)) < 2:
+        time.sleep(0.5)
+    time.sleep(4.0)  # the workers are labelling scenarios
+    os.killpg(p.pid, signal.SIGINT)  # Ctrl-C: the whole process group
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, (out, err)
+    assert "interrupted" in err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
 def _cmdline(pid: int) -> str:
     try:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
