@@ -25,6 +25,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check sbomp ocp_reference verification tests benchmarks
 	$(BIN)/ruff format --check sbomp ocp_reference verification tests benchmarks
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 test: lint browser
 	$(BIN)/python -m pytest -n 2 -q

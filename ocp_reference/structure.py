@@ -33,7 +33,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ocp_reference.trajectory import FloatArray, IntArray, Trajectory
-from sbomp.kernels import crossing_time
 from sbomp.prediction import positions
 from sbomp.scenario import Scenario, TrafficLight
 
@@ -226,12 +225,34 @@ def light_windows(tl: TrafficLight, t_lo: float, t_hi: float) -> list[tuple[floa
     return sorted(p for p in out if p[1] >= t_lo and p[0] <= t_hi)
 
 
+def crossing_offset(s: float, v: float, a: float, s_light: float, h: float) -> float:
+    """The offset tau in [0, h] [s] into a step from station s [m] at speed v [m/s] with
+    acceleration a [m/s^2] at which the front bumper reaches the stop line s_light [m]
+    (CONVENTIONS 10: the smallest root of s + v tau + a tau^2 / 2 = s_light; 0 when s = s_light).
+
+    This package's own version (DESIGN.md: not the planner's kernel). The roots of
+    (a/2) tau^2 + v tau - d = 0 with d = s_light - s > 0 are taken in the cancellation-free
+    form q = -(v + sqrt(v^2 + 2 a d)) / 2, tau = -d / q and tau = 2 q / a (Numerical Recipes
+    5.6; v >= 0); a step that does not reach the line within h gives h.
+    """
+    d = s_light - s
+    if d <= 0.0:
+        return 0.0
+    disc = max(v * v + 2.0 * a * d, 0.0)
+    q = -0.5 * (v + math.sqrt(disc))
+    roots = [-d / q] if q < 0.0 else []
+    if a != 0.0 and q != 0.0:
+        roots.append(2.0 * q / a)
+    inside = [r for r in roots if 0.0 <= r <= h]
+    return min(inside) if inside else h
+
+
 def seed_crossing(traj: Trajectory, s_light: float) -> float | None:
     """The seed's crossing instant [s] of a stop line (CONVENTIONS 10), or None."""
     for i in range(traj.n):
         if traj.s[i] <= s_light < traj.s[i + 1]:
-            tau = crossing_time(float(traj.s[i]), float(traj.v[i]), float(traj.a[i]), s_light)
-            return float(traj.t0 + i * traj.h + tau)
+            s, v, a = float(traj.s[i]), float(traj.v[i]), float(traj.a[i])
+            return float(traj.t0 + i * traj.h + crossing_offset(s, v, a, s_light, traj.h))
     return None
 
 

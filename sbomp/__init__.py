@@ -1,55 +1,73 @@
 """SBOMP: search-based optimal motion planning (see README.md and DESIGN.md).
 
-Importing the package points numba's on-disk cache at a folder keyed by a hash of the
-package's sources (:func:`_key_numba_cache`), before any kernel is defined.
+The public Python API (issue 33)::
+
+    import sbomp
+    scenario = sbomp.load_scenario("scenario.json")   # or sbomp.open_scenario("builtin:NAME")
+    plan = sbomp.plan(scenario, "st")                 # a Plan: status, cost, states, stats
+    inst = sbomp.PlanningInstance(scenario)           # one lattice, several heuristics
+    plan = inst.plan("weighted", epsilon=1.2, anchor="st")
+
+The names load lazily (module ``__getattr__``): ``import sbomp`` itself imports neither numpy's
+kernels nor the planner. Importing the package points numba's on-disk cache at a folder keyed
+by a hash of the package's sources (:func:`sbomp.numba_cache.key_numba_cache`), before any
+kernel is defined.
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
-import shutil
-from pathlib import Path
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
-_PACKAGE = Path(__file__).resolve().parent
+from sbomp.numba_cache import key_numba_cache, sources_hash
 
+key_numba_cache()
 
-def _sources_hash(root: Path = _PACKAGE) -> str:
-    """Hash of every Python source under ``root`` (relative names and contents)."""
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        h.update(str(f.relative_to(root)).encode())
-        try:
-            h.update(f.read_bytes())
-        except OSError:
-            pass
-    return h.hexdigest()[:16]
+#: public name -> the module that defines it
+_API = {
+    "load_scenario": "sbomp.scenario",
+    "save_scenario": "sbomp.scenario",
+    "Scenario": "sbomp.scenario",
+    "ScenarioError": "sbomp.scenario",
+    "open_scenario": "sbomp.api",
+    "plan": "sbomp.api",
+    "PlanningInstance": "sbomp.planner",
+    "SearchOptions": "sbomp.planner",
+    "Plan": "sbomp.plan",
+    "load_plan": "sbomp.plan",
+    "save_plan": "sbomp.plan",
+}
 
+__all__ = [
+    "Plan",
+    "PlanningInstance",
+    "Scenario",
+    "ScenarioError",
+    "SearchOptions",
+    "load_plan",
+    "load_scenario",
+    "open_scenario",
+    "plan",
+    "save_plan",
+    "save_scenario",
+    "sources_hash",
+]
 
-def _key_numba_cache() -> None:
-    """Cache compiled kernels under ``<base>/numba-<hash of the sources>``.
-
-    numba keys a cached function by its own file's timestamp and its argument types only. A
-    kernel compiled with code from another file (a called or inlined kernel: the A* kernel
-    calls ``kernels.step_feasible``) keeps that code after the other file changes, so an edit
-    of ``kernels.py`` left the cached search running the old rules. A folder per version of
-    the sources makes every edit recompile everything. ``<base>`` is ``$NUMBA_CACHE_DIR``
-    when set, else the package's ``__pycache__``; older ``numba-*`` folders there are
-    removed. If the folder cannot be written numba falls back to its default places.
-    """
-    import numba
-
-    user_dir = os.environ.get("NUMBA_CACHE_DIR", "")
-    base = Path(user_dir) if user_dir else _PACKAGE / "__pycache__"
-    target = base / f"numba-{_sources_hash()}"
-    try:
-        target.mkdir(parents=True, exist_ok=True)
-        for old in base.glob("numba-*"):
-            if old != target and old.is_dir():
-                shutil.rmtree(old, ignore_errors=True)
-    except OSError:
-        return
-    numba.config.CACHE_DIR = str(target)  # type: ignore[attr-defined]
+if TYPE_CHECKING:
+    from sbomp.api import open_scenario, plan
+    from sbomp.plan import Plan, load_plan, save_plan
+    from sbomp.planner import PlanningInstance, SearchOptions
+    from sbomp.scenario import Scenario, ScenarioError, load_scenario, save_scenario
 
 
-_key_numba_cache()
+def __getattr__(name: str) -> Any:
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sbomp' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value  # (looked up once)
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_API})

@@ -22,6 +22,7 @@ from sbomp.cli_checks import (
     output_file,
     silence_broken_stdout,
 )
+from sbomp.cli_checks import UsageError as UsageError
 from sbomp.scenario import ScenarioError
 
 EXIT_OK = 0
@@ -29,27 +30,12 @@ EXIT_VIOLATION = 1
 EXIT_USAGE = 2
 
 
-class UsageError(Exception):
-    """A user-input problem reported with exit code 2."""
-
-
 def _load_any_scenario(path: str) -> Any:
-    """A scenario from a JSON file, a built-in name (``builtin:NAME``) or a CommonRoad XML."""
-    from sbomp.scenario import load_scenario
+    """A scenario from a JSON file, a built-in name (``builtin:NAME``) or a CommonRoad XML
+    (:func:`sbomp.api.open_scenario`)."""
+    from sbomp.api import open_scenario
 
-    if path.startswith("builtin:"):
-        from sbomp.suite import builtin_scenario
-
-        try:
-            return builtin_scenario(path.split(":", 1)[1])
-        except KeyError as e:
-            raise UsageError(str(e.args[0])) from None
-    if path.lower().endswith(".xml"):
-        from sbomp.commonroad import import_commonroad
-
-        scenario, _report = import_commonroad(path)
-        return scenario
-    return load_scenario(path)
+    return open_scenario(path)
 
 
 # ----------------------------------------------------------------------------- plan

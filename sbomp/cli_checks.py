@@ -20,6 +20,10 @@ from pathlib import Path
 EXIT_INTERRUPTED = 130
 
 
+class UsageError(Exception):
+    """A user-input problem reported with exit code 2 (by :func:`sbomp.cli.main`)."""
+
+
 def _number(text: str, kind: type) -> float:
     try:
         value = kind(text)

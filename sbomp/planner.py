@@ -35,6 +35,7 @@ from sbomp.lattice import (
     estimate_table_work,
 )
 from sbomp.plan import Plan, PlanAction, PlanState
+from sbomp.registry import strategy
 from sbomp.scenario import Scenario
 
 ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
@@ -173,7 +174,9 @@ class PlanningInstance:
         20; ``rollout``: the learned rollout first, None the anchor's choice, CONVENTIONS
         23; ``prelude``: the model-free search's expansion budget, None the anchor's
         choice, CONVENTIONS 24; ``probe_every``: the walk probes' m, None the anchor's choice,
-        CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`:
+        the ``ml`` strategy of :mod:`sbomp.registry`, registered by ``import sbomp.learning``
+        (a ValueError saying so when it is not).
         """
         options = options or SearchOptions()
         t_start = time.perf_counter()
@@ -181,9 +184,7 @@ class PlanningInstance:
         if over is not None:
             return over
         if heuristic == "ml" and order_table is None:
-            from sbomp.learning.heuristic import plan_with_learned_heuristic
-
-            learned = plan_with_learned_heuristic(
+            learned = strategy("ml")(
                 self,
                 checkpoint=checkpoint,
                 epsilon=epsilon,
@@ -460,17 +461,12 @@ def clamp_to_band(table: np.ndarray, anchor: np.ndarray, epsilon: float) -> np.n
     return np.ascontiguousarray(np.where(np.isinf(anchor), np.inf, out))
 
 
-def plan_scenario(
-    scenario: Scenario,
-    heuristic: str = "st",
-    *,
-    epsilon: float = 1.0,
-    anchor: str = "st",
-    options: SearchOptions | None = None,
-) -> Plan:
-    """Build the instance and plan in one call (the statistics include the build times)."""
+def plan_scenario(scenario: Scenario, heuristic: str = "st", **options: Any) -> Plan:
+    """Build the instance and plan in one call (:meth:`PlanningInstance.plan`'s ``options``);
+    the stats' ``build_seconds`` is the wall time outside the search [s] (lattice and tables
+    included)."""
     t = time.perf_counter()
     inst = PlanningInstance(scenario)
-    plan = inst.plan(heuristic, epsilon=epsilon, anchor=anchor, options=options)
+    plan = inst.plan(heuristic, **options)
     build = time.perf_counter() - t - plan.stats["seconds"]
     return replace(plan, stats={**plan.stats, "build_seconds": build})

@@ -98,9 +98,9 @@ def _scenarios(spec: str) -> list[Any]:
         from sbomp.batch import folder_scenarios
 
         return folder_scenarios(spec)
-    from sbomp.cli import _load_any_scenario
+    from sbomp.api import open_scenario
 
-    return [_load_any_scenario(spec)]
+    return [open_scenario(spec)]
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

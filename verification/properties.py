@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+import sbomp.learning  # noqa: F401 - registers the planner's "ml" strategy (sbomp.registry)
 from sbomp.graph import admissibility_violation, consistency_violation, reachable_states
 from sbomp.plan import Plan
 from sbomp.planner import PlanningInstance, SearchOptions

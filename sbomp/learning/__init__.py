@@ -19,6 +19,9 @@ Modules, bottom up:
   following the model's unclamped estimates, that settles the instance or seeds the search;
 * :mod:`~sbomp.learning.cli` -- the ``dataset`` and ``train`` subcommands.
 
+Importing the package registers h_ML as the planner's ``ml`` strategy
+(:mod:`sbomp.registry`: the planner, a lower layer, does not import this package).
+
 The shipped checkpoint ``sbomp/data/h_ml.pt`` (and its JSON twin ``h_ml.json``, which the
 planner reads) is reproduced by (about 6 minutes on 2 cores: 4 to generate, 2 to train)::
 
@@ -26,6 +29,21 @@ planner reads) is reproduced by (about 6 minutes on 2 cores: 4 to generate, 2 to
     sbomp train data/h_ml --out sbomp/data/h_ml.pt
 """
 
-from sbomp.learning.representation import RepresentationConfig
+from typing import Any
 
-__all__ = ["RepresentationConfig"]
+from sbomp.learning.representation import RepresentationConfig
+from sbomp.registry import register_strategy
+
+
+def plan_ml(inst: Any, **options: Any) -> Any:
+    """The ``ml`` strategy of :mod:`sbomp.registry`:
+    :func:`sbomp.learning.heuristic.plan_with_learned_heuristic` (imported on the first plan,
+    so that importing the package stays cheap)."""
+    from sbomp.learning.heuristic import plan_with_learned_heuristic
+
+    return plan_with_learned_heuristic(inst, **options)
+
+
+register_strategy("ml", plan_ml)
+
+__all__ = ["RepresentationConfig", "plan_ml"]

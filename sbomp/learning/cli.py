@@ -47,11 +47,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         print(json.dumps(rep, indent=1))
         return 0
     if args.action == "grid":
-        from sbomp.cli import _load_any_scenario
+        from sbomp.api import open_scenario
         from sbomp.learning.representation import RepresentationConfig, build_grid, plot_situation
         from sbomp.planner import PlanningInstance
 
-        sc = _load_any_scenario(args.scenario)
+        sc = open_scenario(args.scenario)
         inst = PlanningInstance(sc)
         grid_cfg = RepresentationConfig(cell_s=args.cell_s, cell_t=args.cell_t)
         grid = build_grid(inst.lattice, grid_cfg)
@@ -246,7 +246,7 @@ def register(sub: Any) -> None:
 
 
 def _dataset_entry(args: argparse.Namespace) -> int:
-    from sbomp.cli import UsageError
+    from sbomp.cli_checks import UsageError
 
     if args.action == "generate" and not args.out:
         raise UsageError("dataset generate: --out DIR is required")

@@ -157,9 +157,9 @@ def versions() -> dict[str, str]:
     checkout has the version number of the release it came from)."""
     from importlib.metadata import PackageNotFoundError, version
 
-    import sbomp
+    from sbomp.numba_cache import sources_hash
 
-    out = {"python": platform.python_version(), "sbomp_sources": sbomp._sources_hash()}
+    out = {"python": platform.python_version(), "sbomp_sources": sources_hash()}
     for name in ("sbomp", "numpy", "numba", "scipy", "h5py", "casadi"):
         try:
             out[name] = version(name)
