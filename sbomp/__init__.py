@@ -5,6 +5,8 @@ The public Python API (issue 33)::
     import sbomp
     scenario = sbomp.load_scenario("scenario.json")   # or sbomp.open_scenario("builtin:NAME")
     plan = sbomp.plan(scenario, "st")                 # a Plan: status, cost, states, stats
+                                                      # (sbomp.plan is the module sbomp.plan,
+                                                      # callable as sbomp.api.plan)
     inst = sbomp.PlanningInstance(scenario)           # one lattice, several heuristics
     plan = inst.plan("weighted", epsilon=1.2, anchor="st")
 
@@ -30,7 +32,6 @@ _API = {
     "Scenario": "sbomp.scenario",
     "ScenarioError": "sbomp.scenario",
     "open_scenario": "sbomp.api",
-    "plan": "sbomp.api",
     "PlanningInstance": "sbomp.planner",
     "SearchOptions": "sbomp.planner",
     "Plan": "sbomp.plan",
@@ -54,13 +55,16 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from sbomp.api import open_scenario, plan
+    from sbomp import plan
+    from sbomp.api import open_scenario
     from sbomp.plan import Plan, load_plan, save_plan
     from sbomp.planner import PlanningInstance, SearchOptions
     from sbomp.scenario import Scenario, ScenarioError, load_scenario, save_scenario
 
 
 def __getattr__(name: str) -> Any:
+    if name == "plan":  # the plan module, callable as sbomp.api.plan (sbomp/plan.py)
+        return import_module("sbomp.plan")
     module = _API.get(name)
     if module is None:
         raise AttributeError(f"module 'sbomp' has no attribute {name!r}")
@@ -70,4 +74,4 @@ def __getattr__(name: str) -> Any:
 
 
 def __dir__() -> list[str]:
-    return sorted({*globals(), *_API})
+    return sorted({*globals(), *_API, "plan"})

@@ -1,8 +1,15 @@
-"""Plans: the `sbomp.plan/1` JSON format (see DESIGN.md "Files")."""
+"""Plans: the `sbomp.plan/1` JSON format (see DESIGN.md "Files").
+
+The module is also callable: ``sbomp.plan(scenario, heuristic, **options)`` is
+:func:`sbomp.api.plan` (the public API's one-call planner; a function named ``plan`` in the
+package would hide this module).
+"""
 
 from __future__ import annotations
 
 import math
+import sys
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -136,3 +143,15 @@ def save_plan(plan: Plan, path: str | Path) -> None:
 def load_plan(path: str | Path) -> Plan:
     """Read a plan file."""
     return plan_from_dict(read_json(path))
+
+
+class _CallablePlanModule(types.ModuleType):
+    """This module, callable as :func:`sbomp.api.plan` (``sbomp.plan(scenario, "st")``)."""
+
+    def __call__(self, scenario: Any, heuristic: str = "st", **options: Any) -> Plan:
+        from sbomp.api import plan
+
+        return plan(scenario, heuristic, **options)
+
+
+sys.modules[__name__].__class__ = _CallablePlanModule

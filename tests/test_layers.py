@@ -115,3 +115,45 @@ def test_importing_the_planner_does_not_import_learning() -> None:
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_readme_example_runs(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The README's five-line example of the public API, as written, and its plan checks."""
+    import json
+    import re
+    from pathlib import Path
+
+    from sbomp.suite import builtin_dict
+    from verification.checker import check_plan
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Python API", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S)
+    assert code is not None
+    lines = [x for x in code.group(1).splitlines() if x.strip()]
+    assert len(lines) <= 5 and lines[0] == "import sbomp"
+    (tmp_path / "scenario.json").write_text(json.dumps(builtin_dict("queue_at_light")))
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code.group(1), "README.md", "exec"), {})
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    assert plan["status"] == "bounded" and plan["epsilon"] == 1.2
+    report = check_plan(json.loads((tmp_path / "scenario.json").read_text()), plan)
+    assert report.ok, report
+
+
+def test_the_public_names_load_lazily() -> None:
+    code = (
+        "import sys, sbomp\n"
+        "assert 'sbomp.planner' not in sys.modules and 'sbomp.scenario' not in sys.modules\n"
+        "assert sbomp.Plan is __import__('sbomp.plan').plan.Plan\n"
+        "p = sbomp.plan('builtin:free_road')\n"
+        "assert isinstance(p, sbomp.Plan) and p.status == 'optimal', p\n"
+        "assert sbomp.plan('builtin:free_road', 'dp').cost == p.cost\n"
+        "try:\n"
+        "    sbomp.no_such_name\n"
+        "except AttributeError as e:\n"
+        "    assert 'no_such_name' in str(e)\n"
+        "else:\n"
+        "    raise AssertionError\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
