@@ -17,7 +17,7 @@ warm, every instance's data is cold. ``interleaved`` runs all methods on one ins
 the next (chunk of 1), in the order listed: every plan then runs after another method's, and
 that predecessor is always the same one. That is a bias: weighted A* always follows the clamped
 oracle of the previous epsilon, which runs the same kernel specialisation and the same Python
-path (``plan``, ``search``, ``_to_plan``), so its code is warm, while h_ML always follows weighted
+path (``plan``, ``search``, ``plan_of_result``), so its code is warm, while h_ML follows weighted
 A* and reloads its own. ``shuffled`` runs all methods per instance too, in an order drawn afresh
 for each instance (seeded: ``--order-seed``), so that no method has a fixed predecessor; but 19
 of the 27 methods run the array-table A* kernel and its Python path, so a plan of that family

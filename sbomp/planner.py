@@ -226,7 +226,9 @@ class PlanningInstance:
         left = options.max_seconds - (time.perf_counter() - t_start)
         options = replace(options, max_seconds=max(left, 0.0))
         res, search_seconds = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
-        plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
+        plan = self.plan_of_result(
+            res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds
+        )
         plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
         plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
         return self._with_reason(plan, diagnose)
@@ -278,7 +280,7 @@ class PlanningInstance:
             raise ValueError(f"order_table: float64 of shape {self.shape} required")
         options = options or SearchOptions()
         res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
-        plan = self._to_plan(res, label, float(epsilon), False, seconds)
+        plan = self.plan_of_result(res, label, float(epsilon), False, seconds)
         plan.stats["table_seconds"] = self.heuristic_build_seconds("table", anchor)
         plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
         return plan
@@ -368,7 +370,7 @@ class PlanningInstance:
             sum(self.build_seconds.get(n, 0.0) for n in self.tables_used(heuristic, anchor))
         )
 
-    def _to_plan(
+    def plan_of_result(
         self,
         res: Any,
         name: str,

@@ -346,10 +346,16 @@ def _checked_weights(src: str, anchor: str, w: Any, n_f: int) -> tuple[np.ndarra
     return tuple(arrs)
 
 
+#: per planning instance (weakly held): checkpoint path -> (checkpoint, support_problem)
+_SUPPORT_OF: weakref.WeakKeyDictionary[Any, dict[str, tuple[Checkpoint, str | None]]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
 def support_problem(ck: Checkpoint, inst: Any) -> str | None:
     """Why an instance is outside what a checkpoint supports, or None (decided once per
     instance and checkpoint file: every h_ML plan asks)."""
-    seen = inst.__dict__.setdefault("_support_of", {})
+    seen = _SUPPORT_OF.setdefault(inst, {})
     hit = seen.get(ck.path)
     if hit is None or hit[0] is not ck:  # (a rewritten file is another Checkpoint)
         hit = seen[ck.path] = (ck, _support_problem(ck, inst))
@@ -1040,7 +1046,7 @@ def plan_with_learned_heuristic(
         tail = (roll[2], roll[3], float(roll[0]), roll[4])
     elif res[9][4]:
         tail = _walk_tail(inst.lattice, walks.ctx, res)
-    plan = inst._to_plan(res, label, float(epsilon), False, secs, tail)  # noqa: SLF001
+    plan = inst.plan_of_result(res, label, float(epsilon), False, secs, tail)
     wall = _wall(inst, t0, built_before)
     _add_prelude(plan, pre)
     n_eval = field.evaluations
@@ -1135,7 +1141,7 @@ def _run_prelude(
     hand_over = capped and res[0] == STATUS_BUDGET and (expanded >= budget or bool(stats[5]))
     if not hand_over or secs >= options.max_seconds:
         tail = _walk_tail(inst.lattice, walks.ctx, res) if stats[4] else None
-        plan = inst._to_plan(res, f"ml-{anchor}", epsilon, False, secs, tail)  # noqa: SLF001
+        plan = inst.plan_of_result(res, f"ml-{anchor}", epsilon, False, secs, tail)
         plan.stats.update(incumbent=int(stats[4]), prelude_expanded=expanded)
         return plan
     left = dataclasses.replace(

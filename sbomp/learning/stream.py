@@ -273,11 +273,11 @@ def _val_loss(
 def _stream_metrics(
     head: Any, shards: list[CachedShard], val_scen: np.ndarray, cfg: TrainConfig
 ) -> dict[str, float]:
-    """``train_*`` and ``val_*`` metrics of :func:`sbomp.learning.train._metrics`, merged over
-    the shards (each a mean weighted by its rows)."""
+    """``train_*`` and ``val_*`` metrics of :func:`~sbomp.learning.train.prediction_metrics`,
+    merged over the shards (each a mean weighted by its rows)."""
     import torch
 
-    from sbomp.learning.train import _metrics
+    from sbomp.learning.train import prediction_metrics
 
     sums: dict[str, float] = {}
     counts: dict[str, float] = {}
@@ -288,7 +288,7 @@ def _stream_metrics(
                 if not len(idx):
                     continue
                 z, logit = head(torch.from_numpy(np.ascontiguousarray(d["X"][idx])))
-                m = _metrics(
+                m = prediction_metrics(
                     z.numpy().astype(np.float64),
                     logit.numpy().astype(np.float64),
                     d,

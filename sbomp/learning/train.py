@@ -217,7 +217,7 @@ def data_support(data: str | Path) -> dict[str, list[float]]:
     return {k: [float(min(v)), float(max(v))] for k, v in keys.items() if v}
 
 
-def _metrics(
+def prediction_metrics(
     z: np.ndarray,
     logit: np.ndarray,
     d: dict[str, np.ndarray],
@@ -335,7 +335,7 @@ def _train_head(
             if len(idx) == 0:
                 continue
             z, logit = head(X[idx])
-            m = _metrics(
+            m = prediction_metrics(
                 z.numpy().astype(np.float64),
                 logit.numpy().astype(np.float64),
                 d,
