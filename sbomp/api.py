@@ -47,8 +47,8 @@ def plan(
     ``st``: A* with h_ST, optimal); ``options`` are those of
     :meth:`sbomp.planner.PlanningInstance.plan` (``epsilon``, ``anchor``, ``options`` =
     :class:`sbomp.planner.SearchOptions`, ...). ``ml`` (the learned heuristic) registers
-    itself here. The plan's stats add ``build_seconds``: the wall time outside the search
-    [s] (lattice and tables included)."""
+    itself here. The plan's stats (:class:`sbomp.plan.SearchStats`) include the build times
+    ``lattice_seconds`` and ``table_seconds``."""
     from sbomp.planner import plan_scenario
 
     if heuristic == "ml":

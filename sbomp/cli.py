@@ -80,7 +80,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         from sbomp.diagnosis import explain
 
         plan = replace(plan, reason=explain(sc, plan.reason, budget_s=args.explain_seconds))
-    build_ms = 1e3 * sum(inst.build_seconds.values())
+    # the build times of the plan's stats, as its JSON records them
+    build_ms = 1e3 * (plan.stats["lattice_seconds"] + plan.stats["table_seconds"])
     search_ms = 1e3 * plan.stats["seconds"]
     # files first, then the report: a closed stdout (``| head -1``) cannot lose them
     if args.json:
@@ -94,7 +95,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"  expanded {plan.stats['expanded']}  generated {plan.stats['generated']}  "
         f"steps {max(len(plan.states) - 1, 0)}  tables {build_ms:.1f} ms  search {search_ms:.1f} ms"
     )
-    if "table_estimate_seconds" in plan.stats:
+    if plan.stats["table_estimate_seconds"] > 0:
         print(
             f"  tables estimated at {plan.stats['table_estimate_seconds']:.1f} s, over the "
             f"--max-seconds {args.max_seconds:g} s budget: nothing built"

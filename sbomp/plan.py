@@ -10,14 +10,81 @@ from __future__ import annotations
 import math
 import sys
 import types
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from sbomp.scenario import ScenarioError, read_json, write_json_atomic
 
 PLAN_SCHEMA = "sbomp.plan/1"
 STATUSES = ("optimal", "bounded", "infeasible", "budget")
+
+
+#: counts among the stats (integers in the JSON)
+STATS_COUNTS = (
+    "expanded",
+    "generated",
+    "reopened",
+    "nodes",
+    "evaluations",
+    "certified_start",
+    "incumbent",
+    "rollout",
+    "prelude",
+    "prelude_expanded",
+    "fallback",
+)
+
+
+class SearchStats(TypedDict):
+    """The stats of every plan sbomp makes: the same keys on every path (every heuristic, h_ML's
+    exits, infeasible and budget plans); docs/plan-schema.json. Times in s, wall clock.
+
+    The flags and h_ML's own figures are 0 where they do not apply.
+    """
+
+    expanded: int  # nodes expanded (h_ML: its prelude's and its search's; a walk: its steps)
+    generated: int  # successors generated
+    reopened: int  # closed nodes reopened with a better g
+    nodes: int  # search nodes stored (the largest search's)
+    seconds: float  # the searches' wall time (h_ML: with the model's evaluations in them)
+    lattice_seconds: float  # building the instance's lattice
+    table_seconds: float  # building the heuristic tables the plan used (charged in full)
+    table_estimate_seconds: float  # budget plan: estimated table time over the budget; else 0
+    diagnosis_seconds: float  # explaining an infeasible plan (sbomp.diagnosis); else 0
+    wall_seconds: float  # the whole plan call, table building excluded
+    search_seconds: float  # seconds less inference_seconds
+    inference_seconds: float  # h_ML: evaluating the model (field set-up and rollout included)
+    evaluations: int  # h_ML: model evaluations
+    certified_start: int  # 1: the start certificate gave the plan (CONVENTIONS 19)
+    incumbent: int  # 1: the plan ends with an incumbent's walk (CONVENTIONS 20)
+    rollout: int  # 1: the plan is the learned rollout's (CONVENTIONS 23)
+    rollout_seconds: float  # h_ML: the learned rollout (counted in inference_seconds)
+    prelude: int  # 1: the model-free prelude gave the plan (CONVENTIONS 24)
+    prelude_expanded: int  # the prelude's expansions (counted in expanded)
+    fallback: int  # 1: outside the model's support, the anchor's A* was run
+
+
+#: the keys of :class:`SearchStats`, in order
+STATS_KEYS = tuple(SearchStats.__annotations__)
+
+
+def search_stats(values: Mapping[str, float], **defaults: float) -> dict[str, float]:
+    """The full :class:`SearchStats` of ``values``: missing keys from ``defaults``, else 0
+    (``search_seconds``: ``seconds``; ``wall_seconds``: ``seconds``); counts as int. A
+    ValueError names an unknown key (a typo would otherwise pass unseen)."""
+    unknown = sorted(set(values).union(defaults) - set(STATS_KEYS))
+    if unknown:
+        raise ValueError(f"stats: unknown key(s) {', '.join(unknown)} (see SearchStats)")
+    merged = {**defaults, **values}
+    seconds = float(merged.get("seconds", 0.0))
+    merged.setdefault("search_seconds", seconds)
+    merged.setdefault("wall_seconds", seconds)
+    return {
+        k: (int(merged.get(k, 0)) if k in STATS_COUNTS else float(merged.get(k, 0.0)))
+        for k in STATS_KEYS
+    }
 
 
 @dataclass(frozen=True)
@@ -50,6 +117,7 @@ class Plan:
     epsilon: float
     states: tuple[PlanState, ...] = ()
     actions: tuple[PlanAction, ...] = ()
+    #: :class:`SearchStats` for sbomp's plans (a loaded plan keeps what its file holds)
     stats: dict[str, float] = field(default_factory=dict)
     #: why an ``infeasible`` plan has no states: {code, message, details} (sbomp.diagnosis)
     reason: dict[str, Any] | None = None

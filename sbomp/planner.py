@@ -34,7 +34,7 @@ from sbomp.lattice import (
     check_size,
     estimate_table_work,
 )
-from sbomp.plan import Plan, PlanAction, PlanState
+from sbomp.plan import Plan, PlanAction, PlanState, search_stats
 from sbomp.registry import strategy
 from sbomp.scenario import Scenario
 
@@ -180,9 +180,10 @@ class PlanningInstance:
         """
         options = options or SearchOptions()
         t_start = time.perf_counter()
+        built_before = sum(self.build_seconds.values())
         over = self._over_budget(heuristic, anchor, options, epsilon)
         if over is not None:
-            return over
+            return self.finish(over, heuristic, anchor, t_start, built_before)
         if heuristic == "ml" and order_table is None:
             learned = strategy("ml")(
                 self,
@@ -196,6 +197,7 @@ class PlanningInstance:
                 prelude=prelude,
                 probe_every=probe_every,
             )
+            learned = self.finish(learned, heuristic, anchor, t_start, built_before)
             return self._with_reason(learned, diagnose)
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
@@ -229,9 +231,30 @@ class PlanningInstance:
         plan = self.plan_of_result(
             res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds
         )
-        plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
-        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
+        plan = self.finish(plan, heuristic, anchor, t_start, built_before)
         return self._with_reason(plan, diagnose)
+
+    def finish(
+        self,
+        plan: Plan,
+        heuristic: str,
+        anchor: str = "st",
+        t_start: float | None = None,
+        built_before: float = 0.0,
+    ) -> Plan:
+        """``plan`` with its full :class:`sbomp.plan.SearchStats` (the same keys on every
+        path): what its stats lack is filled in, ``lattice_seconds`` from this instance,
+        ``table_seconds`` the build time of the tables ``heuristic`` uses (:meth:`tables_used`,
+        charged in full when cached), ``wall_seconds`` the time since ``t_start`` less the
+        tables built since (``built_before``: the sum of :attr:`build_seconds` then)."""
+        defaults = {
+            "lattice_seconds": self.build_seconds["lattice"],
+            "table_seconds": self.heuristic_build_seconds(heuristic, anchor),
+        }
+        if t_start is not None:
+            built = sum(self.build_seconds.values()) - built_before
+            defaults["wall_seconds"] = time.perf_counter() - t_start - built
+        return replace(plan, stats=search_stats(plan.stats, **defaults))
 
     def _with_reason(self, plan: Plan, diagnose: bool) -> Plan:
         """``plan``, with its reason when it is infeasible (and ``diagnose``)."""
@@ -279,11 +302,11 @@ class PlanningInstance:
         if order_table.shape != self.shape or order_table.dtype != np.float64:
             raise ValueError(f"order_table: float64 of shape {self.shape} required")
         options = options or SearchOptions()
+        t_start = time.perf_counter()
+        built_before = sum(self.build_seconds.values())
         res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
         plan = self.plan_of_result(res, label, float(epsilon), False, seconds)
-        plan.stats["table_seconds"] = self.heuristic_build_seconds("table", anchor)
-        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
-        return plan
+        return self.finish(plan, "table", anchor, t_start, built_before)
 
     def search(
         self,
@@ -464,11 +487,6 @@ def clamp_to_band(table: np.ndarray, anchor: np.ndarray, epsilon: float) -> np.n
 
 
 def plan_scenario(scenario: Scenario, heuristic: str = "st", **options: Any) -> Plan:
-    """Build the instance and plan in one call (:meth:`PlanningInstance.plan`'s ``options``);
-    the stats' ``build_seconds`` is the wall time outside the search [s] (lattice and tables
-    included)."""
-    t = time.perf_counter()
-    inst = PlanningInstance(scenario)
-    plan = inst.plan(heuristic, **options)
-    build = time.perf_counter() - t - plan.stats["seconds"]
-    return replace(plan, stats={**plan.stats, "build_seconds": build})
+    """Build the instance and plan in one call (:meth:`PlanningInstance.plan`'s ``options``;
+    the stats' ``lattice_seconds`` and ``table_seconds`` give the build times)."""
+    return PlanningInstance(scenario).plan(heuristic, **options)

@@ -42,8 +42,9 @@ import time
 import warnings
 import weakref
 from collections import namedtuple
+from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import lru_cache, wraps
 from pathlib import Path
 from typing import Any
 
@@ -820,6 +821,18 @@ class FieldHandle:
 # ------------------------------------------------------------------------------- planning
 
 
+def _full_stats(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn``'s plan with the full :class:`sbomp.plan.SearchStats` (every exit sets h_ML's
+    ``table_seconds`` and ``wall_seconds``; :meth:`PlanningInstance.finish` adds the rest)."""
+
+    @wraps(fn)
+    def planned(inst: Any, *args: Any, **kwargs: Any) -> Any:
+        return inst.finish(fn(inst, *args, **kwargs), "ml")
+
+    return planned
+
+
+@_full_stats
 def plan_with_learned_heuristic(
     inst: Any,
     *,
@@ -936,7 +949,6 @@ def plan_with_learned_heuristic(
                 "wall_seconds": _wall(inst, t0, built_before),
             },
         )
-    anchor_seconds = inst.heuristic_build_seconds("weighted", anchor)
     walks = anchor_walks(inst, anchor)
     lower_bound = 0.0  # the start certificate's LB [J] (0: none)
     if certify_start and not dense:
@@ -956,7 +968,8 @@ def plan_with_learned_heuristic(
         if settled is not None:
             _give_back(walks.memo)
             settled.stats["incumbent"] = 0
-            return _model_free(settled, anchor_seconds, 1, 0, _wall(inst, t0, built_before))
+            anchor_s = inst.heuristic_build_seconds("weighted", anchor)  # (built by now)
+            return _model_free(settled, anchor_s, 1, 0, _wall(inst, t0, built_before))
         lower_bound = float(cert[1])
     h_bound = inst.table(anchor)
     pre: dict[str, float] | None = None  # the prelude's stats, where it did not end the plan
@@ -966,10 +979,12 @@ def plan_with_learned_heuristic(
         )
         if isinstance(got, Plan):
             _give_back(walks.memo)
-            return _model_free(got, anchor_seconds, 0, 1, _wall(inst, t0, built_before))
+            anchor_s = inst.heuristic_build_seconds("weighted", anchor)
+            return _model_free(got, anchor_s, 0, 1, _wall(inst, t0, built_before))
         pre, options = got
     sit = situation_of(inst, ck.representation)
-    table_seconds = anchor_seconds + inst.build_seconds[situation_key(ck.representation)]
+    table_seconds = inst.heuristic_build_seconds("weighted", anchor)
+    table_seconds += inst.build_seconds[situation_key(ck.representation)]
     t1 = time.perf_counter()
     field = make_field(inst, ck, anchor, epsilon, sit, walks=walks, inflation=lam)
     setup_seconds = time.perf_counter() - t1  # counted as inference
