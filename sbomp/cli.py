@@ -22,6 +22,7 @@ from sbomp.cli_checks import (
     output_file,
     silence_broken_stdout,
 )
+from sbomp.cli_checks import UsageError as UsageError
 from sbomp.scenario import ScenarioError
 
 EXIT_OK = 0
@@ -29,27 +30,12 @@ EXIT_VIOLATION = 1
 EXIT_USAGE = 2
 
 
-class UsageError(Exception):
-    """A user-input problem reported with exit code 2."""
-
-
 def _load_any_scenario(path: str) -> Any:
-    """A scenario from a JSON file, a built-in name (``builtin:NAME``) or a CommonRoad XML."""
-    from sbomp.scenario import load_scenario
+    """A scenario from a JSON file, a built-in name (``builtin:NAME``) or a CommonRoad XML
+    (:func:`sbomp.api.open_scenario`)."""
+    from sbomp.api import open_scenario
 
-    if path.startswith("builtin:"):
-        from sbomp.suite import builtin_scenario
-
-        try:
-            return builtin_scenario(path.split(":", 1)[1])
-        except KeyError as e:
-            raise UsageError(str(e.args[0])) from None
-    if path.lower().endswith(".xml"):
-        from sbomp.commonroad import import_commonroad
-
-        scenario, _report = import_commonroad(path)
-        return scenario
-    return load_scenario(path)
+    return open_scenario(path)
 
 
 # ----------------------------------------------------------------------------- plan
@@ -94,7 +80,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         from sbomp.diagnosis import explain
 
         plan = replace(plan, reason=explain(sc, plan.reason, budget_s=args.explain_seconds))
-    build_ms = 1e3 * sum(inst.build_seconds.values())
+    # the build times of the plan's stats, as its JSON records them
+    build_ms = 1e3 * (plan.stats["lattice_seconds"] + plan.stats["table_seconds"])
     search_ms = 1e3 * plan.stats["seconds"]
     # files first, then the report: a closed stdout (``| head -1``) cannot lose them
     if args.json:
@@ -108,7 +95,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"  expanded {plan.stats['expanded']}  generated {plan.stats['generated']}  "
         f"steps {max(len(plan.states) - 1, 0)}  tables {build_ms:.1f} ms  search {search_ms:.1f} ms"
     )
-    if "table_estimate_seconds" in plan.stats:
+    if plan.stats["table_estimate_seconds"] > 0:
         print(
             f"  tables estimated at {plan.stats['table_estimate_seconds']:.1f} s, over the "
             f"--max-seconds {args.max_seconds:g} s budget: nothing built"

@@ -34,7 +34,8 @@ from sbomp.lattice import (
     check_size,
     estimate_table_work,
 )
-from sbomp.plan import Plan, PlanAction, PlanState
+from sbomp.plan import Plan, PlanAction, PlanState, search_stats
+from sbomp.registry import strategy
 from sbomp.scenario import Scenario
 
 ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
@@ -173,17 +174,18 @@ class PlanningInstance:
         20; ``rollout``: the learned rollout first, None the anchor's choice, CONVENTIONS
         23; ``prelude``: the model-free search's expansion budget, None the anchor's
         choice, CONVENTIONS 24; ``probe_every``: the walk probes' m, None the anchor's choice,
-        CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`.
+        CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`:
+        the ``ml`` strategy of :mod:`sbomp.registry`, registered by ``import sbomp.learning``
+        (a ValueError saying so when it is not).
         """
         options = options or SearchOptions()
         t_start = time.perf_counter()
+        built_before = sum(self.build_seconds.values())
         over = self._over_budget(heuristic, anchor, options, epsilon)
         if over is not None:
-            return over
+            return self.finish(over, heuristic, anchor, t_start, built_before)
         if heuristic == "ml" and order_table is None:
-            from sbomp.learning.heuristic import plan_with_learned_heuristic
-
-            learned = plan_with_learned_heuristic(
+            learned = strategy("ml")(
                 self,
                 checkpoint=checkpoint,
                 epsilon=epsilon,
@@ -195,6 +197,7 @@ class PlanningInstance:
                 prelude=prelude,
                 probe_every=probe_every,
             )
+            learned = self.finish(learned, heuristic, anchor, t_start, built_before)
             return self._with_reason(learned, diagnose)
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
@@ -225,10 +228,33 @@ class PlanningInstance:
         left = options.max_seconds - (time.perf_counter() - t_start)
         options = replace(options, max_seconds=max(left, 0.0))
         res, search_seconds = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
-        plan = self._to_plan(res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds)
-        plan.stats["table_seconds"] = self.heuristic_build_seconds(heuristic, anchor)
-        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
+        plan = self.plan_of_result(
+            res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds
+        )
+        plan = self.finish(plan, heuristic, anchor, t_start, built_before)
         return self._with_reason(plan, diagnose)
+
+    def finish(
+        self,
+        plan: Plan,
+        heuristic: str,
+        anchor: str = "st",
+        t_start: float | None = None,
+        built_before: float = 0.0,
+    ) -> Plan:
+        """``plan`` with its full :class:`sbomp.plan.SearchStats` (the same keys on every
+        path): what its stats lack is filled in, ``lattice_seconds`` from this instance,
+        ``table_seconds`` the build time of the tables ``heuristic`` uses (:meth:`tables_used`,
+        charged in full when cached), ``wall_seconds`` the time since ``t_start`` less the
+        tables built since (``built_before``: the sum of :attr:`build_seconds` then)."""
+        defaults = {
+            "lattice_seconds": self.build_seconds["lattice"],
+            "table_seconds": self.heuristic_build_seconds(heuristic, anchor),
+        }
+        if t_start is not None:
+            built = sum(self.build_seconds.values()) - built_before
+            defaults["wall_seconds"] = time.perf_counter() - t_start - built
+        return replace(plan, stats=search_stats(plan.stats, **defaults))
 
     def _with_reason(self, plan: Plan, diagnose: bool) -> Plan:
         """``plan``, with its reason when it is infeasible (and ``diagnose``)."""
@@ -279,13 +305,13 @@ class PlanningInstance:
         if order_table.shape != self.shape or order_table.dtype != np.float64:
             raise ValueError(f"order_table: float64 of shape {self.shape} required")
         options = options or SearchOptions()
+        t_start = time.perf_counter()
+        built_before = sum(self.build_seconds.values())
         res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
-        plan = self._to_plan(res, label, float(epsilon), False, seconds)
+        plan = self.plan_of_result(res, label, float(epsilon), False, seconds)
         if plan.status == "bounded" and 0.0 < plan.lower_bound < plan.cost < np.inf:
             plan = replace(plan, epsilon=max(plan.epsilon, plan.cost / plan.lower_bound))
-        plan.stats["table_seconds"] = self.heuristic_build_seconds("table", anchor)
-        plan.stats["lattice_seconds"] = self.build_seconds["lattice"]
-        return plan
+        return self.finish(plan, "table", anchor, t_start, built_before)
 
     def search(
         self,
@@ -372,7 +398,7 @@ class PlanningInstance:
             sum(self.build_seconds.get(n, 0.0) for n in self.tables_used(heuristic, anchor))
         )
 
-    def _to_plan(
+    def plan_of_result(
         self,
         res: Any,
         name: str,
@@ -465,17 +491,7 @@ def clamp_to_band(table: np.ndarray, anchor: np.ndarray, epsilon: float) -> np.n
     return np.ascontiguousarray(np.where(np.isinf(anchor), np.inf, out))
 
 
-def plan_scenario(
-    scenario: Scenario,
-    heuristic: str = "st",
-    *,
-    epsilon: float = 1.0,
-    anchor: str = "st",
-    options: SearchOptions | None = None,
-) -> Plan:
-    """Build the instance and plan in one call (the statistics include the build times)."""
-    t = time.perf_counter()
-    inst = PlanningInstance(scenario)
-    plan = inst.plan(heuristic, epsilon=epsilon, anchor=anchor, options=options)
-    build = time.perf_counter() - t - plan.stats["seconds"]
-    return replace(plan, stats={**plan.stats, "build_seconds": build})
+def plan_scenario(scenario: Scenario, heuristic: str = "st", **options: Any) -> Plan:
+    """Build the instance and plan in one call (:meth:`PlanningInstance.plan`'s ``options``;
+    the stats' ``lattice_seconds`` and ``table_seconds`` give the build times)."""
+    return PlanningInstance(scenario).plan(heuristic, **options)
