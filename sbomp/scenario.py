@@ -297,13 +297,12 @@ def _parse_planning(r: _Reader) -> Planning:
     _require(pl.lane_change_cost >= 0, f"{p}.lane_change_cost", "must be >= 0")
     _require(pl.gap_min >= 0, f"{p}.gap_min", "must be >= 0")
     _require(pl.time_headway >= 0, f"{p}.time_headway", "must be >= 0")
-    # horizons of at least one step (CONVENTIONS 27): the start is never terminal
-    _require(pl.horizon_t >= pl.dt, f"{p}.horizon_t", f"must be >= dt = {pl.dt:g} s (one step)")
-    ds = 0.5 * pl.da * pl.dt * pl.dt
+    # horizons well above the 1e-9 tolerance (CONVENTIONS 27): the start is never terminal
     _require(
-        pl.horizon_s >= ds,
-        f"{p}.horizon_s",
-        f"must be >= ds = da dt^2 / 2 = {ds:g} m (one station)",
+        pl.horizon_t >= 1e-3, f"{p}.horizon_t", "must be >= 0.001 s (the start is not terminal)"
+    )
+    _require(
+        pl.horizon_s >= 1e-3, f"{p}.horizon_s", "must be >= 0.001 m (the start is not terminal)"
     )
     return pl
 

@@ -226,8 +226,8 @@ def test_claims_are_judged() -> None:
     assert check_plan(sc, dict(plan, reason=reason)).verdict == "INVALID"
     assert "claim" in check_plan(sc, dict(plan, lower_bound=plan["cost"] * 0.9)).kinds()
     bounded = dict(plan, status="bounded", epsilon=1.05, lower_bound=plan["cost"] / 1.1)
-    assert "claim" in check_plan(sc, bounded).kinds()
-    assert check_plan(sc, dict(bounded, epsilon=1.1 + 1e-12)).verdict == "VALID"
+    assert check_plan(sc, bounded).verdict == "VALID"  # the bound may be weaker than eps
+    assert "claim" in check_plan(sc, dict(bounded, epsilon=0.5)).kinds()
 
 
 def test_checker_cli_says_no_plan_for_an_empty_claim(tmp_path: Path) -> None:

@@ -457,11 +457,8 @@ def parse_scenario(obj: Any) -> Problem:
         ("time_headway", pl.time_headway >= 0),
     ):
         _check(ok, f"scenario.planning.{name}", "out of range")
-    _check(pl.horizon_t >= pl.dt, "scenario.planning.horizon_t", "must be >= dt (one step)")
-    ds = 0.5 * pl.da * pl.dt * pl.dt
-    _check(
-        pl.horizon_s >= ds, "scenario.planning.horizon_s", "must be >= da dt^2 / 2 (one station)"
-    )
+    _check(pl.horizon_t >= 1e-3, "scenario.planning.horizon_t", "must be >= 0.001 s")
+    _check(pl.horizon_s >= 1e-3, "scenario.planning.horizon_s", "must be >= 0.001 m")
 
     others = []
     for i, o in enumerate(_array(sc, "others", "scenario")):
