@@ -296,10 +296,8 @@ class PlanningInstance:
     ) -> Plan:
         """A* ordered by ``order_table`` as it is (not clamped to a band: a heuristic under
         test, :mod:`verification.heuristic_check`), ``anchor``'s admissible table pruning dead
-        ends and certifying the lower bound; the plan's status is ``bounded``. Its ``epsilon``
-        is the claim it can prove: the given ``epsilon``, or the certified ratio cost / lower
-        bound where that is larger (an order table outside a band proves no more; the checker
-        judges ``cost <= epsilon * lower_bound``, CONVENTIONS 27)."""
+        ends and certifying the lower bound; the plan's status is ``bounded`` (``epsilon`` is
+        the claim it records)."""
         if anchor not in ANCHORS:
             raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
         if order_table.shape != self.shape or order_table.dtype != np.float64:
@@ -309,8 +307,6 @@ class PlanningInstance:
         built_before = sum(self.build_seconds.values())
         res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
         plan = self.plan_of_result(res, label, float(epsilon), False, seconds)
-        if plan.status == "bounded" and 0.0 < plan.lower_bound < plan.cost < np.inf:
-            plan = replace(plan, epsilon=max(plan.epsilon, plan.cost / plan.lower_bound))
         return self.finish(plan, "table", anchor, t_start, built_before)
 
     def search(

@@ -63,8 +63,7 @@ def planning_settings(
 ) -> dict[str, Any]:
     """The `planning` object: lattice (dt, da), horizons, substeps, lane-change rules, gaps.
 
-    ``horizon_t`` spans 1..``max_layers`` time layers (past the first, sometimes not a whole
-    number of steps);
+    ``horizon_t`` spans 1..``max_layers`` time layers (sometimes not a whole number of steps);
     ``horizon_s`` is cut so that the lattice has at most :data:`MAX_STATIONS` stations.
     """
     dt = draw(st.sampled_from(DTS))
@@ -73,8 +72,7 @@ def planning_settings(
     layers = draw(
         st.sampled_from((1, *range(2, max_layers + 1), *range(max_layers // 2, max_layers + 1)))
     )
-    # a horizon of at least one step (CONVENTIONS 27: scenario validation refuses less)
-    fraction = draw(st.sampled_from((0.0, 0.0, 0.4))) if layers > 1 else 0.0
+    fraction = draw(st.sampled_from((0.0, 0.0, 0.4)))
     horizon_t = round(layers * dt - fraction * dt, 6)
     horizon_s = draw(decimals(4.0, max_horizon_s, 1))
     horizon_s = min(horizon_s, math.floor(MAX_STATIONS * ds * 10) / 10)
