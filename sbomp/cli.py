@@ -222,7 +222,7 @@ def cmd_import_commonroad(args: argparse.Namespace) -> int:
 
 
 def add_import_options(p: argparse.ArgumentParser) -> None:
-    """The importer's planning settings (defaults: SBOMP's; CONVENTIONS 29)."""
+    """The importer's planning settings (defaults: SBOMP's; CONVENTIONS 30)."""
     from sbomp.commonroad import HORIZON_S_CAP
     from sbomp.scenario import Planning
 

@@ -128,7 +128,7 @@ LANE_CHANGE_ROUTE_COST = 10.0  # m: cost of a lane change in the route search (a
 _NOT_VEHICLES = ("ROAD_BOUNDARY", "BUILDING", "PILLAR", "MEDIAN_STRIP")
 
 
-#: why the importer refuses a file (``CommonRoadImportError.code``, CONVENTIONS 29)
+#: why the importer refuses a file (``CommonRoadImportError.code``, CONVENTIONS 30)
 REFUSAL_CODES = (
     "missing_dependency", "unreadable", "no_planning_problem", "bad_time_step",
     "empty_network", "broken_reference", "bad_ego", "ego_off_road", "unsupported_topology",

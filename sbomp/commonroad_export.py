@@ -1,5 +1,5 @@
 """Plans out to CommonRoad: ``sbomp export-commonroad SCENARIO.xml PLAN.json --out SOLUTION.xml``
-(GitHub issue 29, CONVENTIONS 31).
+(GitHub issue 29, CONVENTIONS 32).
 
 The plan (``sbomp.plan/1``, planned on the scenario that :func:`sbomp.commonroad.import_commonroad`
 made of SCENARIO.xml) becomes a CommonRoad *trajectory solution* written by commonroad-io's

@@ -1,7 +1,7 @@
 """Why a plan is infeasible, and the single relaxation that makes it feasible (GitHub issue 29).
 
 An ``infeasible`` plan carries ``reason`` = {``code``, ``message``, ``details``}
-(DESIGN.md "Files", CONVENTIONS 27-28). The codes, in the order they are decided:
+(DESIGN.md "Files", CONVENTIONS 28-29). The codes, in the order they are decided:
 
 ``unsafe_start``
     The start state breaks the safety rule at t0 against one or more vehicles in the ego's
@@ -571,7 +571,7 @@ def relaxation_candidates(sc: Scenario, reason: dict[str, Any]) -> list[dict[str
 
 
 def apply_relaxation(sc: Scenario, relaxation: dict[str, Any]) -> Scenario:
-    """The scenario with one relaxation (``kind``, ``target``) applied (CONVENTIONS 28).
+    """The scenario with one relaxation (``kind``, ``target``) applied (CONVENTIONS 29).
     ``halve_dt`` halves dt and doubles lane_change_steps (the same lane-change duration)."""
     kind, target = relaxation["kind"], relaxation.get("target")
     if kind == "drop_vehicle":

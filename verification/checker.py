@@ -68,7 +68,7 @@ planners, read by :mod:`verification.trajectory`): the steps have their own leng
 ``t_i+1 - t_i``; the rules are the continuous mode's per step, a lane change lasts
 ``lane_change_steps dt`` seconds, safety is checked at the problem's instants
 ``t0 + n dt / substeps`` and at the last state, speed limits and the horizon at every state
-(CONVENTIONS 27).
+(CONVENTIONS 33).
 
 Command line::
 
@@ -1427,7 +1427,7 @@ def check_timed_plan(
     (:func:`_check_lane_changes_timed`), bans and lights per step, safety at the problem's
     instants ``t0 + n dt / substeps`` and at the end (:func:`_check_safety_timed`), speed
     limits and the horizon rule at every state, the terminal cost at the lattice cell at or
-    below the last state (CONVENTIONS 15, 28).
+    below the last state (CONVENTIONS 15, 34).
     """
     p = parse_scenario(scenario)
     if not isinstance(plan, dict):

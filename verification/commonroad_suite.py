@@ -1,5 +1,5 @@
 """Suites of real CommonRoad files: ``sbomp audit --suite commonroad:DIR[:KEY=VALUE,...]``
-(GitHub issue 29, CONVENTIONS 30).
+(GitHub issue 29, CONVENTIONS 31).
 
 Every ``*.xml`` file of DIR (sorted; solution files ``solution_*`` skipped) is imported with
 :func:`sbomp.commonroad.import_commonroad` (the options after the second colon: ``dt``, ``da``,

@@ -18,7 +18,7 @@ into ``OUT/converted/``). For every plan the audit reports
   lane-change steps, the sides of every vehicle, the light windows, the step count):
   :func:`ocp_reference.reference.compute_reference` seeded with the plan itself (a lattice
   plan) or with the trajectory resampled on the planner's grid (:func:`seed_plan`), and
-  ``cost / J_OCP`` (docs/CONVENTIONS.md 29);
+  ``cost / J_OCP`` (docs/CONVENTIONS.md 35);
 * for a `sbomp.plan/1`, its own claims: ``cost / C*`` within its ``epsilon`` (statuses
   optimal and bounded), ``lower_bound <= C*``.
 
@@ -431,7 +431,7 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
                 )
             except ImportError as e:
                 row["ocp"] = {"status": "unavailable", "message": f"ocp_reference: {e}"}
-            except Exception as e:  # the reference's failure is not the plan's (CONVENTIONS 28)
+            except Exception as e:  # the reference's failure is not the plan's (CONVENTIONS 34)
                 msg = f"OCP reference failed: {type(e).__name__}: {e}"
                 row["ocp"] = {"status": "error", "message": msg}
                 notes.append(f"{label}: {msg}")
@@ -543,7 +543,7 @@ def _seed(
     entry: ExternalEntry, obj: Any, sc: Any, timed: dict[str, Any], mode: str, ext: dict[str, Any]
 ) -> list[tuple[str, Any]]:
     """The OCP's seeds, in the order tried: a lattice plan itself; anything else resampled on
-    the grid, matching its speeds, else its stations (CONVENTIONS 28)."""
+    the grid, matching its speeds, else its stations (CONVENTIONS 34)."""
     from sbomp.plan import plan_from_dict
 
     if mode == "lattice":
