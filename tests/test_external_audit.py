@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import event, given, settings
+from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
 from sbomp.cli import main
@@ -579,7 +579,16 @@ def test_property_timed_mode_is_the_lattice_mode_off_the_grid(
     lattice = checker.check_plan(d, plan)
     if not math.isfinite(lattice.recomputed_cost):
         return
-    want = lattice.kinds() - {"lattice"}
+    # a step ending within 1e-9 m past a stop line: the lattice mode (exact stations, as the
+    # planner) counts a crossing, the timed mode (integrated stations) calls it stopping there
+    lights = [float(lt["s"]) for lt in d.get("traffic_lights", [])]
+    assume(
+        not any(
+            0.0 < x["s"] - s_l <= checker.CONTRACT_EPS for x in plan["states"] for s_l in lights
+        )
+    )
+    # a trajectory carries no claim (status, bound): only the plan file is judged on that
+    want = lattice.kinds() - {"lattice", "claim"}
     event("violations: " + (", ".join(sorted(want)) or "none"))
     forms = [trajectory_from_states(plan["states"], cost=plan["cost"])]
     forms.append(dict(_accel_form(plan, split), cost=plan["cost"]))

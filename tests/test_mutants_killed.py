@@ -57,6 +57,7 @@ def cruise_plan(sc: dict[str, Any]) -> dict[str, Any]:
         "schema": "sbomp.plan/1",
         "status": "bounded",
         "cost": 0.0,
+        "lower_bound": 0.0,  # a bounded claim carries a finite bound (CONVENTIONS 27)
         "heuristic": "test",
         "epsilon": 1.0,
         "states": states,
@@ -304,7 +305,8 @@ def test_checker_cost_tolerance_pinned_from_both_sides(continuous: bool) -> None
     total = report.recomputed_cost
     rel = COST_REL_CONTINUOUS if continuous else COST_REL
     for factor, ok in ((0.5, True), (2.0, False), (-0.5, True), (-2.0, False)):
-        bad = dict(plan, cost=total * (1.0 + factor * rel), lower_bound=None)
+        # a bounded claim with bound 0: only the cost rule is at stake
+        bad = dict(plan, status="bounded", cost=total * (1.0 + factor * rel), lower_bound=0.0)
         got = kinds(sc, bad, continuous=continuous)
         assert got == (set() if ok else {"cost"}), (factor, got)
 

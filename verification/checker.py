@@ -1166,13 +1166,18 @@ def _gap_violations(
     return out
 
 
-def _check_lights(p: Problem, x: _Plan, h_steps: float | FloatArray) -> list[Violation]:
+def _check_lights(
+    p: Problem, x: _Plan, h_steps: float | FloatArray, s_tol: float = 0.0
+) -> list[Violation]:
+    """A step crosses a light when its front bumper goes from <= s_L to > s_L + ``s_tol``
+    (``s_tol`` > 0 only for trajectories whose stations are integrated, not given exactly:
+    ending on the stop line up to rounding is stopping there)."""
     out = []
     hs = np.broadcast_to(np.asarray(h_steps, dtype=np.float64), x.a.shape)
     for i in range(x.a.size):
         s, s1 = float(x.s[i]), float(x.s[i + 1])
         for light in p.lights:
-            if not s <= light.s < s1:
+            if not s <= light.s < s1 - s_tol:
                 continue
             h = float(hs[i])
             t_c = float(x.t[i]) + crossing_time(s, float(x.v[i]), float(x.a[i]), light.s, h)
@@ -1453,7 +1458,7 @@ def check_timed_plan(
     out += _check_lane_changes_timed(p, x, tol)
     out += _check_bans(p, x, tol)
     out += _check_safety_timed(p, x, tol)
-    out += _check_lights(p, x, h)
+    out += _check_lights(p, x, h, CONTRACT_EPS)
     out += _check_speed_limits(p, x, v_tol, 1)
     out += _check_horizon(p, x, 1)
     total, terminal, cost_violations = _check_cost(p, x, plan, h, True, tol, claim_optional=True)
