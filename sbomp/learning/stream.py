@@ -317,7 +317,7 @@ def train_head_stream(
     """:func:`sbomp.learning.train._train_head` over a stream of cached shards."""
     import torch
 
-    from sbomp.learning.train import batch_loss
+    from sbomp.learning.train import BestWeights, batch_loss, log_epoch
 
     head = model.heads[anchor]
     tau = cfg.quantile_st if anchor == "st" else cfg.quantile_dp
@@ -332,9 +332,8 @@ def train_head_stream(
     opt = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     stream = shard_batches(shards, val_scen, cfg.batch_size, window, cfg.seed)
     loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=0)
-    best = (math.inf, 0)
-    best_state = {k: v.clone() for k, v in head.state_dict().items()}
-    history = []
+    best = BestWeights(head, cfg.patience)
+    history: list[dict[str, Any]] = []
     epoch = 0
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
     t0 = time.perf_counter()
@@ -350,26 +349,18 @@ def train_head_stream(
             n += len(X)
         sched.step()
         vl = _val_loss(head, shards, val_scen, tau, cfg) if n_val else total / max(n, 1)
-        history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": vl})
-        if progress:
-            sys.stderr.write(
-                f"\r{anchor}: epoch {epoch:3d}  train {total / max(n, 1):.4f}  "
-                f"val {vl:.4f}  {time.perf_counter() - t0:5.1f}s (streamed)"
-            )
-            sys.stderr.flush()
-        if vl < best[0] - 1e-5:
-            best = (vl, epoch)
-            best_state = {k: v.clone() for k, v in head.state_dict().items()}
-        elif epoch - best[1] >= cfg.patience:
+        line = f"{anchor} ({time.perf_counter() - t0:5.1f}s, streamed)"
+        log_epoch(history, line, epoch, total / max(n, 1), vl, progress)
+        if best.stop_after(epoch, vl):
             break
     if progress:
         sys.stderr.write("\n")
-    head.load_state_dict(best_state)
+    best.restore()
     out: dict[str, Any] = _stream_metrics(head, shards, val_scen, cfg)
     out.update(
         {
             "epochs": epoch,
-            "best_epoch": best[1],
+            "best_epoch": best.epoch,
             **base,
             "seconds": time.perf_counter() - t0,
             "streamed": {"window_shards": window, "max_rows_held": stream.max_rows_held},

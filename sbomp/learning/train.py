@@ -250,6 +250,37 @@ def prediction_metrics(
     return out
 
 
+class BestWeights:
+    """Early stopping: keeps the weights of the best validation loss (a gain of more than 1e-5
+    counts) and says when ``patience`` epochs passed without one; plain Python per epoch."""
+
+    def __init__(self, head: Any, patience: int) -> None:
+        self.head, self.patience = head, patience
+        self.loss, self.epoch = math.inf, 0
+        self.state = {k: v.clone() for k, v in head.state_dict().items()}
+
+    def stop_after(self, epoch: int, val_loss: float) -> bool:
+        """Record epoch ``epoch``'s validation loss; True when training should stop."""
+        if val_loss < self.loss - 1e-5:
+            self.loss, self.epoch = val_loss, epoch
+            self.state = {k: v.clone() for k, v in self.head.state_dict().items()}
+            return False
+        return epoch - self.epoch >= self.patience
+
+    def restore(self) -> None:
+        self.head.load_state_dict(self.state)
+
+
+def log_epoch(
+    history: list[dict[str, Any]], line: str, epoch: int, train: float, val: float, progress: bool
+) -> None:
+    """Append the epoch's losses to ``history``; with ``progress``, rewrite the status line."""
+    history.append({"epoch": epoch, "train_loss": train, "val_loss": val})
+    if progress:
+        sys.stderr.write(f"\r{line}: epoch {epoch:3d}  train {train:.4f}  val {val:.4f}")
+        sys.stderr.flush()
+
+
 def _train_head(
     model: Any,
     anchor: str,
@@ -295,9 +326,8 @@ def _train_head(
         with torch.no_grad():
             return float(loss_of(va_t)) if len(va) else float("nan")
 
-    best = (math.inf, 0)
-    best_state = {k: v.clone() for k, v in head.state_dict().items()}
-    history = []
+    best = BestWeights(head, cfg.patience)
+    history: list[dict[str, Any]] = []
     epoch = 0
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
     t0 = time.perf_counter()
@@ -314,21 +344,13 @@ def _train_head(
             n += len(idx)
         sched.step()
         vl = val_loss() if len(va) else total / max(n, 1)
-        history.append({"epoch": epoch, "train_loss": total / max(n, 1), "val_loss": vl})
-        if progress:
-            sys.stderr.write(
-                f"\r{anchor}: epoch {epoch:3d}  train {total / max(n, 1):.4f}  "
-                f"val {vl:.4f}  {time.perf_counter() - t0:5.1f}s"
-            )
-            sys.stderr.flush()
-        if vl < best[0] - 1e-5:
-            best = (vl, epoch)
-            best_state = {k: v.clone() for k, v in head.state_dict().items()}
-        elif epoch - best[1] >= cfg.patience:
+        line = f"{anchor} ({time.perf_counter() - t0:5.1f}s)"
+        log_epoch(history, line, epoch, total / max(n, 1), vl, progress)
+        if best.stop_after(epoch, vl):
             break
     if progress:
         sys.stderr.write("\n")
-    head.load_state_dict(best_state)
+    best.restore()
     out: dict[str, Any] = {}
     with torch.no_grad():
         for name, idx in (("train", tr_t), ("val", va_t)):
@@ -347,7 +369,7 @@ def _train_head(
     out.update(
         {
             "epochs": epoch,
-            "best_epoch": best[1],
+            "best_epoch": best.epoch,
             "rows_train": int(len(tr)),
             "rows_val": int(len(va)),
             "rows_certified": int(d["certified"][0]),
