@@ -3,10 +3,13 @@ before any kernel is defined; see :func:`key_numba_cache`)."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -47,3 +50,46 @@ def key_numba_cache() -> None:
     except OSError:
         return
     numba.config.CACHE_DIR = str(target)  # type: ignore[attr-defined]
+    serialize_cache_writes()
+
+
+@contextlib.contextmanager
+def _exclusive(lock_path: str) -> Iterator[None]:
+    """An exclusive advisory lock (``flock``) on ``lock_path`` across processes."""
+    import fcntl
+
+    with open(lock_path, "a+b") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def serialize_cache_writes() -> None:
+    """Make numba's cache writes safe when several processes compile at once.
+
+    numba (0.68) saves a compiled overload by reading the index, picking the first free data
+    file number, writing the index, then the data file, with no lock. Two processes compiling
+    two signatures of one kernel at once (xdist workers and Dask workers on a cold cache) can
+    both pick ``.1.nbc``: the index then maps one signature to the other's machine code, which
+    numba loads without a check (numba issue 10128). A kernel built for C-contiguous arrays ran
+    on a broadcast view and read past its buffer: a dataset shard differed from the local one
+    in CI. Holding an ``flock`` on ``<index>.lock`` around the whole save keeps every index
+    entry pointing at its own data; readers need no lock (each file is replaced atomically, a
+    data file not yet written reads as a miss). Installed once, by :func:`key_numba_cache`.
+    """
+    from numba.core import caching
+
+    cls: Any = caching.IndexDataCacheFile
+    if getattr(cls.save, "_sbomp_serialized", False):
+        return
+    unlocked = cls.save
+
+    def save(self: Any, key: Any, data: Any) -> None:
+        with _exclusive(self._index_path + ".lock"):
+            unlocked(self, key, data)
+
+    save._sbomp_serialized = True  # type: ignore[attr-defined]
+    save.__doc__ = unlocked.__doc__
+    cls.save = save
