@@ -15,7 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from sbomp.cli_checks import (
+    ANCHOR_CHOICES,
     EXIT_INTERRUPTED,
+    HEURISTIC_CHOICES,
     float_at_least,
     int_at_least,
     is_interrupt,
@@ -30,18 +32,11 @@ EXIT_VIOLATION = 1
 EXIT_USAGE = 2
 
 
-def _load_any_scenario(path: str) -> Any:
-    """A scenario from a JSON file, a built-in name (``builtin:NAME``) or a CommonRoad XML
-    (:func:`sbomp.api.open_scenario`)."""
-    from sbomp.api import open_scenario
-
-    return open_scenario(path)
-
-
 # ----------------------------------------------------------------------------- plan
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    from sbomp.api import open_scenario
     from sbomp.plan import save_plan
     from sbomp.planner import PlanningInstance, SearchOptions
 
@@ -52,7 +47,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     for option in ("json", "plot"):
         if getattr(args, option):
             output_file(getattr(args, option), f"--{option}")
-    sc = _load_any_scenario(args.scenario)
+    sc = open_scenario(args.scenario)
     try:
         inst = PlanningInstance(sc)
     except ScenarioError as e:
@@ -265,8 +260,7 @@ def cmd_import_commonroad_solution(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from sbomp.planner import ANCHORS
-
+    """The ``sbomp`` parser: one function per subcommand, in the order of ``sbomp --help``."""
     p = argparse.ArgumentParser(
         prog="sbomp",
         description="Search-based optimal motion planning with proven plans: plan, check, "
@@ -274,7 +268,19 @@ def build_parser() -> argparse.ArgumentParser:
         "'error: <field>: <rule>' and exits 2; an interrupt exits 130.",
     )
     sub = p.add_subparsers(dest="command", required=True)
+    for add in (
+        _add_plan_parser,
+        _add_scenarios_parser,
+        _add_check_parser,
+        _add_reference_parser,
+        _add_import_parsers,
+        *_extra_registrations(),
+    ):
+        add(sub)
+    return p
 
+
+def _add_plan_parser(sub: Any) -> None:
     pp = sub.add_parser(
         "plan", help="plan a scenario (JSON, builtin:NAME, CommonRoad XML) or a folder of them"
     )
@@ -284,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument(
         "--heuristic",
         default="st",
-        choices=["zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml"],
+        choices=list(HEURISTIC_CHOICES),
         help="the search's heuristic (default: st, h_ST)",
     )
     pp.add_argument(
@@ -296,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument(
         "--anchor",
         default="st",
-        choices=list(ANCHORS),
+        choices=list(ANCHOR_CHOICES),
         help="admissible anchor h_A of the bounded heuristics' band (default: st)",
     )
     pp.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
@@ -362,12 +368,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pp.set_defaults(func=cmd_plan)
 
+
+def _add_scenarios_parser(sub: Any) -> None:
     ps = sub.add_parser("scenarios", help="the built-in scenario suite")
     ps.add_argument("action", choices=["list", "show", "export"], help="what to do")
     ps.add_argument("name", nargs="?", help="show/export: the built-in scenario's name")
     ps.add_argument("--out", default=None, help="export: the JSON file (default: NAME.json)")
     ps.set_defaults(func=cmd_scenarios)
 
+
+def _add_check_parser(sub: Any) -> None:
     pc = sub.add_parser("check", help="re-check a plan independently (exit 0 valid, 1 not)")
     pc.add_argument("scenario", help="scenario JSON (sbomp.scenario/1)")
     pc.add_argument("plan", help="plan JSON (sbomp.plan/1) or trajectory JSON (sbomp.trajectory/1)")
@@ -389,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     pc.add_argument("--quiet", action="store_true", help="with --report: no progress line")
     pc.set_defaults(func=cmd_check)
 
+
+def _add_reference_parser(sub: Any) -> None:
     pr = sub.add_parser("reference", help="CasADi continuous OCP references")
     pr.add_argument("scenario", nargs="?", help="scenario JSON or builtin:NAME (or --suite)")
     pr.add_argument(
@@ -425,6 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_engine_arguments(pr)
     pr.set_defaults(func=cmd_reference)
 
+
+def _add_import_parsers(sub: Any) -> None:
     pi = sub.add_parser("import-commonroad", help="convert a CommonRoad XML to a scenario")
     pi.add_argument("file", help="CommonRoad XML scenario")
     pi.add_argument("--out", required=True, help="the scenario JSON to write")
@@ -439,10 +453,6 @@ def build_parser() -> argparse.ArgumentParser:
     pis.add_argument("solution", help="a CommonRoad solution XML of it")
     pis.add_argument("--out", required=True, help="writes OUT.scenario.json, OUT.trajectory.json")
     pis.set_defaults(func=cmd_import_commonroad_solution)
-
-    for register in _extra_registrations():
-        register(sub)
-    return p
 
 
 def _extra_registrations() -> list[Callable[[Any], None]]:

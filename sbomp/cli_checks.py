@@ -1,5 +1,7 @@
-"""Checks shared by the subcommands: option types for argparse, output paths, broken pipes and
-interrupts (CONVENTIONS 27).
+"""The CLI's shared helpers, used by every subcommand's module (``sbomp.cli``,
+``sbomp.simulate_cli``, ``sbomp.learning.cli``, ``verification.audit_cli``): the heuristic and
+anchor names a command line may give, opening the scenarios a positional argument names,
+option types for argparse, output paths, broken pipes and interrupts (CONVENTIONS 27).
 
 The option types refuse what no run can mean (negative, NaN or infinite budgets, zero
 workers); argparse reports them as ``error: argument --NAME: RULE`` with exit code 2. Output
@@ -15,9 +17,16 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 #: exit code of a run stopped by SIGINT (128 + SIGINT), as a shell reports it
 EXIT_INTERRUPTED = 130
+
+#: the heuristics a command line can name: ``sbomp.planner.HEURISTICS`` but ``table`` (a table
+#: given in Python); a test compares the two
+HEURISTIC_CHOICES = ("zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml")
+#: the anchors of the bounded heuristics' band (``sbomp.planner.ANCHORS``)
+ANCHOR_CHOICES = ("dp", "st")
 
 
 class UsageError(Exception):
@@ -83,6 +92,23 @@ def output_folder(path: str, option: str) -> None:
         parent = p.parent if str(p.parent) else Path(".")
         if not parent.is_dir():
             raise ValueError(f"{option}: folder {parent} does not exist")
+
+
+def open_scenarios(spec: str) -> list[Any]:
+    """The scenarios ``spec`` names: ``builtin`` (the built-in suite), a folder (its scenario and
+    CommonRoad files, :func:`sbomp.batch.folder_scenarios`), or one scenario (a JSON file,
+    ``builtin:NAME`` or a CommonRoad XML, :func:`sbomp.api.open_scenario`)."""
+    if spec == "builtin":
+        from sbomp.suite import builtin_scenarios
+
+        return builtin_scenarios()
+    if Path(spec).is_dir():  # a folder of scenario / CommonRoad files (issue 29)
+        from sbomp.batch import folder_scenarios
+
+        return folder_scenarios(spec)
+    from sbomp.api import open_scenario
+
+    return [open_scenario(spec)]
 
 
 def silence_broken_stdout() -> None:

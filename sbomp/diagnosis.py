@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numba
 import numpy as np
@@ -161,9 +161,42 @@ def _light_blocks(L, n, t, s, v, a, s1):  # type: ignore[no-untyped-def]
     return False
 
 
+class Successor(NamedTuple):
+    """One successor edge to attribute: from time layer ``i`` and state (``lane``, lane-change
+    code ``c``, station ``s`` [m], speed ``v`` [m/s]) with acceleration ``a`` [m/s^2] to station
+    index ``j1``, speed index ``k1``, lane ``nl`` and code ``nc``; ``sd`` the direction of a
+    change that starts on this step (0: none)."""
+
+    i: int
+    lane: int
+    c: int
+    s: float
+    v: float
+    a: float
+    j1: int
+    k1: int
+    nl: int
+    nc: int
+    sd: int
+
+
+class RuleCounts(NamedTuple):
+    """Successors blocked per rule: ``veh[obs, lane]``, ``light[n]``, ``limit[lane]`` (with
+    ``lim_s[lane]`` the least station [m] a limit blocks) and ``ban[zone]``."""
+
+    veh: np.ndarray
+    light: np.ndarray
+    limit: np.ndarray
+    lim_s: np.ndarray
+    ban: np.ndarray
+
+
 @numba.njit(cache=True)
-def _attribute_one(L, i, lane, c, s, v, a, j1, k1, nl, nc, sd, veh, light, limit, lim_s, ban):  # type: ignore[no-untyped-def]
-    """Add one successor's broken rules to the counters; returns True when any is broken."""
+def _attribute_one(L, e, counts):  # type: ignore[no-untyped-def]
+    """Add the rules that successor ``e`` (a :class:`Successor`) breaks to ``counts`` (a
+    :class:`RuleCounts`); returns True when any is broken."""
+    i, lane, c, s, v, a, j1, k1, nl, nc, sd = e
+    veh, light, limit, lim_s, ban = counts
     hit = False
     mask0 = lane_mask(L, lane, c)
     mask1 = lane_mask(L, nl, nc)
@@ -223,6 +256,7 @@ def _attribute(L, vfree, frontier, i, max_states):  # type: ignore[no-untyped-de
     limit = np.zeros(L.n_lanes, dtype=np.int64)
     lim_s = np.full(L.n_lanes, np.inf)
     ban = np.zeros(L.ban_lo.shape[0], dtype=np.int64)
+    counts = RuleCounts(veh, light, limit, lim_s, ban)
     out_lane = np.zeros(3, dtype=np.int64)
     out_c = np.zeros(3, dtype=np.int64)
     out_start = np.zeros(3, dtype=np.int64)
@@ -237,10 +271,11 @@ def _attribute(L, vfree, frontier, i, max_states):  # type: ignore[no-untyped-de
             k1 = L.first_k[n]
             for q in range(n_tr):
                 n_succ += 1
-                if not _attribute_one(
-                    L, 0, L.lane0, 0, L.s0, L.v0, L.first_a[n], k1, k1, out_lane[q],
-                    out_c[q], out_start[q], veh, light, limit, lim_s, ban,
-                ):  # fmt: skip
+                e = Successor(
+                    0, L.lane0, 0, L.s0, L.v0, L.first_a[n], k1, k1, out_lane[q], out_c[q],
+                    out_start[q],
+                )  # fmt: skip
+                if not _attribute_one(L, e, counts):
                     if k1 < L.j_goal and L.i_horizon <= 1 and vfree[k1, k1] == np.inf:
                         n_dead += 1
                     else:
@@ -276,10 +311,11 @@ def _attribute(L, vfree, frontier, i, max_states):  # type: ignore[no-untyped-de
                         j1 = j + 2 * k + m
                         for q in range(n_tr):
                             n_succ += 1
-                            if not _attribute_one(
-                                L, i, lane, c, s, k * L.dv, m * L.da, j1, k1, out_lane[q],
-                                out_c[q], out_start[q], veh, light, limit, lim_s, ban,
-                            ):  # fmt: skip
+                            e = Successor(
+                                i, lane, c, s, k * L.dv, m * L.da, j1, k1, out_lane[q],
+                                out_c[q], out_start[q],
+                            )  # fmt: skip
+                            if not _attribute_one(L, e, counts):
                                 dead = j1 < L.j_goal and i + 1 >= L.i_horizon
                                 if dead and vfree[j1, k1] == np.inf:
                                     n_dead += 1
@@ -387,9 +423,15 @@ def _blockers(
     for z in np.flatnonzero(ban):
         b = sc.road.no_lane_change[z]
         rows.append(
-            {"kind": "no_lane_change", "index": int(z), "lanes": list(b.lanes), "from": b.start,
-             "to": b.end, "n": int(ban[z])}
-        )  # fmt: skip
+            {
+                "kind": "no_lane_change",
+                "index": int(z),
+                "lanes": list(b.lanes),
+                "from": b.start,
+                "to": b.end,
+                "n": int(ban[z]),
+            }
+        )
     if n_dead:
         rows.append({"kind": "goal_out_of_reach", "n": int(n_dead)})
     for r in rows:
@@ -443,9 +485,10 @@ def diagnose(inst: PlanningInstance) -> dict[str, Any]:
     if conflicts or not inst.start_is_safe():
         text = "; ".join(_conflict_text(c) for c in conflicts) or "the start is unsafe"
         return _reason(
-            "unsafe_start", f"the start is unsafe at t = {sc.ego.t:g} s: {text}",
+            "unsafe_start",
+            f"the start is unsafe at t = {sc.ego.t:g} s: {text}",
             {"t": sc.ego.t, "conflicts": conflicts},
-        )  # fmt: skip
+        )
     reached, i_last, frontier, counts = _sweep(inst)
     if reached:
         return _reason("feasible", "a plan exists (the search stopped early)", {})

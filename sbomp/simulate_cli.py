@@ -16,7 +16,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from sbomp.cli_checks import float_at_least, int_at_least, output_folder
+from sbomp.cli_checks import (
+    ANCHOR_CHOICES,
+    HEURISTIC_CHOICES,
+    float_at_least,
+    int_at_least,
+    open_scenarios,
+    output_folder,
+)
 
 
 def register(subparsers: Any) -> None:
@@ -51,7 +58,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--heuristic",
         default="st",
-        choices=["zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml"],
+        choices=list(HEURISTIC_CHOICES),
         help="the planner's heuristic (default: st)",
     )
     p.add_argument(
@@ -61,7 +68,10 @@ def register(subparsers: Any) -> None:
         help="bound for weighted/clamped-oracle/ml, finite >= 1 (default: 1.1)",
     )
     p.add_argument(
-        "--anchor", default="st", choices=["dp", "st"], help="anchor of the band (default: st)"
+        "--anchor",
+        default="st",
+        choices=list(ANCHOR_CHOICES),
+        help="anchor of the band (default: st)",
     )
     p.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
     p.add_argument(
@@ -87,20 +97,6 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no per-cycle log (default: logged)")
     p.set_defaults(func=cmd_simulate)
-
-
-def _scenarios(spec: str) -> list[Any]:
-    if spec == "builtin":
-        from sbomp.suite import builtin_scenarios
-
-        return builtin_scenarios()
-    if Path(spec).is_dir():  # a folder of scenario / CommonRoad files (issue 29)
-        from sbomp.batch import folder_scenarios
-
-        return folder_scenarios(spec)
-    from sbomp.api import open_scenario
-
-    return [open_scenario(spec)]
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -136,7 +132,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             print(f"error: --heuristic ml: sbomp.learning is unavailable ({e})", file=sys.stderr)
             return 2
     output_folder(args.out, "--out")
-    scenarios = _scenarios(args.scenario)
+    scenarios = open_scenarios(args.scenario)
     single = len(scenarios) == 1
     results = []
     for sc in scenarios:

@@ -21,8 +21,8 @@ from verification.audit import (
     band_violation,
     load_suite,
     run_audit,
-    validate_json,
 )
+from verification.audit_report import validate_json
 
 SCENARIOS = ("receding_vehicle", "overtake_2_lanes")
 

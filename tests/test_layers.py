@@ -157,3 +157,12 @@ def test_the_public_names_load_lazily() -> None:
         "    raise AssertionError\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_cli_names_every_heuristic_and_anchor_of_the_planner() -> None:
+    """The CLI's shared choices (sbomp.cli_checks) are the planner's names but ``table``."""
+    from sbomp.cli_checks import ANCHOR_CHOICES, HEURISTIC_CHOICES
+    from sbomp.planner import ANCHORS, HEURISTICS
+
+    assert HEURISTIC_CHOICES == tuple(h for h in HEURISTICS if h != "table")
+    assert ANCHOR_CHOICES == ANCHORS

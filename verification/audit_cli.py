@@ -11,9 +11,7 @@ import os
 import sys
 from typing import Any
 
-from sbomp.cli_checks import float_at_least, int_at_least
-
-HEURISTIC_CHOICES = ("zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml")
+from sbomp.cli_checks import ANCHOR_CHOICES, HEURISTIC_CHOICES, float_at_least, int_at_least
 
 
 def register(subparsers: Any) -> None:
@@ -56,7 +54,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--anchors",
         nargs="+",
-        choices=["dp", "st"],
+        choices=list(ANCHOR_CHOICES),
         default=["dp", "st"],
         help="anchors h_A of the bounded heuristics' bands (default: dp st)",
     )

@@ -55,9 +55,8 @@ from verification.audit import (
     _safe_id,
     _write_text_atomic,
     code_fingerprint,
-    summary_markdown,
-    validate_audit,
 )
+from verification.audit_report import summary_markdown, validate_audit
 
 SCENARIO_SUFFIX = ".scenario.json"
 PLAN_SUFFIXES = {".plan.json": "plan", ".trajectory.json": "trajectory"}

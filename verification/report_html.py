@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from verification.audit import group_rows, group_stats, violations_by_row
+from verification.audit_report import group_rows, group_stats, violations_by_row
 from verification.report_glance import ERROR_SCRIPT, TABLE_SCRIPT, filter_bar, glance_svgs
 
 _CSS = """

@@ -116,6 +116,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add ``dataset`` and ``train`` to the ``sbomp`` subcommands."""
+    _add_dataset_parser(sub)
+    _add_train_parser(sub)
+
+
+def _add_dataset_parser(sub: Any) -> None:
     from sbomp.cli_checks import float_at_least, int_at_least
 
     pd = sub.add_parser("dataset", help="datasets of labelled search states for h_ML")
@@ -177,6 +182,10 @@ def register(sub: Any) -> None:
     )
     pd.add_argument("--quiet", action="store_true", help="no progress line")
     pd.set_defaults(func=_dataset_entry)
+
+
+def _add_train_parser(sub: Any) -> None:
+    from sbomp.cli_checks import float_at_least, int_at_least
 
     pt = sub.add_parser("train", help="train the learned heuristic h_ML on a dataset")
     pt.add_argument("data", help="the dataset directory (sbomp dataset generate)")
