@@ -114,9 +114,9 @@ def _write(folder: Path, name: str, obj: Any) -> str:
     return str(path)
 
 
-def cases(work: Path) -> list[tuple[int, str, dict[str, Any]]]:
-    """(class, input, run arguments) of every case."""
-    fx = {p.name: str(p) for p in HOSTILE.glob("*.json")}
+def _generated_inputs(work: Path) -> dict[str, str]:
+    """The inputs written for the run under ``work`` (name -> path): many vehicles, broken
+    checkpoints, malformed claims, a file and a folder to misuse as outputs."""
     many = copy.deepcopy(BASE)
     many["others"] = [
         {"id": f"v{i}", "lane": i % 2, "s": -20.0 - 6.0 * (i // 2), "v": 5.0} for i in range(8000)
@@ -144,6 +144,23 @@ def cases(work: Path) -> list[tuple[int, str, dict[str, Any]]]:
     scn = str(fr / "free_road.scenario.json")
     (work / "a_file").write_text("x")
     (work / "a_dir").mkdir(exist_ok=True)
+    return {
+        "v8000": v8000,
+        "v200k": v200k,
+        "ck_shape": ck_shape,
+        "ck_nan": ck_nan,
+        "inf_full": inf_full,
+        "empty_p": empty_p,
+        "scn": scn,
+    }
+
+
+def cases(work: Path) -> list[tuple[int, str, dict[str, Any]]]:
+    """(class, input, run arguments) of every case."""
+    fx = {p.name: str(p) for p in HOSTILE.glob("*.json")}
+    g = _generated_inputs(work)
+    v8000, v200k, ck_shape, ck_nan = g["v8000"], g["v200k"], g["ck_shape"], g["ck_nan"]
+    inf_full, empty_p, scn = g["inf_full"], g["empty_p"], g["scn"]
     p = ["plan"]
     return [
         (1, "substeps 5e7 (700-byte file)", {"argv": [*p, fx["substeps_5e7.json"]]}),

@@ -483,6 +483,24 @@ def compute_reference(
     results = [first]
     if enumerate_combinations:
         results = _enumerate(sc, seed, st, opt, first, max_candidates, max_step_solves)
+    fields = {
+        "plan_cost": plan.cost,
+        "plan_terminal_cost": plan_terminal,
+        "seed_shortfall": shortfall,
+        "seed_objective": seed_objective,
+        "seed_violation": seed_violation,
+        "terminal": terminal,
+        **base,
+    }
+    return _best_reference(sc, results, fields, t_all)
+
+
+def _best_reference(
+    sc: Scenario, results: list[_Evaluated], fields: dict[str, Any], t_all: float
+) -> Reference:
+    """The reference of the cheapest converged candidate of ``results`` (else the seed's), with
+    every candidate listed; ``fields``: the seed's figures and the run's options; ``t_all``:
+    the run's start (``time.perf_counter``)."""
     best = min(results, key=lambda r: r.reference_cost)
     if not math.isfinite(best.reference_cost):
         best = results[0]
@@ -508,8 +526,6 @@ def compute_reference(
     return Reference(
         status=status,
         solver_status=sol.solver_status,
-        plan_cost=plan.cost,
-        plan_terminal_cost=plan_terminal,
         reference_cost=cost,
         relaxed_cost=relaxed,
         terminal_cost=best.terminal_cost,
@@ -519,17 +535,13 @@ def compute_reference(
         total_seconds=time.perf_counter() - t_all,
         relaxation_gap=cost - relaxed if status == "optimal" else math.inf,
         relaxation_bound=best.relaxation_bound,
-        seed_shortfall=shortfall,
-        seed_objective=seed_objective,
-        seed_violation=seed_violation,
         light_margin=best.structure.light_margin,
-        terminal=terminal,
         trajectory=sol.trajectory,
         tail=sol.tail,
         choice=best.structure.label,
         candidates=candidates,
         message=message,
-        **base,
+        **fields,
     )
 
 

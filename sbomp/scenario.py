@@ -332,6 +332,44 @@ def scenario_from_dict(obj: Any) -> Scenario:
     rr = r.child("road", default_empty=False)
     n_lanes = rr.number("lanes", 1, integer=True)
     _require(1 <= n_lanes <= 8, "road.lanes", "must be between 1 and 8")
+    road = _parse_road(rr, n_lanes)
+
+    er = r.child("ego", default_empty=False)
+    ego = EgoState(
+        lane=er.number("lane", 0, integer=True),
+        s=er.number("s", 0.0),
+        v=er.number("v", 0.0),
+        t=er.number("t", 0.0),
+    )
+    er.done()
+    _require(0 <= ego.lane < n_lanes, "ego.lane", f"lane {ego.lane} out of range 0..{n_lanes - 1}")
+    _require(ego.v >= 0, "ego.v", "must be >= 0")
+
+    vehicle = _parse_vehicle(r.child("vehicle"))
+    _require(ego.v <= vehicle.v_max + 1e-9, "ego.v", "must be <= vehicle.v_max")
+    planning = _parse_planning(r.child("planning"))
+    _check_accelerations(vehicle, planning)
+
+    others = _parse_others(r, n_lanes)
+    lights = _parse_lights(r)
+    r.done()
+
+    sc = Scenario(
+        name=name,
+        road=road,
+        ego=ego,
+        vehicle=vehicle,
+        others=tuple(others),
+        traffic_lights=tuple(lights),
+        planning=planning,
+        description=description,
+    )
+    _check_overlaps(sc)
+    return sc
+
+
+def _parse_road(rr: _Reader, n_lanes: int) -> Road:
+    """The road's speed-limit and ban zones (``rr``: the ``road`` object, ``lanes`` read)."""
     limits = []
     for i, z in enumerate(rr.array("speed_limits", [])):
         zr = _Reader(z, f"road.speed_limits[{i}]")
@@ -351,24 +389,11 @@ def scenario_from_dict(obj: Any) -> Scenario:
         _require(end > start, f"{zr.path}.to", "must be > from")
         bans.append(NoLaneChange(lanes, start, end))
     rr.done()
-    road = Road(n_lanes, tuple(limits), tuple(bans))
+    return Road(n_lanes, tuple(limits), tuple(bans))
 
-    er = r.child("ego", default_empty=False)
-    ego = EgoState(
-        lane=er.number("lane", 0, integer=True),
-        s=er.number("s", 0.0),
-        v=er.number("v", 0.0),
-        t=er.number("t", 0.0),
-    )
-    er.done()
-    _require(0 <= ego.lane < n_lanes, "ego.lane", f"lane {ego.lane} out of range 0..{n_lanes - 1}")
-    _require(ego.v >= 0, "ego.v", "must be >= 0")
 
-    vehicle = _parse_vehicle(r.child("vehicle"))
-    _require(ego.v <= vehicle.v_max + 1e-9, "ego.v", "must be <= vehicle.v_max")
-    planning = _parse_planning(r.child("planning"))
-    _check_accelerations(vehicle, planning)
-
+def _parse_others(r: _Reader, n_lanes: int) -> list[OtherVehicle]:
+    """The other vehicles (constant acceleration or sampled trajectories) of the scenario."""
     others = []
     seen_ids: set[str] = set()
     n_samples = 0
@@ -425,7 +450,11 @@ def scenario_from_dict(obj: Any) -> Scenario:
             _require(ov.v >= 0, f"others[{i}].v", "must be >= 0")
             others.append(ov)
         orr.done()
+    return others
 
+
+def _parse_lights(r: _Reader) -> list[TrafficLight]:
+    """The traffic lights (cycles and / or closed intervals) of the scenario."""
     lights = []
     for i, tl in enumerate(r.array("traffic_lights", [])):
         tr = _Reader(tl, f"traffic_lights[{i}]")
@@ -452,20 +481,7 @@ def scenario_from_dict(obj: Any) -> Scenario:
         else:
             _require(len(closed) > 0, p, "needs a cycle > 0 or closed intervals")
         lights.append(TrafficLight(lid, s, cycle, green, yellow, offset, tuple(closed)))
-    r.done()
-
-    sc = Scenario(
-        name=name,
-        road=road,
-        ego=ego,
-        vehicle=vehicle,
-        others=tuple(others),
-        traffic_lights=tuple(lights),
-        planning=planning,
-        description=description,
-    )
-    _check_overlaps(sc)
-    return sc
+    return lights
 
 
 def _check_overlaps(sc: Scenario) -> None:

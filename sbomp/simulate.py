@@ -299,30 +299,88 @@ def simulate(
     opt.validate()
     t_start = time.perf_counter()
     truth = scenario
-    pl = truth.planning
-    n_exec = round(opt.replan_every / pl.dt)
-    if n_exec < 1 or abs(opt.replan_every - n_exec * pl.dt) > 1e-9 * max(1.0, opt.replan_every):
+    loop = _closed_loop(truth, opt, _steps_per_cycle(opt, truth.planning.dt), on_cycle)
+    states, actions, cycles = loop.states, loop.actions, loop.cycles
+    executed_plan = Plan(
+        # a feasible trajectory without an optimality claim: status budget, trivial bound 0
+        # (a "bounded" claim needs cost <= epsilon * lower bound; CONVENTIONS 27)
+        "budget" if actions else "infeasible",
+        loop.energy if actions else math.inf,
+        0.0 if actions else math.inf,
+        f"closed-loop:{opt.heuristic}",
+        opt.epsilon if opt.heuristic in ("weighted", "clamped-oracle", "ml") else 1.0,
+        tuple(states) if actions else (),
+        tuple(actions),
+        {"expanded": sum(c.expanded for c in cycles), "cycles": len(cycles)},
+    )
+    frame = truth_frame(truth, states)
+    result = SimulationResult(
+        scenario=truth.name,
+        options=opt,
+        status=loop.status,
+        cycles=cycles,
+        executed=executed_plan,
+        truth=frame,
+        energy=loop.energy,
+        travel_time=states[-1].t - states[0].t,
+        distance=states[-1].s - states[0].s,
+        min_gap=None,
+        min_margin=None,
+        notes=loop.notes,
+    )
+    if actions:
+        _judge(result, truth, check)
+    result.seconds = time.perf_counter() - t_start
+    return result
+
+
+def _steps_per_cycle(opt: SimulationOptions, dt: float) -> int:
+    """The planning steps executed per cycle: ``--replan-every`` must be a whole number of
+    steps ``dt`` [s]."""
+    n_exec = round(opt.replan_every / dt)
+    if n_exec < 1 or abs(opt.replan_every - n_exec * dt) > 1e-9 * max(1.0, opt.replan_every):
         raise ValueError(
             f"--replan-every: {opt.replan_every:g} s is not a whole number of planning steps "
-            f"(planning.dt = {pl.dt:g} s)"
+            f"(planning.dt = {dt:g} s)"
         )
+    return n_exec
+
+
+@dataclass
+class _Loop:
+    """What the closed loop executed: states, actions, cycles, notes, energy [J], status."""
+
+    states: list[PlanState]
+    actions: list[PlanAction] = field(default_factory=list)
+    cycles: list[Cycle] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    energy: float = 0.0
+    status: str = "duration"
+
+
+def _closed_loop(
+    truth: Scenario,
+    opt: SimulationOptions,
+    n_exec: int,
+    on_cycle: Callable[[Cycle], None] | None,
+) -> _Loop:
+    """Plan, execute ``n_exec`` steps (lane changes to completion), replan; until the goal
+    station or the duration (a cycle without a plan falls back on the previous plan's tail,
+    else on braking)."""
+    pl = truth.planning
     s_goal = truth.ego.s + pl.horizon_s
     t_end = truth.ego.t + opt.duration
     rng = np.random.default_rng(opt.seed) if opt.prediction_noise > 0 else None
     state = PlanState(truth.ego.t, truth.ego.s, truth.ego.v, truth.ego.lane, truth.ego.lane)
-    states: list[PlanState] = [state]
-    actions: list[PlanAction] = []
-    cycles: list[Cycle] = []
-    notes: list[str] = []
-    energy = 0.0
+    loop = _Loop([state])
+    states, actions, cycles, notes = loop.states, loop.actions, loop.cycles, loop.notes
     tail: list[tuple[PlanAction, PlanState]] = []
-    status = "duration"
     while True:
         if state.s >= s_goal - 1e-9:
-            status = "goal"
+            loop.status = "goal"
             break
         if state.t >= t_end - 1e-9:
-            status = "duration"
+            loop.status = "duration"
             break
         sc = situation(truth, state, rng, opt.prediction_noise)
         plan, build = _plan(sc, opt)
@@ -330,7 +388,7 @@ def simulate(
         if plan.states and plan.actions:
             tail = list(zip(plan.actions, plan.states[1:], strict=True))
         elif not cycles:
-            status = "infeasible"
+            loop.status = "infeasible"
             notes.append(f"no safe plan from the start (status {plan.status}): nothing executed")
             cycles.append(_cycle(0, state, plan, build, 0, 0.0, "none"))
             break
@@ -357,66 +415,48 @@ def simulate(
                 continue  # complete lane changes before replanning
             if state.s >= s_goal - 1e-9 or state.t >= t_end - 1e-9 or executed >= n_exec:
                 break
-        energy += e_cycle
+        loop.energy += e_cycle
         cyc = _cycle(len(cycles), states[-1 - executed], plan, build, executed, e_cycle, fallback)
         cycles.append(cyc)
         if fallback:
             notes.append(f"cycle {cyc.index} (t={cyc.t:g} s): no plan, fallback: {fallback}")
         if on_cycle is not None:
             on_cycle(cyc)
-    executed_plan = Plan(
-        # a feasible trajectory without an optimality claim: status budget, trivial bound 0
-        # (a "bounded" claim needs cost <= epsilon * lower bound; CONVENTIONS 27)
-        "budget" if actions else "infeasible",
-        energy if actions else math.inf,
-        0.0 if actions else math.inf,
-        f"closed-loop:{opt.heuristic}",
-        opt.epsilon if opt.heuristic in ("weighted", "clamped-oracle", "ml") else 1.0,
-        tuple(states) if actions else (),
-        tuple(actions),
-        {"expanded": sum(c.expanded for c in cycles), "cycles": len(cycles)},
-    )
-    frame = truth_frame(truth, states)
-    result = SimulationResult(
-        scenario=truth.name,
-        options=opt,
-        status=status,
-        cycles=cycles,
-        executed=executed_plan,
-        truth=frame,
-        energy=energy,
-        travel_time=states[-1].t - states[0].t,
-        distance=states[-1].s - states[0].s,
-        min_gap=None,
-        min_margin=None,
-        notes=notes,
-    )
-    if actions:
-        result.min_gap, result.min_margin = gaps(truth, states, actions)
-        if result.min_margin is not None and result.min_margin < -1e-6:
-            result.violations.append(
-                {
-                    "kind": "safety",
-                    "step": None,
-                    "t": None,
-                    "message": f"safety margin to the true motion {result.min_margin:.3f} m < 0",
-                    "value": result.min_margin,
-                    "limit": 0.0,
-                }
-            )
-        if check is not None:
-            result.violations += check_closed_loop(frame, executed_plan, check)
-        if opt.hindsight:
-            try:
-                from sbomp.planner import PlanningInstance, SearchOptions
+    return loop
 
-                result.hindsight = PlanningInstance(frame).plan(
-                    "st", options=SearchOptions(max_seconds=max(opt.max_seconds, 60.0))
-                )
-            except (ValueError, MemoryError) as e:
-                notes.append(f"hindsight optimum unavailable: {e}")
-    result.seconds = time.perf_counter() - t_start
-    return result
+
+def _judge(
+    result: SimulationResult,
+    truth: Scenario,
+    check: Callable[[dict[str, Any], dict[str, Any]], Any] | None,
+) -> None:
+    """The executed trajectory's margins to the true motion, the independent check, and the
+    hindsight optimum (``options.hindsight``), into ``result``."""
+    opt, frame, executed_plan = result.options, result.truth, result.executed
+    states, actions = list(executed_plan.states), list(executed_plan.actions)
+    result.min_gap, result.min_margin = gaps(truth, states, actions)
+    if result.min_margin is not None and result.min_margin < -1e-6:
+        result.violations.append(
+            {
+                "kind": "safety",
+                "step": None,
+                "t": None,
+                "message": f"safety margin to the true motion {result.min_margin:.3f} m < 0",
+                "value": result.min_margin,
+                "limit": 0.0,
+            }
+        )
+    if check is not None:
+        result.violations += check_closed_loop(frame, executed_plan, check)
+    if opt.hindsight:
+        try:
+            from sbomp.planner import PlanningInstance, SearchOptions
+
+            result.hindsight = PlanningInstance(frame).plan(
+                "st", options=SearchOptions(max_seconds=max(opt.max_seconds, 60.0))
+            )
+        except (ValueError, MemoryError) as e:
+            result.notes.append(f"hindsight optimum unavailable: {e}")
 
 
 def _cycle(

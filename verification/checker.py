@@ -418,6 +418,28 @@ def parse_scenario(obj: Any) -> Problem:
     t0 = _number(ego, "t", "scenario.ego", 0.0)
     _check(v0 >= 0, "scenario.ego.v", "must be >= 0")
 
+    veh = _parse_vehicle(sc)
+    pl = _parse_planning(sc)
+    others = _parse_others(sc, n_lanes)
+    lights = _parse_lights(sc)
+
+    return Problem(
+        n_lanes,
+        tuple(limits),
+        tuple(bans),
+        ego_lane,
+        s0,
+        v0,
+        t0,
+        veh,
+        tuple(others),
+        tuple(lights),
+        pl,
+    )
+
+
+def _parse_vehicle(sc: dict[str, Any]) -> Vehicle:
+    """The scenario's ``vehicle`` (defaults: :class:`Vehicle`), each field in its range."""
     vo = _object(sc.get("vehicle", {}), "scenario.vehicle")
     d = Vehicle()
     veh = Vehicle(
@@ -441,7 +463,11 @@ def parse_scenario(obj: Any) -> Problem:
         ("gravity", veh.gravity > 0),
     ):
         _check(ok, f"scenario.vehicle.{name}", "out of range")
+    return veh
 
+
+def _parse_planning(sc: dict[str, Any]) -> Planning:
+    """The scenario's ``planning`` (defaults: :class:`Planning`), each field in its range."""
     po = _object(sc.get("planning", {}), "scenario.planning")
     dp = Planning()
     pl = Planning(
@@ -468,7 +494,11 @@ def parse_scenario(obj: Any) -> Problem:
         _check(ok, f"scenario.planning.{name}", "out of range")
     _check(pl.horizon_t >= 1e-3, "scenario.planning.horizon_t", "must be >= 0.001 s")
     _check(pl.horizon_s >= 1e-3, "scenario.planning.horizon_s", "must be >= 0.001 m")
+    return pl
 
+
+def _parse_others(sc: dict[str, Any], n_lanes: int) -> list[Other]:
+    """The other vehicles: constant acceleration, or samples of (t, s, lane)."""
     others = []
     for i, o in enumerate(_array(sc, "others", "scenario")):
         p = f"scenario.others[{i}]"
@@ -502,7 +532,11 @@ def parse_scenario(obj: Any) -> Problem:
             v = _number(o, "v", p, 0.0)
             _check(v >= 0, f"{p}.v", "must be >= 0")
             others.append(Other(oid, length, lane, _number(o, "s", p), v, _number(o, "a", p, 0.0)))
+    return others
 
+
+def _parse_lights(sc: dict[str, Any]) -> list[Light]:
+    """The traffic lights: cycles and / or closed intervals."""
     lights = []
     for i, tl in enumerate(_array(sc, "traffic_lights", "scenario")):
         p = f"scenario.traffic_lights[{i}]"
@@ -532,20 +566,7 @@ def parse_scenario(obj: Any) -> Problem:
         _check(light.cycle >= 0, f"{p}.cycle", "must be >= 0")
         _check(light.cycle == 0 or light.cycle >= 1.0, f"{p}.cycle", "must be 0 or >= 1 s")
         lights.append(light)
-
-    return Problem(
-        n_lanes,
-        tuple(limits),
-        tuple(bans),
-        ego_lane,
-        s0,
-        v0,
-        t0,
-        veh,
-        tuple(others),
-        tuple(lights),
-        pl,
-    )
+    return lights
 
 
 # ============================================================================ energy
