@@ -73,7 +73,8 @@ def serialize_cache_writes() -> None:
     file number, writing the index, then the data file, with no lock. Two processes compiling
     two signatures of one kernel at once (xdist workers and Dask workers on a cold cache) can
     both pick ``.1.nbc``: the index then maps one signature to the other's machine code, which
-    numba loads without a check (numba issue 10128). A kernel built for C-contiguous arrays ran
+    numba loads without a check (a race of the same family as numba issue 10128, GUFunc
+    caching, where the maintainers proposed a file lock). A kernel built for C-contiguous arrays ran
     on a broadcast view and read past its buffer: a dataset shard differed from the local one
     in CI. Holding an ``flock`` on ``<index>.lock`` around the whole save keeps every index
     entry pointing at its own data; readers need no lock (each file is replaced atomically, a
