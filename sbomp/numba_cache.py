@@ -74,9 +74,10 @@ def serialize_cache_writes() -> None:
     two signatures of one kernel at once (xdist workers and Dask workers on a cold cache) can
     both pick ``.1.nbc``: the index then maps one signature to the other's machine code, which
     numba loads without a check (a race of the same family as numba issue 10128, GUFunc
-    caching, where the maintainers proposed a file lock). A kernel built for C-contiguous arrays ran
-    on a broadcast view and read past its buffer: a dataset shard differed from the local one
-    in CI. Holding an ``flock`` on ``<index>.lock`` around the whole save keeps every index
+    caching, where the maintainers proposed a file lock). ``astar`` has two signatures (a
+    C-contiguous and a broadcast heuristic table): code for one run on the other reads the
+    wrong cells. The probable cause of a dataset shard that once differed from the local one
+    in CI (not reproduced; a test shows the unlocked race). Holding an ``flock`` on ``<index>.lock`` around the whole save keeps every index
     entry pointing at its own data; readers need no lock (each file is replaced atomically, a
     data file not yet written reads as a miss). Installed once, by :func:`key_numba_cache`.
     """
