@@ -77,9 +77,10 @@ def serialize_cache_writes() -> None:
     caching, where the maintainers proposed a file lock). ``astar`` has two signatures (a
     C-contiguous and a broadcast heuristic table): code for one run on the other reads the
     wrong cells. The probable cause of a dataset shard that once differed from the local one
-    in CI (not reproduced; a test shows the unlocked race). Holding an ``flock`` on ``<index>.lock`` around the whole save keeps every index
-    entry pointing at its own data; readers need no lock (each file is replaced atomically, a
-    data file not yet written reads as a miss). Installed once, by :func:`key_numba_cache`.
+    in CI (not reproduced; a test shows the unlocked race). Holding an ``flock`` on
+    ``<index>.lock`` around the whole save keeps every index entry pointing at its own data;
+    readers need no lock (each file is replaced atomically, a data file not yet written reads
+    as a miss). Installed once, by :func:`key_numba_cache`.
     """
     from numba.core import caching
 
