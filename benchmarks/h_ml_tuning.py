@@ -42,12 +42,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.heuristics import EPSILONS, hold_warm_memos, prepare  # noqa: E402
 from sbomp.learning.heuristic import (  # noqa: E402
-    ROLLOUT,
     load_checkpoint,
     plan_with_learned_heuristic,
     warm_up,
 )
-from sbomp.planner import PlanningInstance, checked_stall  # noqa: E402
+from sbomp.learning.search_config import presets_for  # noqa: E402
+from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
 VALIDATION_SEED_BASE = 700_000_000
@@ -57,7 +57,10 @@ def _stall(text: str) -> tuple[int, float]:
     """``--stall N:R``: (N >= 0 expansions, ratio R >= 1; N = 0: none)."""
     try:
         n_text, r_text = text.split(":")
-        return checked_stall((int(n_text), float(r_text)))
+        n, r = int(n_text), float(r_text)
+        if n < 0 or (n > 0 and not r >= 1.0):
+            raise ValueError(text)
+        return n, r
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"expected N:R, N >= 0, R >= 1, got {text!r}") from e
 
@@ -96,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         "--toggle-rollout",
         action="store_true",
         help="add rows of h_ML with the learned rollout (sbomp.learning.rollout) toggled: off "
-        "(-roll) where the anchor's ROLLOUT runs it, on (+roll) where it does not",
+        "(-roll) where the anchor's preset runs it, on (+roll) where it does not",
     )
     p.add_argument(
         "--inflation",
@@ -104,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         help="lambda of the model's inflation (repeatable: rows side by side; default the "
-        "anchor's INFLATION)",
+        "anchor's preset)",
     )
     p.add_argument(
         "--cleanup",
@@ -112,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         help="share of cleanup expansions in the incumbent rule's search, in [0, 1] "
-        "(repeatable: rows side by side; default the anchor's CLEANUP; 0 none)",
+        "(repeatable: rows side by side; default the anchor's preset; 0 none)",
     )
     p.add_argument(
         "--inherit",
@@ -120,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         help="beta in [0, 1] of the deferred nodes' key inheritance (repeatable: rows side "
-        "by side; default the anchor's INHERIT_FROM rule; 0 none)",
+        "by side; default the anchor's preset inherit_from; 0 none)",
     )
     p.add_argument(
         "--prelude",
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         help="expansion budget of the model-free prelude, >= 0 (repeatable: rows side by "
-        "side; default the anchor's PRELUDE; 0 none)",
+        "side; default the anchor's preset; 0 none)",
     )
     p.add_argument(
         "--stall",
@@ -136,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         help="the prelude's early hand-over N:R, after N expansions with an incumbent above "
-        "R eps LB (repeatable: rows side by side; default PRELUDE_STALL; 0:0 none)",
+        "R eps LB (repeatable: rows side by side; default the preset prelude_stall; 0:0 none)",
     )
     p.add_argument(
         "--probe",
@@ -144,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         help="m of the walk probes, every m-th cleanup expansion, >= 0 (repeatable: rows side "
-        "by side; default the anchor's PROBE; 0 none)",
+        "by side; default the anchor's preset; 0 none)",
     )
     p.add_argument(
         "--oracle",
@@ -208,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         for pb in probes
     ]
     if args.toggle_rollout:
-        on = not ROLLOUT[args.anchor]
+        on = not presets_for(None)[args.anchor].rollout
         tag = "+roll" if on else "-roll"
         runs += [
             (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr, st, pb)

@@ -46,8 +46,10 @@ from sbomp.learning.heuristic import (  # noqa: E402
     situation_of,
     warm_up,
 )
-from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout  # noqa: E402
+from sbomp.learning.rollout import learned_rollout  # noqa: E402
+from sbomp.learning.search_config import presets_for  # noqa: E402
 from sbomp.planner import PlanningInstance, SearchOptions  # noqa: E402
+from sbomp.search_types import IncumbentRule  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--budget",
         type=int,
-        default=BUDGET_PER_STEP,
+        default=presets_for(None)["dp"].rollout_budget_per_step,
         help="the rollout's expanded states per step of the horizon",
     )
     args = p.parse_args(argv)
@@ -92,25 +94,19 @@ def main(argv: list[str] | None = None) -> int:
             exp[("h_ML", e)] += int(m.stats["expanded"])
             for cl, row in zip(cleanups, rows[2:], strict=True):
                 field = make_field(inst, ck, anchor, e, sit)
-                res, s = inst.search(
-                    field.field,
-                    inst.table(anchor),
-                    1.0,
-                    SearchOptions(),
-                    defer=True,
-                    plan_memo=known,
-                    epsilon=e,
-                    cleanup=cl,
+                rule = IncumbentRule(known, e, cl)
+                res = inst.search(
+                    field.field, inst.table(anchor), 1.0, SearchOptions(), defer=True, rule=rule
                 )
-                secs[(row, e)] += s
-                exp[(row, e)] += int(res[9][0])
+                secs[(row, e)] += res.seconds
+                exp[(row, e)] += res.counts.expanded
                 del field
         cert = certified_start(inst, anchor)
         if not cert.certified:
             field = make_field(inst, ck, anchor, 1.0, sit)
             t = time.perf_counter()
             budget = args.budget * int(inst.lattice.i_horizon)
-            u = float(learned_rollout(field.field, inst.free_cost_to_go(), budget)[0])
+            u = learned_rollout(field.field, inst.free_cost_to_go(), budget).cost
             dt = time.perf_counter() - t
             roll.append((q, u / c_star, cert.lower_bound / c_star, dt))
             del field

@@ -68,11 +68,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         anchor=args.anchor,
         options=options,
         checkpoint=args.checkpoint,
-        certify_start=not args.no_certificate,
-        incumbent=not args.no_incumbent,
-        rollout={"default": None, "on": True, "off": False}[args.rollout],
-        prelude=args.prelude,
-        probe_every=args.probe,
+        learned=_learned_config(args),
     )
     if plan.reason is not None and args.explain_seconds > 0:
         from dataclasses import replace
@@ -105,6 +101,24 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.plot:
         print(f"  plot written to {args.plot}")
     return EXIT_OK if plan.status in ("optimal", "bounded") else EXIT_VIOLATION
+
+
+def _learned_config(args: argparse.Namespace) -> Any:
+    """``plan``'s options of the learned search as its one validated config (ml only)."""
+    if args.heuristic != "ml":
+        return None
+    from sbomp.learning.search_config import preset
+
+    return preset(
+        args.anchor,
+        args.epsilon,
+        args.checkpoint,
+        certify_start=not args.no_certificate,
+        incumbent=not args.no_incumbent,
+        rollout={"default": None, "on": True, "off": False}[args.rollout],
+        prelude=args.prelude,
+        probe_every=args.probe,
+    )
 
 
 def _plan_line(name: str, plan: Any) -> str:

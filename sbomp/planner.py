@@ -37,6 +37,7 @@ from sbomp.lattice import (
 from sbomp.plan import Plan, PlanAction, PlanState, search_stats
 from sbomp.registry import strategy
 from sbomp.scenario import Scenario
+from sbomp.search_types import IncumbentRule, SearchResult, search_result
 
 ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
 BOUNDED = ("weighted", "clamped-oracle", "table", "ml")
@@ -44,8 +45,8 @@ HEURISTICS = ADMISSIBLE + BOUNDED
 ANCHORS = ("dp", "st")
 
 
-#: the kernel's ``plan_memo`` when there are no known plans (never read)
-_NO_PLANS = np.zeros((1, 1, 1, 1, 1))
+#: the kernel's incumbent rule when there is none (its ``plan_memo`` is never read)
+_NO_RULE = IncumbentRule(np.zeros((1, 1, 1, 1, 1)), 1.0)
 
 
 @dataclass(frozen=True)
@@ -156,11 +157,7 @@ class PlanningInstance:
         exhaust: bool = False,
         label: str | None = None,
         checkpoint: str | None = None,
-        certify_start: bool = True,
-        incumbent: bool = True,
-        rollout: bool | None = None,
-        prelude: int | None = None,
-        probe_every: int | None = None,
+        learned: Any = None,
         diagnose: bool = True,
     ) -> Plan:
         """Plan with a heuristic; ``epsilon`` and ``anchor`` for the bounded ones.
@@ -169,14 +166,12 @@ class PlanningInstance:
         unless ``diagnose`` is False.
 
         ``ml`` without an ``order_table`` is the learned heuristic of ``checkpoint`` (None:
-        the shipped one; ``certify_start``: try the start certificate first, CONVENTIONS 19;
-        ``incumbent``: end with a walk as soon as one is proven within the bound, CONVENTIONS
-        20; ``rollout``: the learned rollout first, None the anchor's choice, CONVENTIONS
-        23; ``prelude``: the model-free search's expansion budget, None the anchor's
-        choice, CONVENTIONS 24; ``probe_every``: the walk probes' m, None the anchor's choice,
-        CONVENTIONS 26), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`:
+        the shipped one), see :func:`sbomp.learning.heuristic.plan_with_learned_heuristic`:
         the ``ml`` strategy of :mod:`sbomp.registry`, registered by ``import sbomp.learning``
-        (a ValueError saying so when it is not).
+        (a ValueError saying so when it is not). ``learned``: its search's configuration, a
+        :class:`sbomp.learning.search_config.LearnedSearchConfig` (then it must name the same
+        epsilon, anchor and checkpoint) or a mapping of its fields that differ from the
+        checkpoint's presets (None: the presets).
         """
         options = options or SearchOptions()
         t_start = time.perf_counter()
@@ -185,20 +180,16 @@ class PlanningInstance:
         if over is not None:
             return self.finish(over, heuristic, anchor, t_start, built_before)
         if heuristic == "ml" and order_table is None:
-            learned = strategy("ml")(
+            ml_plan = strategy("ml")(
                 self,
                 checkpoint=checkpoint,
                 epsilon=epsilon,
                 anchor=anchor,
                 options=options,
-                certify_start=certify_start,
-                incumbent=incumbent,
-                rollout=rollout,
-                prelude=prelude,
-                probe_every=probe_every,
+                config=learned,
             )
-            learned = self.finish(learned, heuristic, anchor, t_start, built_before)
-            return self._with_reason(learned, diagnose)
+            ml_plan = self.finish(ml_plan, heuristic, anchor, t_start, built_before)
+            return self._with_reason(ml_plan, diagnose)
         if heuristic not in HEURISTICS:
             raise ValueError(f"heuristic: unknown {heuristic!r} (one of {', '.join(HEURISTICS)})")
         if heuristic in BOUNDED and anchor not in ANCHORS:
@@ -227,10 +218,8 @@ class PlanningInstance:
         # the time budget covers the tables: the search gets what their building left
         left = options.max_seconds - (time.perf_counter() - t_start)
         options = replace(options, max_seconds=max(left, 0.0))
-        res, search_seconds = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
-        plan = self.plan_of_result(
-            res, label or heuristic, eps, heuristic in ADMISSIBLE, search_seconds
-        )
+        res = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
+        plan = self.plan_of_result(res, label or heuristic, eps, heuristic in ADMISSIBLE)
         plan = self.finish(plan, heuristic, anchor, t_start, built_before)
         return self._with_reason(plan, diagnose)
 
@@ -305,8 +294,8 @@ class PlanningInstance:
         options = options or SearchOptions()
         t_start = time.perf_counter()
         built_before = sum(self.build_seconds.values())
-        res, seconds = self.search(order_table, self.table(anchor), 1.0, options)
-        plan = self.plan_of_result(res, label, float(epsilon), False, seconds)
+        res = self.search(order_table, self.table(anchor), 1.0, options)
+        plan = self.plan_of_result(res, label, float(epsilon), False)
         return self.finish(plan, "table", anchor, t_start, built_before)
 
     def search(
@@ -318,40 +307,18 @@ class PlanningInstance:
         *,
         exhaust: bool = False,
         defer: bool = False,
-        plan_memo: np.ndarray | None = None,
-        epsilon: float = 1.0,
-        cleanup: float = 0.0,
-        inherit: float = 0.0,
-        initial_incumbent: float = np.inf,
-        stall: tuple[int, float] = (0, 0.0),
-        probe_every: int = 0,
-    ) -> tuple[Any, float]:
-        """One run of the A* kernel (:func:`sbomp.astar.astar`): its raw result (also kept as
-        ``last_search``) and its wall time [s]. ``h_order`` is anything the kernel can index
-        like a table (an array, or h_ML's lazy field with ``defer=True``). ``plan_memo`` (with
-        ``defer``): the known plans' costs (U + 1 per state) that ``h_order`` writes as it
-        evaluates; given, the search stops as soon as one is proven within ``epsilon`` times
-        the optimum (the incumbent rule; ``h_order`` must lie in [h_bound, epsilon *
-        h_bound]); ``cleanup`` in [0, 1] is the share of the expansions after the first
-        incumbent that are cleanup expansions (the node of least g + h_bound:
-        :func:`sbomp.astar.astar`); ``inherit`` in [0, 1] is beta of the deferred nodes' key
-        inheritance (the same function); ``initial_incumbent`` [J] the cost of a feasible
-        plan from the start known beforehand (the kernel's ``inc_init``: returned as goal 0
-        with ``stats[4]`` = 1 when the search proves it; inf: none); ``stall`` = (n, r): with
-        ``plan_memo``, the search stops as if its budget were spent once it has expanded n
-        nodes while its incumbent costs more than r * epsilon * LB (``stats[5]`` = 1; the
-        kernel's ``stall_after``, ``stall_ratio``; n = 0: never); ``probe_every`` = m: with
-        ``plan_memo`` and ``cleanup``, every m-th cleanup expansion probes its node's walks
-        for a cheaper incumbent (the kernel's ``probe_every``; 0: never)."""
-        for name, value in (("cleanup", cleanup), ("inherit", inherit)):
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name}: must lie in [0, 1], got {value}")
-        stall_after, stall_ratio = checked_stall(stall)
-        if probe_every < 0:
-            raise ValueError(f"probe_every: must be >= 0, got {probe_every}")
+        rule: IncumbentRule | None = None,
+    ) -> SearchResult:
+        """One run of the A* kernel (:func:`sbomp.astar.astar`), its :class:`SearchResult`
+        (also kept as ``last_search``). ``h_order`` is anything the kernel can index like a
+        table (an array, or h_ML's lazy field with ``defer=True``). ``rule`` (with ``defer``):
+        the incumbent rule (:class:`sbomp.search_types.IncumbentRule`; ``h_order`` must lie in
+        [h_bound, epsilon * h_bound]): the search stops as soon as a known plan is proven
+        within epsilon times the optimum; None: A* (weighted by ``weight``)."""
+        use = _NO_RULE if rule is None else rule.checked()
         index = self.take_state_index()
         t = time.perf_counter()
-        res = astar(
+        raw = astar(
             self.lattice,
             self.free_cost_to_go(),
             h_order,
@@ -363,19 +330,19 @@ class PlanningInstance:
             exhaust,
             index,
             defer,
-            _NO_PLANS if plan_memo is None else plan_memo,
-            float(epsilon) if plan_memo is not None else 0.0,
-            float(cleanup),
-            float(inherit),
-            float(initial_incumbent),
-            stall_after,
-            stall_ratio,
-            int(probe_every),
+            use.plan_memo,
+            use.epsilon if rule is not None else 0.0,
+            use.cleanup,
+            use.inherit,
+            use.initial,
+            use.stall_after,
+            use.stall_ratio,
+            use.probe_every,
         )
-        seconds = time.perf_counter() - t
-        self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
+        res = search_result(raw, time.perf_counter() - t)
+        self.return_state_index(index, res.keys)  # (not on an exception: then it is dropped)
         self.last_search = res
-        return res, seconds
+        return res
 
     def tables_used(self, heuristic: str, anchor: str = "st") -> list[str]:
         """Names of the tables a heuristic needs (V_free always: it is the terminal cost)."""
@@ -396,27 +363,28 @@ class PlanningInstance:
 
     def plan_of_result(
         self,
-        res: Any,
+        res: SearchResult,
         name: str,
         eps: float,
         admissible: bool,
-        secs: float,
         tail: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None,
     ) -> Plan:
-        """The plan of a kernel result. ``tail``: where the goal is not terminal (the incumbent
-        rule, ``stats[4]`` = 1), the walk that continues it to the horizon: the states reached
-        (int [n, 5]: i, lane, code, j, k), their accelerations [m/s^2], the walk's cost [J]
-        (its steps and terminal cost) and the lane change each step starts (int [n])."""
-        status_code, goal, keys, g, parent, acc, lcs, term, _order, stats, lb = res
-        if (tail is None) != (stats[4] == 0):
+        """The plan of a search result (its ``seconds`` the plan's). ``tail``: where the goal
+        is not terminal (the incumbent rule, ``counts.incumbent_walk`` = 1), the walk that
+        continues it to the horizon: the states reached (int [n, 5]: i, lane, code, j, k),
+        their accelerations [m/s^2], the walk's cost [J] (its steps and terminal cost) and the
+        lane change each step starts (int [n])."""
+        status_code, goal, keys, g, parent, acc, lcs, term = res[:8]
+        counts, lb = res.counts, res.lower_bound
+        if (tail is None) != (counts.incumbent_walk == 0):
             raise ValueError("tail: required exactly when the goal is an incumbent's node")
         L = self.lattice
         stats_d: dict[str, float] = {
-            "expanded": int(stats[0]),
-            "generated": int(stats[1]),
-            "reopened": int(stats[2]),
-            "nodes": int(stats[3]),
-            "seconds": secs,
+            "expanded": counts.expanded,
+            "generated": counts.generated,
+            "reopened": counts.reopened,
+            "nodes": counts.nodes,
+            "seconds": res.seconds,
         }
         if goal < 0:
             status = "budget" if status_code == STATUS_BUDGET else "infeasible"
@@ -451,15 +419,6 @@ class PlanningInstance:
 
     def start_is_safe(self) -> bool:
         return bool(start_safe(self.lattice))
-
-
-def checked_stall(stall: tuple[int, float]) -> tuple[int, float]:
-    """A stall rule (n, r) of :meth:`PlanningInstance.search` as (int, float): n >= 0
-    expansions (0: none) and, where n > 0, a ratio r >= 1; else a ValueError."""
-    n, r = int(stall[0]), float(stall[1])
-    if n < 0 or (n > 0 and not r >= 1.0):
-        raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {stall}")
-    return n, r
 
 
 def plan_state(L: Lattice, i: int, lane: int, c: int, j: int, k: int) -> PlanState:

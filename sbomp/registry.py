@@ -7,8 +7,9 @@ strategy* here, and :meth:`sbomp.planner.PlanningInstance.plan` asks for it by n
     register_strategy("ml", plan_ml)        # done by ``import sbomp.learning``
     strategy("ml")(inst, epsilon=1.1, ...)  # what the planner does for heuristic "ml"
 
-A strategy is a callable ``fn(inst, *, checkpoint, epsilon, anchor, options, certify_start,
-incumbent, rollout, prelude, probe_every) -> Plan``. ``import sbomp.learning`` registers h_ML
+A strategy is a callable ``fn(inst, *, checkpoint, epsilon, anchor, options, config) ->
+Plan`` (``config``: the strategy's own configuration object or a mapping of its fields; None:
+its defaults). ``import sbomp.learning`` registers h_ML
 (cheaply: the heavy modules load on the first plan); the CLI, the audit and the public API
 (``sbomp.plan``) import it for the ``ml`` heuristic.
 """

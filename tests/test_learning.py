@@ -49,9 +49,11 @@ from sbomp.learning.representation import (
     plot_situation,
     situation_of_lattice,
 )
+from sbomp.learning.search_config import preset, rollout_budget
 from sbomp.model import min_energy_per_metre
 from sbomp.plan import load_plan
 from sbomp.planner import PlanningInstance, SearchOptions
+from sbomp.search_types import IncumbentRule
 from sbomp.suite import builtin_scenario, random_scenario
 
 TINY = dict(per_shard=2, small_fraction=1.0, rows_search=300, rows_uniform=100, rows_paper=400)
@@ -236,7 +238,7 @@ def test_paper_labels_follow_algorithm_1() -> None:
         inst.plan("dp", exhaust=True, options=SearchOptions(max_seconds=1e9))
         res = inst.last_search
         ids, lab = _paper_labels(res)
-        idx = _decode(res[2][ids], inst.shape, inst.lattice.n_j)
+        idx = _decode(res.keys[ids], inst.shape, inst.lattice.n_j)
         hs = h[tuple(idx.T)]
         fin = np.isfinite(lab)
         assert np.all(lab[fin] >= hs[fin] * (1 - 1e-9) - 1e-6)
@@ -830,15 +832,13 @@ def test_an_initial_incumbent_is_returned_by_the_start_node_once_proven() -> Non
     c_star = inst.oracle()[1]
     h = inst.table("dp")
     memo = np.zeros(inst.shape)
-    res, _s = inst.search(
-        h, h, 1.0, SearchOptions(), defer=True, plan_memo=memo, epsilon=1e9,
-        initial_incumbent=1.5 * c_star,
-    )  # fmt: skip
-    assert res[1] == 0 and res[9][4] == 1 and res[9][0] == 1
-    assert res[10] <= c_star * (1 + 1e-9)
-    plain, _s = inst.search(h, h, 1.0, SearchOptions(), defer=True, plan_memo=memo, epsilon=1.0)
-    assert plain[9][4] == 0 and plain[1] > 0
-    assert plain[3][plain[1]] + plain[7][plain[1]] == pytest.approx(c_star, rel=1e-9)
+    rule = IncumbentRule(memo, 1e9, initial=1.5 * c_star)
+    res = inst.search(h, h, 1.0, SearchOptions(), defer=True, rule=rule)
+    assert res.goal == 0 and res.counts.incumbent_walk == 1 and res.counts.expanded == 1
+    assert res.lower_bound <= c_star * (1 + 1e-9)
+    plain = inst.search(h, h, 1.0, SearchOptions(), defer=True, rule=IncumbentRule(memo, 1.0))
+    assert plain.counts.incumbent_walk == 0 and plain.goal > 0
+    assert plain.g[plain.goal] + plain.term[plain.goal] == pytest.approx(c_star, rel=1e-9)
 
 
 def test_learned_rollout_is_a_real_plan_and_seeds_the_search() -> None:
@@ -878,24 +878,25 @@ def test_a_search_seeded_by_the_rollout_at_cleanup_share_1_never_reads_the_model
     expansion is a cleanup (g + h_A order): the lazy field is never read, and the search with
     the anchor's table as its ordering table is the same search."""
     from sbomp.learning.heuristic import anchor_walks, load_checkpoint, make_field
-    from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout
+    from sbomp.learning.rollout import learned_rollout
 
     inst = PlanningInstance(builtin_scenario("queue_at_light"))
     ck = load_checkpoint(None)
     h = inst.table("dp")
     field = make_field(inst, ck, "dp", 1.05, walks=anchor_walks(inst, "dp"))
-    budget = BUDGET_PER_STEP * int(inst.lattice.i_horizon)
+    budget = rollout_budget(preset("dp", 1.05), inst.lattice.i_horizon)
     roll = learned_rollout(field.field, inst.free_cost_to_go(), budget)
-    assert math.isfinite(roll[0])
+    assert math.isfinite(roll.cost)
     before = field.evaluations
-    kw = {"defer": True, "plan_memo": field.plan_memo, "epsilon": 1.05, "cleanup": 1.0}
-    lazy, _s = inst.search(field.field, h, 1.0, SearchOptions(), initial_incumbent=roll[0], **kw)
+    rule = IncumbentRule(field.plan_memo, 1.05, cleanup=1.0, initial=roll.cost)
+    lazy = inst.search(field.field, h, 1.0, SearchOptions(), defer=True, rule=rule)
     assert field.evaluations == before
-    table, _s = inst.search(h, h, 1.0, SearchOptions(), initial_incumbent=roll[0], **kw)
-    assert lazy[1] == table[1] and lazy[10] == table[10]
-    assert np.array_equal(lazy[9], table[9]) and np.array_equal(lazy[2], table[2])
+    table = inst.search(h, h, 1.0, SearchOptions(), defer=True, rule=rule)
+    assert lazy.goal == table.goal and lazy.lower_bound == table.lower_bound
+    assert lazy.counts == table.counts and np.array_equal(lazy.keys, table.keys)
     plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", probe_every=0)
-    assert plan.stats["evaluations"] == int(roll[6]) and plan.stats["expanded"] == table[9][0]
+    assert plan.stats["evaluations"] == roll.evaluations
+    assert plan.stats["expanded"] == table.counts.expanded
 
 
 def test_walk_probes_find_incumbents_without_the_model() -> None:
@@ -907,46 +908,41 @@ def test_walk_probes_find_incumbents_without_the_model() -> None:
     The bound holds (LB <= C*, cost <= eps C*) and the plan passes the independent checker.
     A table that is an array records nothing: probing it is the search without probes."""
     from sbomp.learning.heuristic import anchor_walks, load_checkpoint, make_field
-    from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout
+    from sbomp.learning.rollout import learned_rollout
     from sbomp.scenario import scenario_to_dict
     from verification.checker import check_plan
 
     inst = PlanningInstance(builtin_scenario("queue_at_light"))
     c_star = inst.oracle()[1]
     h = inst.table("dp")
-    kw = {"defer": True, "epsilon": 1.05, "cleanup": 1.0}
     searches = {}
     for m in (0, 64):
         field = make_field(inst, load_checkpoint(None), "dp", 1.05, walks=anchor_walks(inst, "dp"))
-        budget = BUDGET_PER_STEP * int(inst.lattice.i_horizon)
+        budget = rollout_budget(preset("dp", 1.05), inst.lattice.i_horizon)
         roll = learned_rollout(field.field, inst.free_cost_to_go(), budget)
-        assert math.isfinite(roll[0]) and roll[0] > 1.05 * c_star  # not proven by itself
+        assert math.isfinite(roll.cost) and roll.cost > 1.05 * c_star  # not proven by itself
         before = field.evaluations
-        res, _s = inst.search(
-            field.field, h, 1.0, SearchOptions(), plan_memo=field.plan_memo,
-            initial_incumbent=roll[0], probe_every=m, **kw,
-        )  # fmt: skip
+        rule = IncumbentRule(field.plan_memo, 1.05, 1.0, initial=roll.cost, probe_every=m)
+        res = inst.search(field.field, h, 1.0, SearchOptions(), defer=True, rule=rule)
         assert field.evaluations == before
-        assert res[0] == 0 and res[10] <= c_star * (1 + 1e-9)
+        assert res.status == 0 and res.lower_bound <= c_star * (1 + 1e-9)
         searches[m] = res
     plain, probed = searches[0], searches[64]
-    assert plain[9][4] == 0 and probed[9][4] == 1
-    assert probed[9][0] < 0.9 * plain[9][0]
+    assert plain.counts.incumbent_walk == 0 and probed.counts.incumbent_walk == 1
+    assert probed.counts.expanded < 0.9 * plain.counts.expanded
     memo = np.zeros(inst.shape)
     for m in (0, 64):
-        table, _s = inst.search(
-            h, h, 1.0, SearchOptions(), plan_memo=memo, initial_incumbent=roll[0],
-            probe_every=m, **kw,
-        )  # fmt: skip
-        assert np.array_equal(table[9], plain[9]) and table[1] == plain[1]
+        rule = IncumbentRule(memo, 1.05, 1.0, initial=roll.cost, probe_every=m)
+        table = inst.search(h, h, 1.0, SearchOptions(), defer=True, rule=rule)
+        assert table.counts == plain.counts and table.goal == plain.goal
     plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", probe_every=64)
-    assert plan.stats["incumbent"] == 1 and plan.stats["expanded"] == probed[9][0]
+    assert plan.stats["incumbent"] == 1 and plan.stats["expanded"] == probed.counts.expanded
     assert plan.cost <= 1.05 * c_star * (1 + 1e-9)
     assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
     with pytest.raises(ValueError, match="probe_every"):
         plan_with_learned_heuristic(inst, epsilon=1.05, anchor="dp", probe_every=-1)
     with pytest.raises(ValueError, match="probe_every"):
-        inst.search(h, h, 1.0, SearchOptions(), probe_every=-1)
+        inst.search(h, h, 1.0, SearchOptions(), rule=IncumbentRule(memo, 1.05, probe_every=-1))
 
 
 def test_a_search_stopped_by_its_budget_returns_the_cheapest_known_plan() -> None:
@@ -973,7 +969,6 @@ def test_the_prelude_settles_a_short_search_without_the_model() -> None:
     """Random scenario 17, h_ST, eps 1.05: the start certificate does not settle it, the
     model-free prelude (CONVENTIONS 24) does within its budget: no situation tables built, no
     model evaluation, a plan within eps C* that the independent checker accepts."""
-    from sbomp.learning.heuristic import PRELUDE
     from sbomp.scenario import scenario_to_dict
     from verification.checker import check_plan
 
@@ -982,7 +977,7 @@ def test_the_prelude_settles_a_short_search_without_the_model() -> None:
     plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st")
     assert plan.stats["certified_start"] == 0 and plan.stats["prelude"] == 1
     assert plan.stats["evaluations"] == 0
-    assert plan.stats["expanded"] == plan.stats["prelude_expanded"] <= PRELUDE["st"]
+    assert plan.stats["expanded"] == plan.stats["prelude_expanded"] <= preset("st", 1.05).prelude
     assert not any(k.startswith("situation") for k in inst.build_seconds)
     assert plan.status == "bounded" and plan.cost <= 1.05 * c_star * (1 + 1e-9)
     assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
@@ -1026,8 +1021,8 @@ def test_a_stalled_prelude_hands_over_early_to_the_same_learned_search() -> None
     soon as it has expanded 16 nodes and holds an incumbent it has not proven (the kernel's
     stall flag set, status budget); the learned search that follows is the one without a
     prelude, and a stall ratio no incumbent reaches never hands over early."""
-    from sbomp.learning.heuristic import _give_back, _run_prelude, anchor_walks
-    from sbomp.plan import Plan
+    from sbomp.learning.heuristic import _give_back, anchor_walks
+    from sbomp.learning.stages import Deadline, LearnedRun, prelude_stage
 
     inst = PlanningInstance(random_scenario(20, small=False))
     early = plan_with_learned_heuristic(
@@ -1041,13 +1036,13 @@ def test_a_stalled_prelude_hands_over_early_to_the_same_learned_search() -> None
     assert inst.last_search is not None
     ck = load_checkpoint(None)
     walks = anchor_walks(inst, "st")
-    got = _run_prelude(
-        inst, ck, "st", 1.05, walks, inst.table("st"), SearchOptions(), 128, (16, 1.0)
-    )
+    cfg = preset("st", 1.05, prelude=128, stall=(16, 1.0))
+    run = LearnedRun(inst, cfg, ck, SearchOptions(), Deadline(60.0), walks, 0.0, 0.0)
+    got = prelude_stage(run)
     _give_back(walks.memo)
-    assert not isinstance(got, Plan) and got[0]["expanded"] == n_pre
+    assert got is None and run.prelude is not None and run.prelude["expanded"] == n_pre
     pre_res = inst.last_search
-    assert pre_res[0] == 2 and pre_res[9][5] == 1  # STATUS_BUDGET, stalled
+    assert pre_res.status == 2 and pre_res.counts.stalled == 1  # STATUS_BUDGET, stalled
     never = plan_with_learned_heuristic(
         inst, epsilon=1.05, anchor="st", prelude=128, stall=(16, 1e9)
     )

@@ -77,7 +77,7 @@ def test_h_ml_exits_have_the_same_stats() -> None:
     )
     for name, anchor, eps, kw in runs:
         inst = PlanningInstance(builtin_scenario(name))
-        plan = inst.plan("ml", epsilon=eps, anchor=anchor, **kw)
+        plan = inst.plan("ml", epsilon=eps, anchor=anchor, learned=kw)
         stats = _valid(plan)
         flags = ("certified_start", "prelude", "rollout")
         seen.add(next((f for f in flags if stats[f]), "search"))

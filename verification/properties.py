@@ -204,7 +204,7 @@ def optimal_path_layers(inst: PlanningInstance) -> np.ndarray:
         return out
     inst.plan("zero", exhaust=True)
     res = inst.last_search
-    keys, g = res[2][1:], res[3][1:]
+    keys, g = res.keys[1:], res.g[1:]
     L = inst.lattice
     k = keys % L.n_k
     rest = keys // L.n_k

@@ -20,6 +20,8 @@ memoises them, so a search that follows an uncertified start reads them back for
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import numba
 import numpy as np
 
@@ -32,11 +34,35 @@ INF = np.inf
 MAX_TRIES = 3
 
 
+class Certificate(NamedTuple):
+    """A start certificate (:func:`_start_certificate`): ``certified`` (U <= LB (1 +
+    CERT_TOL)), ``lower`` LB and ``upper`` U [J], the ``first`` step (int [4]: action column,
+    next lane, next code, lane change started), the walk's states ``path`` (int [n, 5]), its
+    accelerations ``acc`` [m/s^2] and step costs ``step_cost`` [J], and the terminal cost
+    ``tail`` [J] of its last state."""
+
+    certified: bool
+    lower: float
+    upper: float
+    first: np.ndarray
+    path: np.ndarray
+    acc: np.ndarray
+    step_cost: np.ndarray
+    tail: float
+
+
+def start_certificate(L: Any, A: Any, eps: float = 1.0) -> Certificate:
+    """The start certificate of lattice ``L`` with the anchor context ``A``
+    (:func:`_start_certificate`), as a :class:`Certificate`."""
+    ok, lower, upper, *rest = _certificate_unmanaged(L, A, float(eps))
+    return Certificate(bool(ok), float(lower), float(upper), *rest)
+
+
 @numba.njit(cache=True)
-def start_certificate(L, A, eps=1.0):  # type: ignore[no-untyped-def]
-    """The start certificate (:func:`_start_certificate`), its walks reading the lattice and
-    the anchor context without reference counts (:mod:`sbomp.learning.unmanaged`; the
-    returned arrays are the kernel's own)."""
+def _certificate_unmanaged(L, A, eps):  # type: ignore[no-untyped-def]
+    """:func:`_start_certificate`, its walks reading the lattice and the anchor context
+    without reference counts (:mod:`sbomp.learning.unmanaged`; the returned arrays are the
+    kernel's own)."""
     return _start_certificate(unmanaged(L), unmanaged(A), eps)
 
 

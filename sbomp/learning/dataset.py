@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from sbomp.astar import STATUS_BUDGET
 from sbomp.learning.representation import (
     SCALAR_FIELDS,
     RepresentationConfig,
@@ -159,7 +160,7 @@ def _decode(keys: np.ndarray, shape: tuple[int, ...], n_j: int) -> np.ndarray:
 
 def _paper_labels(res: Any) -> tuple[np.ndarray, np.ndarray]:
     """Algorithm 1 labels of an exhaustive search result: (node ids, labels [J])."""
-    _status, _goal, keys, g, parent, _acc, _lcs, term, order, _stats, _lb = res
+    keys, g, parent, term, order = res.keys, res.g, res.parent, res.term, res.order
     n = keys.shape[0]
     label = np.full(n, np.nan)
     closed = order >= 0
@@ -226,8 +227,8 @@ def scenario_record(cfg: DatasetConfig, n: int) -> dict[str, Any]:
         ):
             inst.plan(heuristic, anchor=anchor, epsilon=eps, options=budget)
             res = inst.last_search
-            ok = (res[2] >= 0) & (res[7] < 0.0)
-            keys.append(res[2][ok])
+            ok = (res.keys >= 0) & (res.term < 0.0)
+            keys.append(res.keys[ok])
         visited = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
         if visited.size > cfg.rows_search:
             visited = np.sort(rng.choice(visited, cfg.rows_search, replace=False))
@@ -246,15 +247,15 @@ def scenario_record(cfg: DatasetConfig, n: int) -> dict[str, Any]:
         opts = SearchOptions(max_expansions=cfg.paper_budget, max_seconds=1e9)
         inst.plan("dp", options=opts, exhaust=True)
         res = inst.last_search
-        attrs["paper_expanded"] = int(res[9][0])
-        if res[0] == 2:  # budget: not exhaustive, labels would be wrong
+        attrs["paper_expanded"] = res.counts.expanded
+        if res.status == STATUS_BUDGET:  # not exhaustive, labels would be wrong
             attrs["skipped"] = f"exhaustive search exceeded {cfg.paper_budget} expansions"
             return {"attrs": attrs, "grid": grid, "rows": _empty_rows()}
         ids, lab = _paper_labels(res)
         if ids.size > cfg.rows_paper:
             pick = np.sort(rng.choice(ids.size, cfg.rows_paper, replace=False))
             ids, lab = ids[pick], lab[pick]
-        idx = _decode(res[2][ids], shape, L.n_j)
+        idx = _decode(res.keys[ids], shape, L.n_j)
         label = lab
         source = np.where(np.isfinite(lab), SRC_BRANCH, SRC_DEAD)
     i, lane, c, j, k = (idx[:, q] for q in range(5))

@@ -9,8 +9,8 @@ time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c
     h = clamp(min(w (h_A + e_scale * max(z, 0)), U_min), h_A, eps * h_A)   otherwise,
     h = eps * h_A                                  where the dead-end logit fires (U_min = inf),
 
-(w = 1 + lambda (eps - 1), the inflation of :data:`INFLATION`: 1 for h_DP, 1 + (eps - 1) / 2
-for h_ST)
+(w = 1 + lambda (eps - 1), the inflation lambda of the learned search's config: its presets,
+sbomp/data/h_ml_search.json, give 0 for h_DP and 0.5 for h_ST)
 from the node's features (:func:`sbomp.learning.features.node_features`: the situation grid
 seen from the node's virtual obstacle, and the anchor's own-lane walks with their upper
 bounds U) and the exported MLP weights, evaluated in numba. It is a value field over the whole
@@ -33,7 +33,6 @@ recompiles it instead of running stale cached code.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import operator
@@ -56,7 +55,7 @@ from numba.extending import overload
 
 from sbomp.astar import lookup, probe
 from sbomp.kernels import NO_REFCOUNT
-from sbomp.learning.certificate import start_certificate
+from sbomp.learning.certificate import Certificate, start_certificate
 from sbomp.learning.features import (
     MEMO_POOL,
     AnchorContext,
@@ -95,62 +94,6 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"
 MAX_GRID_CELLS = 20_000_000
 #: how far (factor) outside the training data's range of a planning setting the model is used
 SUPPORT_FACTOR = 2.0
-#: per anchor, the default inflation lambda of the model's estimate (the field uses
-#: min(w * estimate, U_min) with w = 1 + lambda (eps - 1), clamped to the band; CONVENTIONS 21).
-#: Chosen on the validation seeds (benchmarks/h_ml_tuning.py --inflation): with h_ST, 0.5 cuts
-#: the expansions at eps 1.5 to a third and is saturated beyond; with h_DP every lambda > 0
-#: costs expansions (the band is far below h_*, and its top is weighted A*), and lambda < 0
-#: (allowed down to -1: a deflation, still inside the band) helps at eps <= 1.1 only.
-INFLATION = {"dp": 0.0, "st": 0.5}
-#: per anchor, the share of cleanup expansions in the incumbent rule's search: once a walk is
-#: known, that share of the expansions take the node of least g + h_A, which raises the lower
-#: bound the rule needs (0: none; CONVENTIONS 20). Chosen on the validation seeds
-#: (benchmarks/h_ml_tuning.py --cleanup): see CONVENTIONS 20 and 23 for the figures (h_DP
-#: takes 1 behind the learned rollout's incumbent: every expansion then raises the bound).
-CLEANUP = {"dp": 1.0, "st": 0.75}
-#: per anchor, whether the learned rollout (:mod:`sbomp.learning.rollout`) runs before the
-#: incumbent rule's search (CONVENTIONS 23): with h_DP the lower bound is loose and the search
-#: long, and the rollout's plan (median 1.02 C*) is the incumbent that ends it; with h_ST the
-#: searches are short, and it pays since the field's evaluations are inlined (its estimate
-#: half as costly: fewer expansions and 3-10 % less wall time at every eps on two validation
-#: sets). Chosen on the validation seeds (benchmarks/h_ml_tuning.py --toggle-rollout).
-ROLLOUT = {"dp": True, "st": True}
-#: per anchor, the eps from which the deferred nodes of the incumbent rule's search inherit
-#: their parent's key ratio h_ML / h_A (beta = 1 of :func:`sbomp.astar.astar`'s ``inherit``;
-#: below it beta = 0, every deferred entry g + h_A, A*'s exact order): a node that a cleanup
-#: expansion takes first is then never evaluated. Chosen on the validation seeds
-#: (benchmarks/h_ml_tuning.py --inherit --oracle; CONVENTIONS 22): with h_DP, beta = 1 at
-#: eps <= 1.1 costs 10-14 % more expansions and the oracle-gain target at 1.1, at 1.25 it
-#: keeps only 77 % of the oracle's reduction on validation (65 % on the benchmark's set), and
-#: since the searches lost their reference-count overhead its wall-time win at 1.25 is gone
-#: (weighted A* gained more); so h_DP takes beta = 1 at 1.5 only (measured there, not between).
-INHERIT_FROM = {"dp": 1.5, "st": 1.0}
-#: per anchor, the expansion budget of the prelude (CONVENTIONS 24; 0: none): where the start
-#: certificate does not settle an instance, the incumbent rule's search first runs model-free,
-#: ordered by g + h_A with every node's walks recorded as plans, for at most this many
-#: expansions; only where that does not end the planning are the situation tables built and
-#: the learned search run. Chosen on the validation seeds (benchmarks/h_ml_tuning.py
-#: --prelude): see CONVENTIONS 24 for the figures.
-PRELUDE = {"dp": 0, "st": 128}
-#: the prelude's early hand-over (n, r) (CONVENTIONS 24; n = 0: none): after n expansions the
-#: prelude hands over to the learned search as soon as its incumbent costs more than
-#: r * eps * LB (LB = min over OPEN of g + h_A). On the validation seeds the ratio
-#: incumbent / (eps LB) hardly moves in a prelude that does not end the planning, and where it
-#: does the ratio is inf (no walk yet) or close to 1 before the end. Chosen there
-#: (benchmarks/h_ml_tuning.py --stall): see CONVENTIONS 24.
-PRELUDE_STALL = (32, 1.2)
-#: per anchor, m of the incumbent rule's walk probes (CONVENTIONS 26; 0: none): every m-th
-#: cleanup expansion records its node's anchor walks as a plan (:func:`sbomp.astar.astar`'s
-#: ``probe_every``). With h_DP every expansion behind the rollout is a cleanup (CLEANUP 1), so
-#: without probes the search finds no plan but at terminal nodes and ends only where LB
-#: reaches the cheapest of them. Chosen on the validation seeds (benchmarks/h_ml_tuning.py
-#: --probe): see CONVENTIONS 26.
-PROBE = {"dp": 64, "st": 0}
-
-
-def inherit_beta(anchor: str, epsilon: float) -> float:
-    """beta of the search's key inheritance for an anchor and eps (:data:`INHERIT_FROM`)."""
-    return 1.0 if epsilon >= INHERIT_FROM[anchor] else 0.0
 
 
 class CheckpointError(ValueError):
@@ -541,7 +484,7 @@ def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         return np.inf, False
     if not state_ok(L, i, lane, c, j, k):  # never entered: any value in the band will do
         return h_a, False
-    if not V.model:  # the prelude (PRELUDE): the anchor's value, the walks' plans recorded
+    if not V.model:  # the prelude (CONVENTIONS 24): the anchor's value, the walks' plans recorded
         record_walks(V, i, lane, c, j, k)
         return h_a, False
     # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
@@ -740,8 +683,8 @@ def make_field(
     the anchor context to use, with the walks already memoised in it (with ``owns_walks`` it
     then belongs to the field: its memo goes back to the pool with the field's); default a
     fresh one. ``inflation`` lambda: the model's estimate is multiplied by 1 + lambda (eps - 1)
-    before the cap and the clamp (:data:`INFLATION`). ``model=False``: the prelude's field
-    (:data:`PRELUDE`): every value is h_A, the walks' plans are recorded, the model and the
+    before the cap and the clamp (CONVENTIONS 21). ``model=False``: the prelude's field
+    (CONVENTIONS 24): every value is h_A, the walks' plans are recorded, the model and the
     situation are never read (``sit`` default :func:`no_situation`)."""
     walks = walks if walks is not None else anchor_walks(inst, anchor)
     field_memo = MEMO_POOL.take(inst.shape)
@@ -835,355 +778,119 @@ def _full_stats(fn: Callable[..., Any]) -> Callable[..., Any]:
 @_full_stats
 def plan_with_learned_heuristic(
     inst: Any,
+    config: Any = None,
     *,
-    checkpoint: str | None = None,
-    epsilon: float = 1.1,
-    anchor: str = "st",
     options: Any = None,
-    dense: bool = False,
-    certify_start: bool = True,
-    incumbent: bool = True,
-    inflation: float | None = None,
     expect: RepresentationConfig | None = None,
-    cleanup: float | None = None,
-    inherit: float | None = None,
-    rollout: bool | None = None,
-    prelude: int | None = None,
-    stall: tuple[int, float] | None = None,
-    probe_every: int | None = None,
+    **settings: Any,
 ) -> Any:
     """Plan with h_ML clamped to [h_A, eps h_A]; returns a :class:`sbomp.plan.Plan`.
 
-    ``checkpoint`` None = the shipped default. ``anchor`` dp (the paper) or st. The plan's
-    heuristic is ``ml-<anchor>``; its stats add ``table_seconds`` (the anchor tables and the
-    situation tables this plan uses, charged in full even when the instance had them cached,
-    as :meth:`PlanningInstance.plan` charges its tables), ``inference_seconds`` (the part of
-    the search spent evaluating the model, measured by re-timing the evaluated states),
-    ``search_seconds`` (the rest), ``evaluations``, ``certified_start`` (1: the start
-    certificate gave the plan) and ``wall_seconds`` (the whole call's wall time without table
-    building and without the re-timing).
+    ``config``: a :class:`sbomp.learning.search_config.LearnedSearchConfig`, or a mapping of
+    its fields (None: the checkpoint's presets); ``settings``: ``anchor`` (dp, the paper, or
+    st), ``epsilon``, ``checkpoint`` (None: the shipped one) and any other field of the config
+    (:func:`sbomp.learning.search_config.preset`: ``incumbent``, ``cleanup``, ``rollout``,
+    ``prelude``, ``stall``, ``probe_every``...; None: the preset). ``options``: the search
+    budgets; ``options.max_seconds`` is one deadline for the whole pipeline, tables included
+    (issue 28). ``expect``: the representation the checkpoint must have been trained on.
 
-    ``certify_start=True`` (default) first tries the start certificate
-    (:mod:`sbomp.learning.certificate`, CONVENTIONS 19): where the anchor's own walk from a
-    best first step costs no more than the anchor's lower bound, that walk is the plan
-    (optimal, status ``optimal``; its ``expanded`` are the walk's steps) and neither the model
-    nor a search is needed; where no first step has a finite anchor value, the plan is
-    ``infeasible`` at once (the plan the anchor's A* would report after expanding the start).
-    Otherwise the learned search runs, reading back the walks the certificate memoised.
-
-    ``incumbent=True`` (default; CONVENTIONS 20) adds the incumbent rule: the walks are real
-    plans, and one proven within the bound ends the planning. At the start, a walk of cost
-    U <= eps * LB is the plan (status ``bounded``, ``certified_start`` 1); in the search, the
-    cheapest path + walk seen so far is returned as soon as it costs no more than the f at
-    the top of OPEN or eps times the lower bound min over OPEN of g + h_A (``incumbent`` 1 in
-    the stats when the plan ends with such a walk).
-    ``inflation``: lambda of :func:`make_field` (None: the anchor's :data:`INFLATION`).
-    ``cleanup``: with the incumbent rule, the share (in [0, 1]) of the expansions after the
-    first walk is found that take the node of least g + h_A instead of the top of OPEN (None:
-    the anchor's :data:`CLEANUP`; 0: none).
-    ``inherit``: with the incumbent rule, beta in [0, 1] of the deferred nodes' key
-    inheritance (:func:`sbomp.astar.astar`; None: :func:`inherit_beta`, 1 from the anchor's
-    :data:`INHERIT_FROM` on, else 0; 0: every deferred entry is g + h_A).
-    ``rollout`` (None: the anchor's :data:`ROLLOUT`; with the incumbent rule): before the
-    search, the learned rollout (:mod:`sbomp.learning.rollout`) from the start; its plan of
-    cost U settles the instance when U <= eps LB with the start certificate's LB (status
-    ``bounded``, or ``optimal`` where U <= LB (1 + CERT_TOL)), else it is the search's first
-    incumbent (CONVENTIONS 23). The stats add ``rollout`` (1: the plan is the rollout's)
-    and ``rollout_seconds`` (counted in ``inference_seconds``; its model estimates in
-    ``evaluations``).
-    ``prelude`` (None: the anchor's :data:`PRELUDE`; with the incumbent rule): the expansion
-    budget of the model-free search that runs before the situation tables and the learned
-    search (CONVENTIONS 24); where it ends the planning, the stats' ``prelude`` is 1 (and
-    ``evaluations`` 0), else its expansions are counted in the plan's and in
-    ``prelude_expanded``. ``stall`` = (n, r) (None: :data:`PRELUDE_STALL`; n = 0: none): the
-    prelude hands over early once it has expanded n nodes while its incumbent costs more than
-    r eps LB.
-    ``probe_every`` = m (None: the anchor's :data:`PROBE`; with the incumbent rule; 0: none):
-    every m-th cleanup expansion of the search probes its node's anchor walks for a cheaper
-    incumbent (CONVENTIONS 26).
+    The plan runs the stages of :mod:`sbomp.learning.stages` (start certificate, prelude,
+    situation tables, learned rollout, learned search) until one gives the plan; its
+    heuristic is ``ml-<anchor>``. Its stats add ``table_seconds`` (the anchor tables and the
+    situation tables this plan used, charged in full when cached), ``inference_seconds``
+    (the model's evaluations, measured by re-timing the evaluated states, the field's set-up
+    and the rollout), ``search_seconds`` (the rest of ``seconds``), ``evaluations``, the exit
+    flags (``certified_start``, ``prelude``, ``rollout``, ``incumbent``) and ``wall_seconds``
+    (the whole call without table building and re-timing).
 
     ``dense=True`` computes the field on every reachable state first and plans through
     ``inst.plan("table")`` (same result as ``certify_start=False, incumbent=False``, slower:
     for tests and the benchmark). Outside the model's support the anchor's own A* is run,
     with a warning, and the heuristic is labelled ``ml-<anchor>(fallback)``.
     """
-    from sbomp.planner import ANCHORS, SearchOptions, checked_stall
+    from sbomp.learning import stages
+    from sbomp.learning.search_config import resolve
+    from sbomp.planner import SearchOptions
 
-    if anchor not in ANCHORS:
-        raise ValueError(f"anchor: unknown {anchor!r} (one of {', '.join(ANCHORS)})")
-    if not epsilon >= 1.0:
-        raise ValueError(f"epsilon: must be >= 1, got {epsilon}")
-    lam = INFLATION[anchor] if inflation is None else float(inflation)
-    if not -1.0 <= lam <= 1.0:
-        raise ValueError(f"inflation: must lie in [-1, 1], got {inflation}")
-    share = CLEANUP[anchor] if cleanup is None else float(cleanup)
-    if not 0.0 <= share <= 1.0:
-        raise ValueError(f"cleanup: must lie in [0, 1], got {cleanup}")
-    beta = inherit_beta(anchor, float(epsilon)) if inherit is None else float(inherit)
-    if not 0.0 <= beta <= 1.0:
-        raise ValueError(f"inherit: must lie in [0, 1], got {inherit}")
-    n_pre = PRELUDE[anchor] if prelude is None else int(prelude)
-    if n_pre < 0:
-        raise ValueError(f"prelude: must be >= 0, got {prelude}")
-    stall_rule = checked_stall(PRELUDE_STALL if stall is None else stall)
-    m_probe = PROBE[anchor] if probe_every is None else int(probe_every)
-    if m_probe < 0:
-        raise ValueError(f"probe_every: must be >= 0, got {probe_every}")
+    cfg = resolve(config, **settings)
     options = options or SearchOptions()
-    label = f"ml-{anchor}"
+    deadline = stages.Deadline(options.max_seconds)
     t0 = time.perf_counter()
     built_before = sum(inst.build_seconds.values())
-    ck = load_checkpoint(checkpoint, expect=expect)
+    ck = load_checkpoint(cfg.checkpoint, expect=expect)
     why = support_problem(ck, inst)
     if why is not None:
-        warnings.warn(f"h_ML: {why}; falling back to the anchor h_{anchor.upper()}", stacklevel=2)
-        plan = inst.plan(anchor, options=options, label=f"{label}(fallback)")
-        return _with_stats(
-            plan,
-            {
-                "table_seconds": inst.heuristic_build_seconds("weighted", anchor),
-                "inference_seconds": 0.0,
-                "evaluations": 0,
-                "search_seconds": plan.stats["seconds"],
-                "fallback": 1,
-                "wall_seconds": _wall(inst, t0, built_before),
-            },
+        warnings.warn(
+            f"h_ML: {why}; falling back to the anchor h_{cfg.anchor.upper()}", stacklevel=3
         )
-    walks = anchor_walks(inst, anchor)
-    lower_bound = 0.0  # the start certificate's LB [J] (0: none)
-    if certify_start and not dense:
-        t1 = time.perf_counter()
-        eps_start = float(epsilon) if incumbent else 1.0  # (U <= eps LB is the incumbent rule)
-        cert = start_certificate(inst.lattice, walks.ctx, eps_start)
-        settled = None
-        if _settles(cert, eps_start):
-            settled = _certified_plan(inst, label, cert, float(epsilon))
-            settled.stats["seconds"] = time.perf_counter() - t1
-        elif not cert[1] < math.inf:
-            # no first step with a finite anchor value (or an unsafe start): C* = inf, the plan
-            # the anchor's A* would report after expanding the start (which generates nothing:
-            # the certificate's first steps are that expansion's successors)
-            settled = _infeasible_plan(inst, label)
-            settled.stats["seconds"] = time.perf_counter() - t1
-        if settled is not None:
-            _give_back(walks.memo)
-            settled.stats["incumbent"] = 0
-            anchor_s = inst.heuristic_build_seconds("weighted", anchor)  # (built by now)
-            return _model_free(settled, anchor_s, 1, 0, _wall(inst, t0, built_before))
-        lower_bound = float(cert[1])
-    h_bound = inst.table(anchor)
-    pre: dict[str, float] | None = None  # the prelude's stats, where it did not end the plan
-    if n_pre > 0 and incumbent and not dense and ck.representation.walks:
-        got = _run_prelude(
-            inst, ck, anchor, float(epsilon), walks, h_bound, options, n_pre, stall_rule
-        )
-        if isinstance(got, Plan):
-            _give_back(walks.memo)
-            anchor_s = inst.heuristic_build_seconds("weighted", anchor)
-            return _model_free(got, anchor_s, 0, 1, _wall(inst, t0, built_before))
-        pre, options = got
-    sit = situation_of(inst, ck.representation)
-    table_seconds = inst.heuristic_build_seconds("weighted", anchor)
-    table_seconds += inst.build_seconds[situation_key(ck.representation)]
-    t1 = time.perf_counter()
-    field = make_field(inst, ck, anchor, epsilon, sit, walks=walks, inflation=lam)
-    setup_seconds = time.perf_counter() - t1  # counted as inference
-    if dense:
-        from sbomp.graph import reachable_states
-
-        t2 = time.perf_counter()
-        table = dense_field(field.field, reachable_states(inst.lattice))
-        inf_s = time.perf_counter() - t2 + setup_seconds
-        plan = inst.plan(
-            "table",
-            order_table=table,
-            epsilon=epsilon,
-            anchor=anchor,
-            options=options,
-            label=f"{label}(dense)",
-        )
-        stats = {
-            "table_seconds": table_seconds,
-            "inference_seconds": inf_s,
-            "search_seconds": plan.stats["seconds"],
-            "evaluations": field.evaluations,
-            "certified_start": 0,
-            "wall_seconds": _wall(inst, t0, built_before),
-        }
-        return _with_stats(plan, stats)
-    # h_ML is read when a node reaches the top of OPEN, not at generation (defer)
-    plans = field.plan_memo if incumbent and sit.walks else None
-    roll: tuple[Any, ...] | None = None
-    roll_s = 0.0
-    if plans is not None and (ROLLOUT[anchor] if rollout is None else rollout):
-        from sbomp.learning.rollout import BUDGET_PER_STEP, learned_rollout, rollout_plan
-
-        t2 = time.perf_counter()
-        budget = BUDGET_PER_STEP * int(inst.lattice.i_horizon)
-        roll = learned_rollout(field.field, inst.free_cost_to_go(), budget)
-        roll_s = time.perf_counter() - t2
-        if float(roll[0]) <= float(epsilon) * lower_bound:
-            plan = rollout_plan(inst, roll, label, lower_bound, float(epsilon))
-            plan.stats["seconds"] = roll_s
-            _add_prelude(plan, pre)
-            plan.stats.update(
-                prelude=0,
-                prelude_expanded=0 if pre is None else int(pre["expanded"]),
-                table_seconds=table_seconds,
-                inference_seconds=roll_s + setup_seconds,
-                search_seconds=0.0,
-                evaluations=field.evaluations + int(roll[6]),
-                certified_start=0,
-                incumbent=0,
-                rollout=1,
-                rollout_seconds=roll_s,
-                wall_seconds=_wall(inst, t0, built_before),
-            )
-            return plan
-    res, secs = inst.search(
-        field.field,
-        h_bound,
-        1.0,
-        options,
-        defer=True,
-        plan_memo=plans,
-        epsilon=float(epsilon),
-        cleanup=share,
-        inherit=beta,
-        initial_incumbent=math.inf if roll is None else float(roll[0]),
-        probe_every=m_probe,
-    )
-    if pre is not None:
-        secs += pre["seconds"]
-    from_rollout = bool(res[9][4]) and int(res[1]) == 0  # the start holds the rollout's plan
-    tail: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None
-    if from_rollout and roll is not None:
-        tail = (roll[2], roll[3], float(roll[0]), roll[4])
-    elif res[9][4]:
-        tail = _walk_tail(inst.lattice, walks.ctx, res)
-    plan = inst.plan_of_result(res, label, float(epsilon), False, secs, tail)
-    wall = _wall(inst, t0, built_before)
-    _add_prelude(plan, pre)
-    n_eval = field.evaluations
-    n_log = min(n_eval, field.log.shape[0])
-    if n_log:
-        t3 = time.perf_counter()
-        _retime(field.field, field.log, n_log)
-        inf_s = (time.perf_counter() - t3) * n_eval / n_log
-    else:
-        inf_s = 0.0
-    inf_s = min(inf_s, secs)
-    stats = {
-        "table_seconds": table_seconds,
-        "inference_seconds": inf_s + setup_seconds + roll_s,
-        "search_seconds": secs - inf_s,
-        "evaluations": n_eval + (0 if roll is None else int(roll[6])),
-        "certified_start": 0,
-        "incumbent": int(res[9][4]),
-        "rollout": int(from_rollout),
-        "rollout_seconds": roll_s,
-        "prelude": 0,
-        "prelude_expanded": 0 if pre is None else int(pre["expanded"]),
-        "wall_seconds": wall,
-    }
-    return _with_stats(plan, stats)
-
-
-def _model_free(
-    plan: Plan, table_seconds: float, certified_start: int, prelude: int, wall: float
-) -> Plan:
-    """A plan that neither the model nor the situation tables gave (the start certificate's,
-    or the prelude's), with h_ML's stats (in place: the plan's own fresh dict)."""
-    plan.stats.update(
-        table_seconds=table_seconds,
-        inference_seconds=0.0,
-        search_seconds=plan.stats["seconds"],
-        evaluations=0,
-        certified_start=certified_start,
-        rollout=0,
-        rollout_seconds=0.0,
-        prelude=prelude,
-        wall_seconds=wall,
-    )
-    return plan
-
-
-def _add_prelude(plan: Plan, pre: dict[str, float] | None) -> None:
-    """Count a prelude's search (``pre``: its stats; None: none ran) in the plan's stats."""
-    if pre is not None:
-        for key in ("expanded", "generated", "reopened"):
-            plan.stats[key] += pre[key]
-        plan.stats["nodes"] = max(plan.stats.get("nodes", 0), pre["nodes"])
-
-
-def _run_prelude(
-    inst: Any,
-    ck: Checkpoint,
-    anchor: str,
-    epsilon: float,
-    walks: AnchorWalks,
-    h_bound: np.ndarray,
-    options: Any,
-    budget: int,
-    stall: tuple[int, float] = (0, 0.0),
-) -> Plan | tuple[dict[str, float], Any]:
-    """The prelude (CONVENTIONS 24): the incumbent rule's search ordered by g + h_A, the walks
-    of every node it evaluates recorded as plans, for at most ``budget`` expansions (sharing
-    the plan's walk memo ``walks``), or until ``stall`` = (n, r) stops it (after n expansions,
-    an incumbent above r eps LB). Its plan where it ends the planning (proven within eps,
-    infeasible, or stopped by the caller's own budget), else its stats and the caller's
-    options less what it spent."""
-    from sbomp.astar import STATUS_BUDGET
-
-    capped = budget < options.max_expansions
-    opts = dataclasses.replace(options, max_expansions=budget) if capped else options
-    field = make_field(  # (no model evaluation to log)
-        inst, ck, anchor, epsilon, walks=walks, log_size=1, model=False, owns_walks=False
-    )
-    res, secs = inst.search(
-        field.field,
-        h_bound,
-        1.0,
-        opts,
-        defer=True,
-        plan_memo=field.plan_memo,
-        epsilon=epsilon,
-        stall=stall,
-    )
-    stats = res[9]
-    expanded = int(stats[0])
-    # only its own budget or its stall rule stopped it: the learned search takes over
-    hand_over = capped and res[0] == STATUS_BUDGET and (expanded >= budget or bool(stats[5]))
-    if not hand_over or secs >= options.max_seconds:
-        tail = _walk_tail(inst.lattice, walks.ctx, res) if stats[4] else None
-        plan = inst.plan_of_result(res, f"ml-{anchor}", epsilon, False, secs, tail)
-        plan.stats.update(incumbent=int(stats[4]), prelude_expanded=expanded)
+        plan = inst.plan(cfg.anchor, options=options, label=f"{cfg.label}(fallback)")
+        anchor_s = inst.heuristic_build_seconds("weighted", cfg.anchor)
+        plan.stats.update(table_seconds=anchor_s, fallback=1)
+        plan.stats["wall_seconds"] = stages.wall_since(inst, t0, built_before)
         return plan
-    left = dataclasses.replace(
-        options,
-        max_expansions=options.max_expansions - expanded,
-        max_seconds=options.max_seconds - secs,
+    walks = anchor_walks(inst, cfg.anchor)
+    run = stages.LearnedRun(inst, cfg, ck, options, deadline, walks, t0, built_before)
+    try:
+        if cfg.dense:
+            return _plan_dense(run)
+        return stages.run_stages(run, stages.STAGES)
+    finally:
+        if run.field is None:  # (else the field owns the walks' memo and gives it back)
+            _give_back(walks.memo)
+
+
+def _plan_dense(run: Any) -> Plan:
+    """The dense mode of :func:`plan_with_learned_heuristic`: the field on every reachable
+    state, then A* ordered by it as a table (``ml-<anchor>(dense)``)."""
+    from sbomp.graph import reachable_states
+    from sbomp.learning.stages import situation_stage
+
+    situation_stage(run)
+    t = time.perf_counter()
+    table = dense_field(run.field.field, reachable_states(run.inst.lattice))
+    run.setup_seconds += time.perf_counter() - t
+    cfg = run.cfg
+    plan = run.inst.plan(
+        "table",
+        order_table=table,
+        epsilon=cfg.epsilon,
+        anchor=cfg.anchor,
+        options=run.search_options(),
+        label=f"{cfg.label}(dense)",
     )
-    pre = {
-        "expanded": expanded,
-        "generated": int(stats[1]),
-        "reopened": int(stats[2]),
-        "nodes": int(stats[3]),
-        "seconds": secs,
-    }
-    return pre, left
+    return run.finish(plan, plan.stats["seconds"])  # type: ignore[no-any-return]
 
 
-def _walk_tail(
+def inference_seconds(fld: FieldHandle) -> tuple[float, float]:
+    """(seconds the field's model evaluations took, seconds this estimate took): the first
+    logged states evaluated again, scaled to all evaluations."""
+    n_eval = fld.evaluations
+    n_log = min(n_eval, fld.log.shape[0])
+    if not n_log:
+        return 0.0, 0.0
+    t = time.perf_counter()
+    _retime(fld.field, fld.log, n_log)
+    spent = time.perf_counter() - t
+    return spent * n_eval / n_log, spent
+
+
+def inherit_beta(anchor: str, epsilon: float) -> float:
+    """beta of the search's key inheritance for an anchor and eps (the presets'
+    ``inherit_from``: 1 from it on, else 0)."""
+    from sbomp.learning.search_config import preset
+
+    return preset(anchor, epsilon).inherit
+
+
+def walk_tail(
     L: Any, ctx: AnchorContext, res: Any
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """The walk (of cost U_min) that continues an incumbent's path to the horizon, from the
-    state of the kernel's goal node: (states [n, 5], accelerations [m/s^2], cost [J], the lane
-    change each step starts: only the first may)."""
+    state of a search result's goal node: (states [n, 5], accelerations [m/s^2], cost [J],
+    the lane change each step starts: only the first may)."""
     from sbomp.planner import decode_state
 
-    goal, keys = res[1], res[2]
-    i, lane, c, j, k = decode_state(L, int(keys[goal]))
+    i, lane, c, j, k = decode_state(L, int(res.keys[res.goal]))
     n_rows = L.i_horizon - i
     states = np.zeros((n_rows, 5), dtype=np.int64)
     acc = np.zeros(n_rows)
@@ -1217,51 +924,38 @@ def certified_start(inst: Any, anchor: str = "st", epsilon: float = 1.0) -> Star
         cert = start_certificate(inst.lattice, walks.ctx, float(epsilon))
     finally:
         _give_back(walks.memo)
-    ok = _settles(cert, epsilon)
-    plan = _certified_plan(inst, f"ml-{anchor}", cert, epsilon) if ok else None
-    return StartCertificate(ok, float(cert[1]), float(cert[2]), plan)
+    ok = settles(cert, epsilon)
+    plan = certified_plan(inst, f"ml-{anchor}", cert, epsilon) if ok else None
+    return StartCertificate(ok, cert.lower, cert.upper, plan)
 
 
-def _settles(cert: tuple[Any, ...], epsilon: float) -> bool:
+def settles(cert: Certificate, epsilon: float) -> bool:
     """Whether a start certificate's walk is the plan: certified optimal (U <= LB (1 +
     CERT_TOL)), or U <= eps LB (the incumbent rule, CONVENTIONS 20)."""
-    return bool(cert[0]) or bool(math.inf > cert[2] <= epsilon * cert[1])
+    return bool(cert.certified) or bool(math.inf > cert.upper <= epsilon * cert.lower)
 
 
-def _certified_plan(inst: Any, label: str, cert: tuple[Any, ...], epsilon: float = 1.0) -> Plan:
-    """The plan of a start certificate (:func:`start_certificate`'s result): ``optimal`` when
-    it certifies U <= LB (1 + CERT_TOL), else ``bounded`` (U <= eps LB); built as a rollout's
-    plan (:func:`sbomp.learning.rollout.rollout_plan`: the same rule on the same LB), its
+def certified_plan(inst: Any, label: str, cert: Certificate, epsilon: float = 1.0) -> Plan:
+    """The plan of a start certificate: ``optimal`` when it certifies U <= LB (1 + CERT_TOL),
+    else ``bounded`` (U <= eps LB); built as a rollout's plan
+    (:func:`sbomp.learning.rollout.rollout_plan`: the same rule on the same LB), its
     ``expanded`` the walk's steps and only its first step a lane change."""
-    from sbomp.learning.rollout import rollout_plan
+    from sbomp.learning.rollout import RolloutResult, rollout_plan
 
-    _ok, lower, cost, first, path, acc, _step_cost, _tail = cert
-    n = int(acc.shape[0])
+    n = int(cert.acc.shape[0])
     lcs = np.zeros(n, dtype=np.int64)
-    lcs[:1] = int(first[3])
-    return rollout_plan(inst, (cost, n, path, acc, lcs, n, 0), label, float(lower), epsilon)
+    lcs[:1] = int(cert.first[3])
+    walk = RolloutResult(cert.upper, n, cert.path, cert.acc, lcs, n, 0)
+    return rollout_plan(inst, walk, label, float(cert.lower), epsilon)
 
 
-def _infeasible_plan(inst: Any, label: str) -> Plan:
+def infeasible_plan(inst: Any, label: str) -> Plan:
     """The plan of an instance whose start certificate has no first step (LB = inf): status
     ``infeasible`` with the stats of the A* that expands the start (none when the start is
     unsafe: the kernel then expands nothing) and generates nothing."""
     expanded = 1 if inst.start_is_safe() else 0
     stats = {"expanded": expanded, "generated": 0, "reopened": 0, "nodes": 1, "seconds": 0.0}
     return Plan("infeasible", math.inf, math.inf, label, 1.0, (), (), stats)
-
-
-def _wall(inst: Any, t0: float, built_before: float) -> float:
-    """Seconds since t0 spent planning: tables built meanwhile are not counted (they are
-    charged in ``table_seconds``)."""
-    return time.perf_counter() - t0 - (sum(inst.build_seconds.values()) - built_before)
-
-
-def _with_stats(plan: Any, extra: dict[str, float]) -> Any:
-    """The plan with ``extra`` added to its stats (in place: every caller's plan is fresh,
-    its stats dict its own)."""
-    plan.stats.update(extra)
-    return plan
 
 
 def warm_up(
@@ -1271,7 +965,7 @@ def warm_up(
     the start certificate and one without (it settles the default instance, overtake_2_lanes,
     so the search path would otherwise first load inside a timed plan), and the kernels that
     only some plans call from Python: the start's safety check of an infeasible start
-    certificate (:func:`_infeasible_plan`) and, per anchor, the re-timing of the model's
+    certificate (:func:`infeasible_plan`) and, per anchor, the re-timing of the model's
     evaluations (:func:`_retime`, typed by the field). No-op when the default checkpoint is
     asked for and not there."""
     if checkpoint is None and not DEFAULT_CHECKPOINT.exists():

@@ -18,7 +18,7 @@ lower bound LB, the plan settles the instance at once when U <= eps LB.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -46,9 +46,6 @@ INF = np.inf
 #: its estimate is multiplied by this factor (kept finite: the head may be wrong)
 DEAD_FACTOR = 1e6
 
-#: default budget of the rollout: expanded states per step of the horizon
-BUDGET_PER_STEP = 100
-
 
 @numba.njit(**NO_REFCOUNT)
 def rollout_estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
@@ -73,14 +70,31 @@ def rollout_estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     return h, False
 
 
-@numba.njit(cache=True)
-def learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
-    """The learned rollout from the start of field ``F``'s instance (a :class:`LazyField`;
-    ``vfree`` the terminal cost table), expanding at most ``budget`` states.
+class RolloutResult(NamedTuple):
+    """A learned rollout (or any plan from the start given as steps): its ``cost`` [J] (inf
+    when none was found), ``steps`` n, the ``states`` (int [n, 5]: i, lane, code, j, k) after
+    each step, their accelerations ``acc`` [m/s^2], the lane change ``lcs`` each step starts,
+    the states ``expanded`` and the model ``evaluations`` computed."""
 
-    Returns (cost [J], inf when none was found; steps n; states int [n, 5] (i, lane, code,
-    j, k) after each step; accelerations [m/s^2] [n]; the lane change each step starts [n];
-    states expanded; model estimates computed)."""
+    cost: float
+    steps: int
+    states: np.ndarray
+    acc: np.ndarray
+    lcs: np.ndarray
+    expanded: int
+    evaluations: int
+
+
+def learned_rollout(F: Any, vfree: np.ndarray, budget: int) -> RolloutResult:
+    """The learned rollout from the start of field ``F``'s instance (a :class:`LazyField`;
+    ``vfree`` the terminal cost table), expanding at most ``budget`` states."""
+    cost, n, states, acc, lcs, n_exp, n_eval = _learned_rollout(F, vfree, int(budget))
+    return RolloutResult(float(cost), int(n), states, acc, lcs, int(n_exp), int(n_eval))
+
+
+@numba.njit(cache=True)
+def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
+    """:func:`learned_rollout`'s kernel: its fields as a tuple."""
     V = lookup(F)
     L = V.lat
     A = V.ctx
@@ -230,7 +244,7 @@ def learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
 
 
 def rollout_plan(
-    inst: Any, roll: tuple[Any, ...], label: str, lower: float = 0.0, epsilon: float = 1.0
+    inst: Any, roll: RolloutResult, label: str, lower: float = 0.0, epsilon: float = 1.0
 ) -> Plan:
     """The :class:`~sbomp.plan.Plan` of a rollout (:func:`learned_rollout`'s result) on
     instance ``inst``: ``infeasible`` when it found none (cost inf: no claim about C*); else
@@ -269,13 +283,16 @@ def rollout_from_start(
     (None: the shipped one) as a plan (:func:`rollout_plan`, heuristic ``rollout-<anchor>``;
     status ``bounded`` with eps inf: a feasible plan, no bound claimed); None where the
     instance is outside the model's support. ``budget``: expanded states (default
-    :data:`BUDGET_PER_STEP` per step of the horizon)."""
+    the presets' ``rollout_budget_per_step`` per step of the horizon)."""
     from sbomp.learning.heuristic import load_checkpoint, make_field, support_problem
 
     ck = load_checkpoint(checkpoint)
     if support_problem(ck, inst) is not None:
         return None
     field = make_field(inst, ck, anchor, 1.0)
-    n = BUDGET_PER_STEP * int(inst.lattice.i_horizon) if budget is None else int(budget)
+    from sbomp.learning.search_config import preset, rollout_budget
+
+    cfg = preset(anchor, 1.1, checkpoint)
+    n = rollout_budget(cfg, inst.lattice.i_horizon) if budget is None else int(budget)
     roll = learned_rollout(field.field, inst.free_cost_to_go(), n)
     return rollout_plan(inst, roll, f"rollout-{anchor}", 0.0, INF)
