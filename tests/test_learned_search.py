@@ -135,7 +135,7 @@ def test_a_deadline_spent_between_stages_ends_the_run_with_the_incumbent() -> No
         run = LearnedRun(inst, cfg, ck, SearchOptions(), Deadline(0.01), walks, 0.0, 0.0)
         ran = []
 
-        def slow(run: LearnedRun) -> Incumbent | None:
+        def slow(run: LearnedRun, with_incumbent: bool = with_incumbent) -> Incumbent | None:
             time.sleep(0.02)
             if not with_incumbent:
                 return None
@@ -146,7 +146,7 @@ def test_a_deadline_spent_between_stages_ends_the_run_with_the_incumbent() -> No
             roll = learned_rollout(fld.field, inst.free_cost_to_go(), 10_000)
             return Incumbent(roll.cost, roll)
 
-        def searched(run: LearnedRun) -> Any:
+        def searched(run: LearnedRun, ran: list[int] = ran) -> Any:
             ran.append(1)
             return search_stage(run)
 
