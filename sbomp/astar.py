@@ -16,7 +16,6 @@ from numba.core import types
 from numba.extending import overload
 
 from sbomp.kernels import (
-    NO_REFCOUNT,
     action_step,
     decode_key,
     lane_transitions,
@@ -26,6 +25,7 @@ from sbomp.kernels import (
     step_feasible,
     terminal_cost,
 )
+from sbomp.open_list import drop_stale_top, grow_array, heap_pop, heap_push, less
 
 INF = np.inf
 
@@ -75,75 +75,6 @@ def _probe_array(table, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     if isinstance(table, types.Array):
         return lambda table, i, lane, c, j, k: None
     return None
-
-
-@numba.njit(cache=True)
-def _grow_f(a):  # type: ignore[no-untyped-def]
-    b = np.empty(a.shape[0] * 2, dtype=a.dtype)
-    b[: a.shape[0]] = a
-    return b
-
-
-@numba.njit(cache=True, inline="always")
-def _less(f1, g1, f2, g2):  # type: ignore[no-untyped-def]
-    # smaller f first; among equal f, the deeper node (larger g) first
-    return f1 < f2 or (f1 == f2 and g1 > g2)
-
-
-@numba.njit(**NO_REFCOUNT)
-def _heap_push(hf, hg, hn, size, f, g, n):  # type: ignore[no-untyped-def]
-    pos = size
-    while pos > 0:
-        parent = (pos - 1) >> 1
-        if _less(f, g, hf[parent], hg[parent]):
-            hf[pos] = hf[parent]
-            hg[pos] = hg[parent]
-            hn[pos] = hn[parent]
-            pos = parent
-        else:
-            break
-    hf[pos] = f
-    hg[pos] = g
-    hn[pos] = n
-    return size + 1
-
-
-@numba.njit(cache=True, inline="always")
-def _drop_stale_top(hf, hg, hn, size, closed, g):  # type: ignore[no-untyped-def]
-    """Pop stale entries (closed node, or an older g) off the heap's top; returns the size."""
-    while size > 0:
-        n = hn[0]
-        if closed[n] or hg[0] != g[n]:
-            _f, _g, _n, size = _heap_pop(hf, hg, hn, size)
-            continue
-        break
-    return size
-
-
-@numba.njit(**NO_REFCOUNT)
-def _heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
-    f0, g0, n0 = hf[0], hg[0], hn[0]
-    size -= 1
-    if size > 0:
-        f, g, n = hf[size], hg[size], hn[size]
-        pos = 0
-        while True:
-            child = 2 * pos + 1
-            if child >= size:
-                break
-            if child + 1 < size and _less(hf[child + 1], hg[child + 1], hf[child], hg[child]):
-                child += 1
-            if _less(hf[child], hg[child], f, g):
-                hf[pos] = hf[child]
-                hg[pos] = hg[child]
-                hn[pos] = hn[child]
-                pos = child
-            else:
-                break
-        hf[pos] = f
-        hg[pos] = g
-        hn[pos] = n
-    return f0, g0, n0, size
 
 
 @numba.njit(cache=True, inline="always")
@@ -344,27 +275,27 @@ def astar(  # type: ignore[no-untyped-def]
         if grow:
             grow = False
             if n_nodes + room > keys.shape[0]:
-                keys = _grow_f(keys)
-                g = _grow_f(g)
-                best_g = _grow_f(best_g)
-                hb = _grow_f(hb)
-                parent = _grow_f(parent)
-                acc = _grow_f(acc)
-                lcs = _grow_f(lcs)
-                term = _grow_f(term)
-                closed = _grow_f(closed)
-                incons = _grow_f(incons)
-                order = _grow_f(order)
-                ho = _grow_f(ho)
-                rho = _grow_f(rho)
+                keys = grow_array(keys)
+                g = grow_array(g)
+                best_g = grow_array(best_g)
+                hb = grow_array(hb)
+                parent = grow_array(parent)
+                acc = grow_array(acc)
+                lcs = grow_array(lcs)
+                term = grow_array(term)
+                closed = grow_array(closed)
+                incons = grow_array(incons)
+                order = grow_array(order)
+                ho = grow_array(ho)
+                rho = grow_array(rho)
             if size + room > hf.shape[0]:
-                hf = _grow_f(hf)
-                hg = _grow_f(hg)
-                hn = _grow_f(hn)
+                hf = grow_array(hf)
+                hg = grow_array(hg)
+                hn = grow_array(hn)
             if use_inc and lsize + room > lf.shape[0]:
-                lf = _grow_f(lf)
-                lg = _grow_f(lg)
-                ln = _grow_f(ln)
+                lf = grow_array(lf)
+                lg = grow_array(lg)
+                ln = grow_array(ln)
         while True:
             # room for this expansion's successors (each adds at most one node and one entry
             # to each heap; the pops after it push back no more than they pop), else grow
@@ -459,9 +390,9 @@ def astar(  # type: ignore[no-untyped-def]
                         rho[nid] = rho_parent
                         hval = hbv * rho_parent
                     if not lb_only:
-                        size = _heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
+                        size = heap_push(hf, hg, hn, size, g1 + hval, g1, nid)
                     if use_inc:
-                        lsize = _heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
+                        lsize = heap_push(lf, lg, ln, lsize, g1 + hbv, g1, nid)
             # ---- pop the next node
             found = False
             if use_inc and cleanup > 0.0 and inc_cost < INF:
@@ -471,7 +402,7 @@ def astar(  # type: ignore[no-untyped-def]
                     n_cleanup += 1
                     # a cleanup expansion: the node of least g + h_bound, which holds LB down
                     # (expanded without reading h_order: it may still be deferred)
-                    lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
+                    lsize = drop_stale_top(lf, lg, ln, lsize, closed, g)
                     if lb_only and (lsize == 0 or inc_cost <= incumbent * lf[0]):
                         # proven by LB (an empty OPEN: no cheaper plan remains; a terminal
                         # node on top holds LB = its cost >= the incumbent's)
@@ -493,7 +424,7 @@ def astar(  # type: ignore[no-untyped-def]
                                 plan_memo, pi, pl, pc, pj, pk, g0, node, inc_cost, inc_node
                             )
             while size > 0 and not found:
-                f0, g0, n0, size = _heap_pop(hf, hg, hn, size)
+                f0, g0, n0, size = heap_pop(hf, hg, hn, size)
                 if closed[n0] or g0 != g[n0]:
                     continue  # stale entry
                 if ho[n0] != ho[n0]:  # deferred: read the ordering value now
@@ -505,15 +436,15 @@ def astar(  # type: ignore[no-untyped-def]
                         )
                     if g0 + ho[n0] > f0:
                         f_new = g0 + ho[n0]
-                        if size > 0 and not _less(f_new, g0, hf[0], hg[0]):
-                            size = _heap_push(hf, hg, hn, size, f_new, g0, n0)
+                        if size > 0 and not less(f_new, g0, hf[0], hg[0]):
+                            size = heap_push(hf, hg, hn, size, f_new, g0, n0)
                             continue
                         # it would be the top again: the pop that pushing it back leads to
                         f0 = f_new
                 proven = use_inc and inc_cost <= f0
                 if use_inc and not proven and inc_cost < INF:
                     # the lower bound: the top of the second heap, stale entries dropped
-                    lsize = _drop_stale_top(lf, lg, ln, lsize, closed, g)
+                    lsize = drop_stale_top(lf, lg, ln, lsize, closed, g)
                     proven = lsize > 0 and inc_cost <= incumbent * lf[0]
                 if proven:
                     # the incumbent is proven within the bound: stop (n0 stays in OPEN)
@@ -521,7 +452,7 @@ def astar(  # type: ignore[no-untyped-def]
                     status = STATUS_FOUND
                     if term[inc_node] < 0.0:
                         stats[4] = 1
-                    size = _heap_push(hf, hg, hn, size, f0, g0, n0)
+                    size = heap_push(hf, hg, hn, size, f0, g0, n0)
                     break
                 if term[n0] >= 0.0:
                     if exhaust:
@@ -531,7 +462,7 @@ def astar(  # type: ignore[no-untyped-def]
                         continue
                     goal = n0
                     status = STATUS_FOUND
-                    heap_back = _heap_push(
+                    heap_back = heap_push(
                         hf, hg, hn, size, f0, g0, n0
                     )  # keep it in OPEN for the bound
                     size = heap_back
@@ -570,7 +501,7 @@ def astar(  # type: ignore[no-untyped-def]
                     goal = inc_node
                     if term[inc_node] < 0.0:
                         stats[4] = 1
-                size = _heap_push(hf, hg, hn, size, f0, g0, node)
+                size = heap_push(hf, hg, hn, size, f0, g0, node)
                 break
             closed[node] = True
             order[node] = expanded

@@ -497,7 +497,9 @@ def _plan_learned(ctx: _Context, spec: RowSpec, options: Any) -> tuple[Any, Any,
             return plan, inst.table(spec.anchor), build, None
         memo = memo.copy()  # the field's memo is recycled once the field is gone
         return plan, _Masked(memo, memo != 0.0), build, None
-    if cfg.ml_check != "dense" or "dense" not in inspect.signature(fn).parameters:
+    sig = inspect.signature(fn).parameters
+    takes_dense = "dense" in sig or any(p.kind is p.VAR_KEYWORD for p in sig.values())
+    if cfg.ml_check != "dense" or not takes_dense:
         return plan, None, build, None
     captured: dict[str, Any] = {}
     original = inst.plan
@@ -824,7 +826,10 @@ def warm_up(config: AuditConfig) -> float:
             import inspect
 
             fn = mod.plan_with_learned_heuristic
-            params = inspect.signature(fn).parameters
+            sig = inspect.signature(fn).parameters
+            params = set(sig)
+            if any(p.kind is p.VAR_KEYWORD for p in sig.values()):  # (the config's fields)
+                params |= {"dense", "certify_start"}
             dense = [False]
             if config.ml_check == "dense" and "dense" in params:
                 dense.append(True)

@@ -438,7 +438,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "budget-pop-dropped",
         "the node popped when the expansion budget runs out is dropped from OPEN (lower bound)",
         "sbomp/astar.py",
-        "size = _heap_push(hf, hg, hn, size, f0, g0, node)",
+        "size = heap_push(hf, hg, hn, size, f0, g0, node)",
         "size = size",
     ),
     Mutant(
