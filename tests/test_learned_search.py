@@ -161,3 +161,12 @@ def test_a_deadline_spent_between_stages_ends_the_run_with_the_incumbent() -> No
         from sbomp.learning.heuristic import _give_back
 
         _give_back(walks.memo)
+
+
+def test_the_cli_refuses_a_bad_learned_setting_naming_it(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    argv = ["plan", "builtin:free_road", "--heuristic", "ml", "--prelude", "-1"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "error: prelude: must be an integer >= 0, got -1" in err and "Traceback" not in err
