@@ -26,6 +26,7 @@ from sbomp.kernels import (
     step_feasible,
     terminal_cost,
 )
+from sbomp.state_index import index_get, index_put
 
 INF = np.inf
 
@@ -410,7 +411,7 @@ def astar(  # type: ignore[no-untyped-def]
                         continue
                     stats[1] += 1
                     key = state_key(L, i1, nl, nc, j1, k1)
-                    nid = np.int64(index[key]) - 1
+                    nid = index_get(index, key)
                     # an improvement must beat float noise: equal-cost paths summed in another
                     # order differ in the last bits and must not trigger reopenings
                     if nid >= 0 and g1 >= best_g[nid] - G_TOL * (1.0 + best_g[nid]):
@@ -433,7 +434,7 @@ def astar(  # type: ignore[no-untyped-def]
                             ho[nid] = np.nan
                         else:
                             ho[nid] = weight * h_look[i1, nl, nc, j1, k1]
-                        index[key] = nid + 1
+                        index = index_put(index, key, nid)
                     elif closed[nid]:
                         if not reopen:
                             # ARA*'s INCONS: keep the better g for the lower bound only

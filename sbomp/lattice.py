@@ -20,6 +20,7 @@ import numpy as np
 from sbomp.model import dissipated_energy_nb
 from sbomp.prediction import positions
 from sbomp.scenario import Scenario, ScenarioError
+from sbomp.state_index import index_bytes
 
 EPS = 1e-9
 #: default limit on the memory of the dense tables one planning instance may allocate [bytes]
@@ -113,26 +114,43 @@ def lattice_dimensions(sc: Scenario) -> dict[str, int]:
     }
 
 
-def estimate_memory(sc: Scenario, full_tables: bool = True) -> int:
+def lattice_states(sc: Scenario) -> int:
+    """Number of lattice states, terminal layer included (the dense state index's cells)."""
+    d = lattice_dimensions(sc)
+    return (d["i_horizon"] + 1) * d["n_lanes"] * d["n_lc"] * d["n_j"] * d["n_k"]
+
+
+def estimate_memory(sc: Scenario, full_tables: bool = True, index_kind: str = "dense") -> int:
     """Bytes of the dense tables of one planning instance (h_ST, and the oracle if asked)."""
-    return int(sum(_memory_terms(sc, full_tables).values()))
+    return int(sum(_memory_terms(sc, full_tables, index_kind).values()))
 
 
-def _memory_terms(sc: Scenario, full_tables: bool) -> dict[str, float]:
-    """The estimate's parts [bytes]: h_ST, the oracle, the search index, the other vehicles'
-    positions at every check instant and the per-station tables."""
+def _memory_terms(sc: Scenario, full_tables: bool, index_kind: str = "dense") -> dict[str, float]:
+    """The estimate's parts [bytes]: h_ST, the oracle, the search index (dense or hash:
+    :func:`sbomp.state_index.index_bytes`), the other vehicles' positions at every check
+    instant and the per-station tables."""
     d = lattice_dimensions(sc)
     layer = d["j_goal"] * d["n_k"]
     n_inst = d["i_horizon"] * sc.planning.substeps + 1
     return {
         "st": d["i_horizon"] * layer * (8 + 2 + 1),
         "oracle": d["i_horizon"] * d["n_lanes"] * d["n_lc"] * layer * (8 + 1) if full_tables else 0,
-        # the search's dense state index: int32 per lattice state (lazily zeroed pages)
-        "index": (d["i_horizon"] + 1) * d["n_lanes"] * d["n_lc"] * d["n_j"] * d["n_k"] * 4,
+        # the search's state index: dense, int32 per lattice state (lazily zeroed pages), or
+        # the hash table's first capacity
+        "index": index_bytes(index_kind, lattice_states(sc)),
         "others": n_inst * len(sc.others) * 16,
         "stations": d["n_j"] * d["n_k"] * 8 * 4 + d["n_lanes"] * d["n_j"] * 16,
     }
 
+
+#: the tables of the memory estimate, as a refusal names them
+TABLE_NAMES = {
+    "st": "the h_ST table",
+    "oracle": "the oracle's h_* table",
+    "index": "the state index",
+    "others": "the other vehicles' positions",
+    "stations": "the per-station tables",
+}
 
 #: the field that sets each lattice dimension, and the advice to shrink it
 _FACTORS = {
@@ -172,17 +190,26 @@ def _dominant(sc: Scenario, term: str) -> tuple[str, str, str]:
     return _FACTORS[best][0], f"{size[best]} {_FACTORS[best][1]}", _FACTORS[best][2]
 
 
-def check_size(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, oracle: bool = True) -> None:
-    """Refuse a lattice whose tables would not fit in memory: a ScenarioError naming the field
-    behind the dominant dimension (e.g. ``planning.lane_change_steps``) and how to shrink it."""
-    terms = _memory_terms(sc, oracle)
+def check_size(
+    sc: Scenario,
+    memory_limit: int = DEFAULT_MEMORY_LIMIT,
+    oracle: bool = True,
+    index_kind: str = "dense",
+) -> None:
+    """Refuse a lattice whose tables would not fit in memory: a ScenarioError naming the
+    dominant table, the field behind its dominant dimension (e.g.
+    ``planning.lane_change_steps``) and how to shrink it."""
+    terms = _memory_terms(sc, oracle, index_kind)
     need = sum(terms.values())
     if need > memory_limit:
         d = lattice_dimensions(sc)
-        field, dim, advice = _dominant(sc, max(terms, key=lambda n: terms[n]))
+        top = max(terms, key=lambda n: terms[n])
+        field, dim, advice = _dominant(sc, top)
+        table = TABLE_NAMES[top] if top != "index" else f"the {index_kind} state index"
         raise ScenarioError(
             f"{field}: lattice too large for memory: about {need / 2**20:.0f} MiB needed "
-            f"(limit {memory_limit / 2**20:.0f} MiB), mostly for {dim} "
+            f"(limit {memory_limit / 2**20:.0f} MiB), mostly {table} "
+            f"({terms[top] / 2**20:.0f} MiB) for {dim} "
             f"({d['i_horizon']} time layers x {d['j_goal']} stations x {d['n_k']} speeds x "
             f"{d['n_lanes']} lanes x {d['n_lc']} lane-change codes); {advice}"
         )
@@ -238,9 +265,12 @@ def _cost_table(
     return out
 
 
-def build_lattice(sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> Lattice:
-    """Compile a scenario into the arrays of its planning instance."""
-    check_size(sc, memory_limit, oracle=False)
+def build_lattice(
+    sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, index_kind: str = "dense"
+) -> Lattice:
+    """Compile a scenario into the arrays of its planning instance (``index_kind``: the state
+    index the searches will use, for the memory estimate)."""
+    check_size(sc, memory_limit, oracle=False, index_kind=index_kind)
     p, veh, ego = sc.planning, sc.vehicle, sc.ego
     d = lattice_dimensions(sc)
     dv = p.da * p.dt

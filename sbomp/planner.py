@@ -33,10 +33,18 @@ from sbomp.lattice import (
     build_lattice,
     check_size,
     estimate_table_work,
+    lattice_states,
 )
 from sbomp.plan import Plan, PlanAction, PlanState, search_stats
 from sbomp.registry import strategy
 from sbomp.scenario import Scenario
+from sbomp.state_index import (
+    DEFAULT_CAPACITY,
+    choose_index_kind,
+    clear_hash_index,
+    hash_capacity_for,
+    new_hash_index,
+)
 
 ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
 BOUNDED = ("weighted", "clamped-oracle", "table", "ml")
@@ -61,37 +69,62 @@ class SearchOptions:
 class PlanningInstance:
     """A scenario's lattice and its heuristic tables, each computed once on first use."""
 
-    def __init__(self, scenario: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        memory_limit: int = DEFAULT_MEMORY_LIMIT,
+        state_index: str = "auto",
+    ) -> None:
         t = time.perf_counter()
         self.scenario = scenario
         self.memory_limit = memory_limit
-        self.lattice: Lattice = build_lattice(scenario, memory_limit)
+        #: the search's state index kind, ``dense`` or ``hash`` (``auto``: by the dense
+        #: index's size, :func:`sbomp.state_index.choose_index_kind`)
+        self.index_kind = choose_index_kind(state_index, lattice_states(scenario))
+        self.lattice: Lattice = build_lattice(scenario, memory_limit, self.index_kind)
         self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
         self._tables: dict[str, Any] = {}
-        self._index: np.ndarray | None = None
+        self._index: Any = None
+        self._hash_capacity = DEFAULT_CAPACITY
 
     # ------------------------------------------------------------------ search index
-    def take_state_index(self) -> np.ndarray:
-        """An all-zero dense state index for one A* run (int32, one cell per lattice state).
+    def take_state_index(self) -> Any:
+        """An empty state index for one A* run: the dense int32 array (one cell per lattice
+        state) or a :class:`sbomp.state_index.HashIndex`, as :attr:`index_kind` says.
 
         Allocated once per instance and handed back by :meth:`return_state_index`, which
         clears only the cells the search used: a fresh 10-20 MB allocation costs more than a
         short search (about 1 ms against 0.4 ms for a typical h_ST plan)."""
         idx, self._index = self._index, None
         if idx is None:
-            idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
+            if self.index_kind == "hash":
+                idx = new_hash_index(self._hash_capacity)
+            else:
+                idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
         return idx
 
     def warm_state_index(self) -> None:
         """Map every page of the state index now (allocating it if needed), so that no search
         pays page faults for it (benchmarks time searches warm)."""
         index = self.take_state_index()
-        index[:] = 0
+        if isinstance(index, np.ndarray):
+            index[:] = 0
+        else:
+            clear_hash_index(index)
         self._index = index
 
-    def return_state_index(self, index: np.ndarray, keys: np.ndarray) -> None:
-        """Give back the index of a finished search; ``keys`` are the state keys it stored."""
-        index[keys[keys >= 0]] = 0
+    def return_state_index(self, index: Any, keys: np.ndarray) -> None:
+        """Give back the index of a finished search; ``keys`` are the state keys it stored.
+        A hash index is cleared (the kernel may have grown a copy: the next one is allocated
+        at the size this search reached)."""
+        if isinstance(index, np.ndarray):
+            index[keys[keys >= 0]] = 0
+        else:
+            need = hash_capacity_for(int(np.count_nonzero(keys >= 0)))
+            if need > index.keys.shape[0]:
+                self._hash_capacity = need
+                return  # dropped: the next search allocates the larger table
+            clear_hash_index(index)
         self._index = index
 
     # ------------------------------------------------------------------ tables

@@ -1,0 +1,131 @@
+"""The sparse state index (sbomp.state_index) against a Python dict, and the search with the
+hash index against the dense one (same optimal costs and plans)."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sbomp.lattice import lattice_states
+from sbomp.planner import PlanningInstance
+from sbomp.state_index import (
+    DENSE_INDEX_MAX_BYTES,
+    HashIndex,
+    choose_index_kind,
+    clear_hash_index,
+    hash_capacity_for,
+    index_get,
+    index_put,
+    new_hash_index,
+)
+from sbomp.suite import builtin_scenarios, random_scenario
+
+
+@numba.njit(cache=True)
+def _run_ops(index, ops_key, ops_val, out):  # type: ignore[no-untyped-def]
+    """Apply (put where val >= 0, else get) in numba; out[q] = the get's result."""
+    for q in range(ops_key.shape[0]):
+        if ops_val[q] >= 0:
+            index = index_put(index, ops_key[q], ops_val[q])
+        else:
+            out[q] = index_get(index, ops_key[q])
+    return index
+
+
+_ops = st.lists(
+    st.tuples(
+        st.one_of(st.integers(0, 64), st.integers(0, 2**62)),  # collisions and wide keys
+        st.one_of(st.just(-1), st.integers(0, 2**31 - 1)),
+    ),
+    max_size=600,
+)
+
+
+@given(ops=_ops, capacity=st.sampled_from([1, 2, 8, 4096]))
+@settings(max_examples=60)
+def test_hash_index_is_a_dict(ops: list[tuple[int, int]], capacity: int) -> None:
+    """Random put/get sequences (growth from one slot up included), in Python and numba."""
+    keys = np.array([k for k, _ in ops], dtype=np.int64)
+    vals = np.array([v for _, v in ops], dtype=np.int64)
+    out = np.full(len(ops), -7, dtype=np.int64)
+    nb_index = _run_ops(new_hash_index(capacity), keys, vals, out)
+    py_index: HashIndex = new_hash_index(capacity)
+    ref: dict[int, int] = {}
+    for q, (k, v) in enumerate(ops):
+        if v >= 0:
+            ref[k] = v
+            py_index = index_put(py_index, k, v)
+        else:
+            assert out[q] == ref.get(k, -1)
+            assert index_get(py_index, k) == ref.get(k, -1)
+    for idx in (nb_index, py_index):
+        assert int(idx.meta[0]) == len(ref)
+        assert int(idx.meta[0]) <= 0.5 * idx.keys.shape[0]
+        assert idx.keys.shape[0] == 1 << (64 - int(idx.meta[1]))
+        for k, v in ref.items():
+            assert index_get(idx, k) == v
+        stored = idx.keys[idx.keys >= 0]
+        assert sorted(stored.tolist()) == sorted(ref)
+    clear_hash_index(nb_index)
+    assert all(index_get(nb_index, k) == -1 for k in ref)
+
+
+@given(ops=_ops)
+@settings(max_examples=30)
+def test_dense_index_same_interface(ops: list[tuple[int, int]]) -> None:
+    """The dense int32 array answers the same calls the same way (keys in its range)."""
+    keys = np.array([k % 97 for k, _ in ops], dtype=np.int64)
+    vals = np.array(ops and [v for _, v in ops] or [], dtype=np.int64) % (2**30)
+    vals[np.array([v for _, v in ops], dtype=np.int64) < 0] = -1
+    out = np.full(len(ops), -7, dtype=np.int64)
+    dense = np.zeros(97, dtype=np.int32)
+    assert _run_ops(dense, keys, vals, out) is dense
+    ref: dict[int, int] = {}
+    for q in range(len(ops)):
+        if vals[q] >= 0:
+            ref[int(keys[q])] = int(vals[q])
+        else:
+            assert out[q] == ref.get(int(keys[q]), -1)
+    for k in range(97):
+        assert index_get(dense, k) == ref.get(k, -1)
+
+
+def test_capacity_rule_and_choice() -> None:
+    assert hash_capacity_for(0) == 4096 and hash_capacity_for(2049) == 8192
+    assert choose_index_kind("auto", DENSE_INDEX_MAX_BYTES // 4) == "dense"
+    assert choose_index_kind("auto", DENSE_INDEX_MAX_BYTES // 4 + 1) == "hash"
+    assert choose_index_kind("hash", 10) == "hash"
+    with pytest.raises(ValueError, match="state_index: must be one of"):
+        choose_index_kind("sparse", 10)
+    with pytest.raises(ValueError, match="capacity"):
+        new_hash_index(0)
+
+
+def _same_plans(sc, heuristics=("st",)) -> None:  # type: ignore[no-untyped-def]
+    dense = PlanningInstance(sc, state_index="dense")
+    sparse = PlanningInstance(sc, state_index="hash")
+    assert sparse.index_kind == "hash" and dense.index_kind == "dense"
+    for h in heuristics:
+        for _ in range(2):  # the second search reuses (and must have cleared) each index
+            a, b = dense.plan(h), sparse.plan(h)
+            assert (a.status, a.cost, a.lower_bound) == (b.status, b.cost, b.lower_bound)
+            assert a.states == b.states and a.actions == b.actions
+            for key in ("expanded", "generated", "reopened", "nodes"):
+                assert a.stats[key] == b.stats[key]
+
+
+@pytest.mark.parametrize("sc", builtin_scenarios(), ids=lambda sc: sc.name)
+def test_hash_index_plans_equal_dense_builtin(sc) -> None:  # type: ignore[no-untyped-def]
+    _same_plans(sc, ("st", "dp", "zero"))
+    if lattice_states(sc) * 4 <= DENSE_INDEX_MAX_BYTES:
+        assert PlanningInstance(sc).index_kind == "dense"
+
+
+@pytest.mark.parametrize("chunk", range(4))
+def test_hash_index_plans_equal_dense_random(chunk: int) -> None:
+    """200 generated scenarios (50 per chunk): same costs, plans and search statistics."""
+    for seed in range(chunk * 50, chunk * 50 + 50):
+        _same_plans(random_scenario(seed), ("st", "dp"))
