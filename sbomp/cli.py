@@ -442,7 +442,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     for register in _extra_registrations():
         register(sub)
+    _add_memory_limit(sub)
     return p
+
+
+#: the commands that plan (and so take ``--memory-limit``, issue 32)
+PLANNING_COMMANDS = ("plan", "check", "reference", "dataset", "train", "audit", "simulate")
+
+
+def _add_memory_limit(sub: Any) -> None:
+    """``--memory-limit`` on every command that plans (those registered here)."""
+    from sbomp.memory_limit import add_memory_limit_option
+
+    for name in PLANNING_COMMANDS:
+        if name in sub.choices:
+            add_memory_limit_option(sub.choices[name])
 
 
 def _extra_registrations() -> list[Callable[[Any], None]]:
@@ -469,6 +483,9 @@ def main(argv: list[str] | None = None) -> int:
         return e.code if isinstance(e.code, int) else EXIT_USAGE
     code = EXIT_OK
     try:
+        from sbomp.memory_limit import apply_memory_limit
+
+        apply_memory_limit(args)
         code = int(args.func(args))
         sys.stdout.flush()  # here, where a closed pipe is handled, not at interpreter exit
         return code

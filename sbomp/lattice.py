@@ -17,14 +17,14 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from sbomp.memory_limit import DEFAULT_MEMORY_LIMIT as DEFAULT_MEMORY_LIMIT
+from sbomp.memory_limit import resolve_memory_limit
 from sbomp.model import dissipated_energy_nb
 from sbomp.prediction import positions
 from sbomp.scenario import Scenario, ScenarioError
 from sbomp.state_index import index_bytes
 
 EPS = 1e-9
-#: default limit on the memory of the dense tables one planning instance may allocate [bytes]
-DEFAULT_MEMORY_LIMIT = 2 * 1024**3
 
 
 class Lattice(NamedTuple):
@@ -192,13 +192,15 @@ def _dominant(sc: Scenario, term: str) -> tuple[str, str, str]:
 
 def check_size(
     sc: Scenario,
-    memory_limit: int = DEFAULT_MEMORY_LIMIT,
+    memory_limit: int | None = None,
     oracle: bool = True,
     index_kind: str = "dense",
 ) -> None:
     """Refuse a lattice whose tables would not fit in memory: a ScenarioError naming the
     dominant table, the field behind its dominant dimension (e.g.
-    ``planning.lane_change_steps``) and how to shrink it."""
+    ``planning.lane_change_steps``) and how to shrink it. ``memory_limit`` [bytes]: None
+    for the configured one (:func:`sbomp.memory_limit.configured_memory_limit`)."""
+    memory_limit = resolve_memory_limit(memory_limit)
     terms = _memory_terms(sc, oracle, index_kind)
     need = sum(terms.values())
     if need > memory_limit:
@@ -266,7 +268,7 @@ def _cost_table(
 
 
 def build_lattice(
-    sc: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT, index_kind: str = "dense"
+    sc: Scenario, memory_limit: int | None = None, index_kind: str = "dense"
 ) -> Lattice:
     """Compile a scenario into the arrays of its planning instance (``index_kind``: the state
     index the searches will use, for the memory estimate)."""

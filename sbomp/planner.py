@@ -27,7 +27,6 @@ from sbomp.heuristics import (
 )
 from sbomp.kernels import start_safe
 from sbomp.lattice import (
-    DEFAULT_MEMORY_LIMIT,
     SECONDS_PER_OP,
     Lattice,
     build_lattice,
@@ -35,6 +34,7 @@ from sbomp.lattice import (
     estimate_table_work,
     lattice_states,
 )
+from sbomp.memory_limit import resolve_memory_limit
 from sbomp.plan import Plan, PlanAction, PlanState, search_stats
 from sbomp.registry import strategy
 from sbomp.scenario import Scenario
@@ -72,16 +72,20 @@ class PlanningInstance:
     def __init__(
         self,
         scenario: Scenario,
-        memory_limit: int = DEFAULT_MEMORY_LIMIT,
+        memory_limit: int | None = None,
         state_index: str = "auto",
     ) -> None:
         t = time.perf_counter()
         self.scenario = scenario
-        self.memory_limit = memory_limit
+        #: bytes the instance's tables may take (None: ``--memory-limit`` /
+        #: ``SBOMP_MEMORY_LIMIT``, else 2 GiB: :mod:`sbomp.memory_limit`)
+        self.memory_limit = resolve_memory_limit(memory_limit)
         #: the search's state index kind, ``dense`` or ``hash`` (``auto``: by the dense
         #: index's size, :func:`sbomp.state_index.choose_index_kind`)
-        self.index_kind = choose_index_kind(state_index, lattice_states(scenario))
-        self.lattice: Lattice = build_lattice(scenario, memory_limit, self.index_kind)
+        self.index_kind = choose_index_kind(
+            state_index, lattice_states(scenario), self.memory_limit
+        )
+        self.lattice: Lattice = build_lattice(scenario, self.memory_limit, self.index_kind)
         self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
         self._tables: dict[str, Any] = {}
         self._index: Any = None
@@ -157,7 +161,7 @@ class PlanningInstance:
 
     def oracle(self) -> tuple[np.ndarray, float]:
         """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules."""
-        check_size(self.scenario, self.memory_limit, oracle=True)
+        check_size(self.scenario, self.memory_limit, oracle=True, index_kind=self.index_kind)
         vfree = self.free_cost_to_go()
         return self.cached("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
 

@@ -200,14 +200,20 @@ DENSE_INDEX_MAX_BYTES = 64 * 1024**2
 INDEX_KINDS = ("auto", "dense", "hash")
 
 
-def choose_index_kind(kind: str, n_states: int) -> str:
+def choose_index_kind(kind: str, n_states: int, memory_limit: int | None = None) -> str:
     """``dense`` or ``hash`` for a lattice of ``n_states`` states: ``kind`` itself, or for
-    ``auto`` the dense index while it takes at most :data:`DENSE_INDEX_MAX_BYTES`."""
+    ``auto`` the dense index while it takes at most :data:`DENSE_INDEX_MAX_BYTES` and at most
+    half of ``memory_limit`` [bytes] (None: no such condition)."""
     if kind not in INDEX_KINDS:
         raise ValueError(f"state_index: must be one of {', '.join(INDEX_KINDS)}, got {kind!r}")
     if kind != "auto":
         return kind
-    return "dense" if dense_index_bytes(n_states) <= DENSE_INDEX_MAX_BYTES else "hash"
+    cap = (
+        DENSE_INDEX_MAX_BYTES
+        if memory_limit is None
+        else min(DENSE_INDEX_MAX_BYTES, memory_limit // 2)
+    )
+    return "dense" if dense_index_bytes(n_states) <= cap else "hash"
 
 
 def index_bytes(kind: str, n_states: int) -> int:
