@@ -23,6 +23,7 @@ import numba
 import numpy as np
 
 from sbomp.kernels import (
+    NO_REFCOUNT,
     lane_mask,
     lane_transitions,
     lights_ok,
@@ -79,21 +80,86 @@ def model_based_bound(L: Lattice, vehicle: VehicleParams) -> np.ndarray:
     return np.ascontiguousarray(h * (1.0 - 1e-12))
 
 
+#: lanes with at most this many vehicles are scanned, not bisected
+_LINEAR_BELOW = 8
+#: margin [m] of the sorted-obstacle window (a prefilter: the exact test decides)
+_WINDOW_MARGIN = 1e-6
+
+
 @numba.njit(cache=True)
-def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-def]
-    """Lane-relaxed feasibility of one step (see module docstring)."""
-    t = L.t0 + i * L.dt
-    if not lights_ok(L, t, s, v, a, s1):
-        return False
-    q_n = L.substeps
-    # end state: safe and within the limit in at least one lane
-    end_ok = False
-    for lane in range(L.n_lanes):
-        if k1 <= L.kcap[lane, j1] and safe_instant(L, i * q_n + q_n, np.int64(1) << lane, s1, v1):
-            end_ok = True
+def lane_obstacles(L: Lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The other vehicles per check instant and lane, sorted by station: ``(order, count,
+    s_sorted, reach)`` with ``order[inst, lane, :count[inst, lane]]`` the vehicles in the lane
+    at that instant by increasing front-bumper station ``s_sorted`` (same layout), and
+    ``reach`` [m] the longest vehicle plus gap_min (how far a vehicle ahead of the ego's front
+    or behind it can matter, besides the headway)."""
+    n_inst, n_obs = L.obs_s.shape[0], L.obs_len.shape[0]
+    order = np.zeros((n_inst, L.n_lanes, max(n_obs, 1)), dtype=np.int64)
+    s_sorted = np.zeros((n_inst, L.n_lanes, max(n_obs, 1)))
+    count = np.zeros((n_inst, L.n_lanes), dtype=np.int64)
+    for inst in range(n_inst):
+        by_s = np.argsort(L.obs_s[inst])
+        for o in by_s:
+            for lane in range(L.n_lanes):
+                if L.obs_mask[inst, o] & (np.int64(1) << lane):
+                    q = count[inst, lane]
+                    order[inst, lane, q] = o
+                    s_sorted[inst, lane, q] = L.obs_s[inst, o]
+                    count[inst, lane] = q + 1
+    longest = 0.0
+    for o in range(n_obs):
+        longest = max(longest, L.obs_len[o])
+    return order, count, s_sorted, max(longest, L.ego_length) + L.gap_min
+
+
+@numba.njit(**NO_REFCOUNT)
+def _safe_in_lane(L, obst, inst, lane, se, ve):  # type: ignore[no-untyped-def]
+    """:func:`sbomp.kernels.safe_instant` for one lane, over the vehicles of the lane whose
+    station lies in the window where the rule can fail (binary search in ``obst``, from
+    :func:`lane_obstacles`); the same test decides for each, so the answer is the same."""
+    order, count, s_sorted, reach = obst
+    n = count[inst, lane]
+    lo = se - reach - _WINDOW_MARGIN
+    hi = se + reach + L.headway * max(ve, 0.0) + _WINDOW_MARGIN
+    a, b = 0, n
+    if n <= _LINEAR_BELOW:
+        b = 0  # a short list: scanned from its start
+    while a < b:  # first vehicle with station >= lo
+        mid = (a + b) >> 1
+        if s_sorted[inst, lane, mid] < lo:
+            a = mid + 1
+        else:
+            b = mid
+    for q in range(a, n):
+        so = s_sorted[inst, lane, q]
+        if so < lo:
+            continue
+        if so > hi:
             break
-    if not end_ok:
+        o = order[inst, lane, q]
+        if (so - L.obs_len[o]) - se >= L.gap_min + L.headway * ve:
+            continue
+        if (se - L.ego_length) - so >= L.gap_min:
+            continue
         return False
+    return True
+
+
+@numba.njit(cache=True)
+def _relaxed_end_ok(L, i1, s1, v1, j1, k1):  # type: ignore[no-untyped-def]
+    """Lane-relaxed feasibility of a step's end state at layer i1: safe and within the speed
+    limit in at least one lane."""
+    q_n = L.substeps
+    for lane in range(L.n_lanes):
+        if k1 <= L.kcap[lane, j1] and safe_instant(L, i1 * q_n, np.int64(1) << lane, s1, v1):
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _relaxed_interior_ok(L, i, s, v, a):  # type: ignore[no-untyped-def]
+    """Lane-relaxed safety of a step's interior instants (all of them in one lane)."""
+    q_n = L.substeps
     if q_n == 1:
         return True
     for lane in range(L.n_lanes):
@@ -110,9 +176,22 @@ def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-
 
 
 @numba.njit(cache=True)
-def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
-    """h_ST[i, j, k] for 1 <= i < i_horizon, j < j_goal (inf where unreachable or dead), and
-    its value at the start state."""
+def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-def]
+    """Lane-relaxed feasibility of one step (see module docstring)."""
+    t = L.t0 + i * L.dt
+    if not lights_ok(L, t, s, v, a, s1):
+        return False
+    if not _relaxed_end_ok(L, i + 1, s1, v1, j1, k1):
+        return False
+    return _relaxed_interior_ok(L, i, s, v, a)
+
+
+@numba.njit(cache=True)
+def spatiotemporal_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
+    """h_ST over the whole box (the implementation before issue 32, kept as the reference of
+    :func:`spatiotemporal_cost_to_go`: tests and benchmarks/scale.py): h_ST[i, j, k] for
+    1 <= i < i_horizon, j < j_goal (inf where unreachable or dead), and its value at the
+    start state."""
     n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
     h = np.full((n_i, L.j_goal, L.n_k), INF)
     feas = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.uint64)
@@ -186,6 +265,162 @@ def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray
             if val < h0:
                 h0 = val
     return h, h0
+
+
+@numba.njit(cache=True)
+def _cone_end_ok(L, obst, i1, s1, v1, j1, k1):  # type: ignore[no-untyped-def]
+    """:func:`_relaxed_end_ok` with the lane-sorted vehicles."""
+    q_n = L.substeps
+    for lane in range(L.n_lanes):
+        if k1 <= L.kcap[lane, j1] and _safe_in_lane(L, obst, i1 * q_n, lane, s1, v1):
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _cone_interior_ok(L, obst, i, s, v, a):  # type: ignore[no-untyped-def]
+    """:func:`_relaxed_interior_ok` with the lane-sorted vehicles."""
+    q_n = L.substeps
+    if q_n == 1:
+        return True
+    for lane in range(L.n_lanes):
+        ok = True
+        for q in range(1, q_n):
+            tau = q * L.dt / q_n
+            se = s + v * tau + 0.5 * a * tau * tau
+            if not _safe_in_lane(L, obst, i * q_n + q, lane, se, v + a * tau):
+                ok = False
+                break
+        if ok:
+            return True
+    return False
+
+
+@numba.njit(cache=True, inline="always")
+def _mark(reach, band, i1, j1, k1):  # type: ignore[no-untyped-def]
+    """Mark (j1, k1) reached at layer i1 and widen that layer's s-v band: ``band[i, 0]`` and
+    ``band[i, 1]`` the first and last station reached, ``band[i, 2 + 2 j]`` and ``band[i, 3 +
+    2 j]`` the lowest and highest speed index reached at station j (nothing: j_goal / n_k
+    and -1)."""
+    reach[i1, j1, k1] = True
+    if j1 < band[i1, 0]:
+        band[i1, 0] = j1
+    if j1 > band[i1, 1]:
+        band[i1, 1] = j1
+    if k1 < band[i1, 2 + 2 * j1]:
+        band[i1, 2 + 2 * j1] = k1
+    if k1 > band[i1, 3 + 2 * j1]:
+        band[i1, 3 + 2 * j1] = k1
+
+
+@numba.njit(cache=True)
+def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
+    """h_ST[i, j, k] for 1 <= i < i_horizon, j < j_goal, computed over the reachable cone
+    only, and its value at the start state (:func:`spatiotemporal_cone`)."""
+    h, h0, _reach = spatiotemporal_cone(L, vfree)
+    return h, h0
+
+
+@numba.njit(cache=True)
+def spatiotemporal_cone(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """(h_ST[i, j, k], h_ST(start), cone[i, j, k]): h_ST computed over the reachable cone
+    only, ``cone`` the states of the cone (reached from the start by relaxed-feasible
+    steps; CONVENTIONS 58).
+
+    The forward pass visits, per time layer, the s-v band of the states reached from the start
+    by relaxed-feasible steps (per layer the station range of the reached states, and per
+    station their speed range; nothing outside it); the backward pass evaluates exactly those
+    states. Cells outside the cone keep inf and are never read by a search (CONVENTIONS 58).
+    A step's end-state check (safe and within the limit in one lane) is computed once per end state
+    and shared by the up to n_m steps that reach it. Equal, cell for cell, to
+    :func:`spatiotemporal_cost_to_go_box`; the storage stays dense (n_i x j_goal x n_k)."""
+    n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
+    h = np.full((n_i, L.j_goal, L.n_k), INF)
+    feas = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.uint64)
+    reach = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.bool_)
+    end_memo = np.zeros((n_i, L.j_goal, L.n_k), dtype=np.int8)  # 0 unknown, 1 ok, 2 not
+    band = np.empty((n_i, 2 + 2 * L.j_goal), dtype=np.int64)
+    band[:, 0] = L.j_goal
+    band[:, 1] = -1
+    band[:, 2::2] = L.n_k
+    band[:, 3::2] = -1
+    if not start_safe(L):
+        return h, INF, reach
+    obst = lane_obstacles(L)
+    first_ok = np.zeros(L.first_k.shape[0], dtype=np.bool_)
+    for n in range(L.first_k.shape[0]):
+        k1 = L.first_k[n]
+        j1 = k1
+        s1 = L.s_base + j1 * L.ds
+        if _relaxed_step_ok(L, 0, L.s0, L.v0, L.first_a[n], s1, k1 * L.dv, j1, k1):
+            first_ok[n] = True
+            if j1 < L.j_goal and n_i > 1:
+                _mark(reach, band, 1, j1, k1)
+    # forward: reachability and feasible actions, over each layer's band
+    for i in range(1, n_i):
+        t = L.t0 + i * L.dt
+        inner = i + 1 < n_i
+        for j in range(band[i, 0], band[i, 1] + 1):
+            s = L.s_base + j * L.ds
+            for k in range(band[i, 2 + 2 * j], band[i, 3 + 2 * j] + 1):
+                if not reach[i, j, k]:
+                    continue
+                v = k * L.dv
+                bits = np.uint64(0)
+                for col in range(n_m):
+                    j1, k1, ok = step_target(L, j, k, col)
+                    if not ok:
+                        continue
+                    a = (L.m_lo + col) * L.da
+                    s1 = L.s_base + j1 * L.ds
+                    if not lights_ok(L, t, s, v, a, s1):
+                        continue
+                    inside = inner and j1 < L.j_goal
+                    if inside:
+                        memo = end_memo[i + 1, j1, k1]
+                        if memo == 0:
+                            memo = 1 if _cone_end_ok(L, obst, i + 1, s1, k1 * L.dv, j1, k1) else 2
+                            end_memo[i + 1, j1, k1] = memo
+                        if memo == 2:
+                            continue
+                    elif not _cone_end_ok(L, obst, i + 1, s1, k1 * L.dv, j1, k1):
+                        continue
+                    if not _cone_interior_ok(L, obst, i, s, v, a):
+                        continue
+                    bits |= np.uint64(1) << np.uint64(col)
+                    if inside:
+                        _mark(reach, band, i + 1, j1, k1)
+                feas[i, j, k] = bits
+    # backward, over the same bands
+    for i in range(n_i - 1, 0, -1):
+        for j in range(band[i, 0], band[i, 1] + 1):
+            for k in range(band[i, 2 + 2 * j], band[i, 3 + 2 * j] + 1):
+                if not reach[i, j, k]:
+                    continue
+                bits = feas[i, j, k]
+                best = INF
+                for col in range(n_m):
+                    if not (bits >> np.uint64(col)) & np.uint64(1):
+                        continue
+                    # feasible in the forward pass: the target without step_target's checks
+                    # (branch-free, so that LLVM vectorises this loop)
+                    m = L.m_lo + col
+                    k1 = k + m
+                    j1 = j + 2 * k + m
+                    tc = terminal_cost(L, i + 1, j1, k1, vfree)
+                    val = L.cost_table[k, col] + (tc if tc >= 0.0 else h[i + 1, j1, k1])
+                    if val < best:
+                        best = val
+                h[i, j, k] = best
+    h0 = INF
+    for n in range(L.first_k.shape[0]):
+        if first_ok[n]:
+            k1 = L.first_k[n]
+            tc = terminal_cost(L, 1, k1, k1, vfree)
+            val = L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1])
+            if val < h0:
+                h0 = val
+    return h, h0, reach
 
 
 @numba.njit(cache=True)

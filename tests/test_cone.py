@@ -1,0 +1,60 @@
+"""h_ST over the reachable cone (issue 32 item 2, CONVENTIONS 58): equal to the box
+implementation cell for cell, and what lies outside the cone never changes a search."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+
+from sbomp.heuristics import spatiotemporal_cone, spatiotemporal_cost_to_go_box
+from sbomp.planner import PlanningInstance, SearchOptions
+from sbomp.scenario import Scenario
+from sbomp.suite import builtin_scenarios, random_scenario
+from verification.strategies import scenarios
+
+
+def _garbled(h: np.ndarray, cone: np.ndarray, seed: int) -> np.ndarray:
+    """``h`` with every cell outside the cone replaced by garbage (0, -1e9, NaN, 1e300)."""
+    rng = np.random.default_rng(seed)
+    junk = rng.choice(np.array([0.0, -1e9, np.nan, 1e300]), size=h.shape)
+    return np.ascontiguousarray(np.where(cone, h, junk))
+
+
+def _check(sc: Scenario, seed: int = 0) -> None:
+    inst = PlanningInstance(sc)
+    L = inst.lattice
+    vfree = inst.free_cost_to_go()
+    h, h0, cone = spatiotemporal_cone(L, vfree)
+    ref, ref0 = spatiotemporal_cost_to_go_box(L, vfree)
+    assert np.array_equal(h, ref) and (h0 == ref0 or (np.isinf(h0) and np.isinf(ref0)))
+    # the cone holds every finite value (dead states inside it are inf too)
+    assert not np.isfinite(h[~cone]).any()
+    options = SearchOptions(max_expansions=200_000)
+    for table in (h, _garbled(h, cone, seed)):
+        view = np.broadcast_to(table[:, None, None], inst.shape)
+        res, _ = inst.search(view, view, 1.0, options)
+        if table is h:
+            first = res
+            continue
+        for a, b in zip(first, res, strict=True):
+            if isinstance(a, np.ndarray):
+                assert np.array_equal(a, b)
+            else:
+                assert a == b or (a != a and b != b)
+
+
+@pytest.mark.parametrize("sc", builtin_scenarios(), ids=lambda sc: sc.name)
+def test_cone_builtin(sc: Scenario) -> None:
+    _check(sc)
+
+
+def test_cone_random() -> None:
+    for seed in range(60):
+        _check(random_scenario(seed), seed)
+
+
+@given(sc=scenarios())
+@settings(max_examples=40)
+def test_property_cone(sc: Scenario) -> None:
+    _check(sc)
