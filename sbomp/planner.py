@@ -40,6 +40,7 @@ from sbomp.registry import strategy
 from sbomp.scenario import Scenario
 from sbomp.state_index import (
     DEFAULT_CAPACITY,
+    DENSE_AFTER_SEARCHES,
     choose_index_kind,
     clear_hash_index,
     hash_capacity_for,
@@ -80,18 +81,31 @@ class PlanningInstance:
         #: bytes the instance's tables may take (None: ``--memory-limit`` /
         #: ``SBOMP_MEMORY_LIMIT``, else 2 GiB: :mod:`sbomp.memory_limit`)
         self.memory_limit = resolve_memory_limit(memory_limit)
-        #: the search's state index kind, ``dense`` or ``hash`` (``auto``: by the dense
-        #: index's size, :func:`sbomp.state_index.choose_index_kind`)
-        self.index_kind = choose_index_kind(
+        #: the state index of the instance's searches once it has searched
+        #: :data:`~sbomp.state_index.DENSE_AFTER_SEARCHES` times, ``dense`` or ``hash``
+        #: (``auto``: by the dense index's size, :func:`sbomp.state_index.choose_index_kind`);
+        #: :attr:`index_kind` is the next search's
+        self.steady_index_kind = choose_index_kind(
             state_index, lattice_states(scenario), self.memory_limit
         )
-        self.lattice: Lattice = build_lattice(scenario, self.memory_limit, self.index_kind)
+        self._auto_index = state_index == "auto"
+        self._searches = 0
+        self.lattice: Lattice = build_lattice(scenario, self.memory_limit, self.steady_index_kind)
         self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
         self._tables: dict[str, Any] = {}
         self._index: Any = None
         self._hash_capacity = DEFAULT_CAPACITY
 
     # ------------------------------------------------------------------ search index
+    @property
+    def index_kind(self) -> str:
+        """The state index of the next search: ``hash`` or ``dense``. With ``auto``, the hash
+        index for the first :data:`~sbomp.state_index.DENSE_AFTER_SEARCHES` searches (a
+        fresh dense index costs more than they save), then :attr:`steady_index_kind`."""
+        if self._auto_index and self._searches < DENSE_AFTER_SEARCHES:
+            return "hash"
+        return self.steady_index_kind
+
     def take_state_index(self) -> Any:
         """An empty state index for one A* run: the dense int32 array (one cell per lattice
         state) or a :class:`sbomp.state_index.HashIndex`, as :attr:`index_kind` says.
@@ -100,16 +114,19 @@ class PlanningInstance:
         clears only the cells the search used: a fresh 10-20 MB allocation costs more than a
         short search (about 1 ms against 0.4 ms for a typical h_ST plan)."""
         idx, self._index = self._index, None
-        if idx is None:
-            if self.index_kind == "hash":
-                idx = new_hash_index(self._hash_capacity)
-            else:
+        dense = self.index_kind == "dense"
+        if idx is None or isinstance(idx, np.ndarray) != dense:
+            if dense:
                 idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
+            else:
+                idx = new_hash_index(self._hash_capacity)
         return idx
 
     def warm_state_index(self) -> None:
         """Map every page of the state index now (allocating it if needed), so that no search
-        pays page faults for it (benchmarks time searches warm)."""
+        pays page faults for it (benchmarks time searches warm). With ``auto``, the instance
+        is taken to search many times: its searches use :attr:`steady_index_kind` from now."""
+        self._searches = max(self._searches, DENSE_AFTER_SEARCHES)
         index = self.take_state_index()
         if isinstance(index, np.ndarray):
             index[:] = 0
@@ -161,7 +178,7 @@ class PlanningInstance:
 
     def oracle(self) -> tuple[np.ndarray, float]:
         """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules."""
-        check_size(self.scenario, self.memory_limit, oracle=True, index_kind=self.index_kind)
+        check_size(self.scenario, self.memory_limit, oracle=True, index_kind=self.steady_index_kind)
         vfree = self.free_cost_to_go()
         return self.cached("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
 
@@ -411,6 +428,7 @@ class PlanningInstance:
         )
         seconds = time.perf_counter() - t
         self.return_state_index(index, res[2])  # (not on an exception: then it is dropped)
+        self._searches += 1
         self.last_search = res
         return res, seconds
 

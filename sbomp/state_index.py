@@ -190,12 +190,18 @@ def dense_index_bytes(n_states: int) -> int:
     return int(n_states) * DENSE_CELL_BYTES
 
 
-#: ``auto`` picks the dense index while it takes at most this many bytes, else the hash index.
-#: Measured (benchmarks/scale.py, 2-core machine): on the default lattice (a 52 MB dense index)
-#: the dense index's searches are no faster than the hash's beyond the noise, and its pages
-#: cost RSS and first-touch time; on lattices of a few MB the dense index's one load per
-#: lookup wins. See docs/CONVENTIONS.md item 56.
+#: ``auto`` may use the dense index while it takes at most this many bytes, else the hash
+#: index. Measured (2-core machine; benchmarks/scale.py and a warm repeat of the built-in
+#: suite): a fresh dense index costs 6-25 ms per instance on the default lattice (13-27 MiB of
+#: zeroed pages, touched as 2 MiB transparent huge pages), where a search of 20-2000
+#: expansions takes 0.3-3 ms; warm, the dense index's one load per lookup makes such a
+#: search about 30 % faster than the hash probe. See docs/CONVENTIONS.md item 56.
 DENSE_INDEX_MAX_BYTES = 64 * 1024**2
+
+#: ``auto`` searches with the hash index until an instance has searched this many times (or
+#: its index was warmed): a dense index repays its allocation only over many searches (the
+#: 6-25 ms above against 0.3-1 ms saved per search)
+DENSE_AFTER_SEARCHES = 10
 
 INDEX_KINDS = ("auto", "dense", "hash")
 

@@ -58,3 +58,20 @@ def test_cone_random() -> None:
 @settings(max_examples=40)
 def test_property_cone(sc: Scenario) -> None:
     _check(sc)
+
+
+def test_long_row_plan_passes_the_checker() -> None:
+    """A plan on the 1 000 m / 100 s row (3 lanes, 20 vehicles, 3 lights; hash index, cone
+    h_ST) is optimal and passes the independent checker at its cost."""
+    from sbomp.scenario import scenario_to_dict
+    from sbomp.traffic import ROWS, traffic_scenario
+    from verification.checker import check_plan
+
+    sc = traffic_scenario(ROWS["long-1000"], 2)
+    inst = PlanningInstance(sc)
+    assert inst.index_kind == "hash"
+    plan = inst.plan("st")
+    assert plan.status == "optimal" and len(plan.states) > 30
+    report = check_plan(scenario_to_dict(sc), plan.to_dict())
+    assert report.ok, report.violations
+    assert abs(report.recomputed_cost - plan.cost) <= 1e-6 * plan.cost

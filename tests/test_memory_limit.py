@@ -58,7 +58,10 @@ def test_every_planning_command_takes_the_option() -> None:
         assert "--memory-limit" in sub.choices[name].format_help(), name  # type: ignore[attr-defined]
 
 
-def test_refusal_names_the_dominant_table(capsys: pytest.CaptureFixture[str]) -> None:
+def test_refusal_names_the_dominant_table(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv(ENV_VAR, "2G")  # main() below sets it: restored after the test
     sc = builtin_scenario("dense_3_lane")
     with pytest.raises(ScenarioError, match=r"mostly the dense state index \(\d+ MiB\)"):
         check_size(sc, 30 * 2**20, oracle=False, index_kind="dense")
@@ -66,8 +69,8 @@ def test_refusal_names_the_dominant_table(capsys: pytest.CaptureFixture[str]) ->
         check_size(sc, 30 * 2**20, oracle=True, index_kind="hash")
     # auto: a dense index over half the limit gives way to the hash index
     inst = PlanningInstance(sc, memory_limit=30 * 2**20)
-    assert inst.index_kind == "hash"
-    assert PlanningInstance(sc).index_kind == "dense"
+    assert inst.steady_index_kind == "hash"
+    assert PlanningInstance(sc).steady_index_kind == "dense"
     assert inst.plan("st").cost == PlanningInstance(sc).plan("st").cost
     code = main(["plan", "builtin:dense_3_lane", "--memory-limit", "5M"])
     err = capsys.readouterr().err

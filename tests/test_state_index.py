@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from sbomp.lattice import lattice_states
 from sbomp.planner import PlanningInstance
 from sbomp.state_index import (
+    DENSE_AFTER_SEARCHES,
     DENSE_INDEX_MAX_BYTES,
     HashIndex,
     choose_index_kind,
@@ -107,7 +108,7 @@ def test_capacity_rule_and_choice() -> None:
 def _same_plans(sc, heuristics=("st",)) -> None:  # type: ignore[no-untyped-def]
     dense = PlanningInstance(sc, state_index="dense")
     sparse = PlanningInstance(sc, state_index="hash")
-    assert sparse.index_kind == "hash" and dense.index_kind == "dense"
+    assert sparse.steady_index_kind == "hash" and dense.steady_index_kind == "dense"
     for h in heuristics:
         for _ in range(2):  # the second search reuses (and must have cleared) each index
             a, b = dense.plan(h), sparse.plan(h)
@@ -121,7 +122,30 @@ def _same_plans(sc, heuristics=("st",)) -> None:  # type: ignore[no-untyped-def]
 def test_hash_index_plans_equal_dense_builtin(sc) -> None:  # type: ignore[no-untyped-def]
     _same_plans(sc, ("st", "dp", "zero"))
     if lattice_states(sc) * 4 <= DENSE_INDEX_MAX_BYTES:
-        assert PlanningInstance(sc).index_kind == "dense"
+        assert PlanningInstance(sc).steady_index_kind == "dense"
+
+
+def test_auto_index_turns_dense_after_searches() -> None:
+    """``auto``: the hash index for an instance's first searches, then the dense one (or at
+    once after warm_state_index); the plans stay the same."""
+    sc = builtin_scenarios()[6]
+    inst = PlanningInstance(sc)
+    first = inst.plan("st")
+    kinds = []
+    for _ in range(DENSE_AFTER_SEARCHES + 1):
+        kinds.append(inst.index_kind)
+        plan = inst.plan("st")
+        assert (plan.cost, plan.states, plan.stats["expanded"]) == (
+            first.cost,
+            first.states,
+            first.stats["expanded"],
+        )
+    assert kinds[: DENSE_AFTER_SEARCHES - 1] == ["hash"] * (DENSE_AFTER_SEARCHES - 1)
+    assert kinds[-1] == "dense"
+    warm = PlanningInstance(sc)
+    assert warm.index_kind == "hash"
+    warm.warm_state_index()
+    assert warm.index_kind == "dense" and warm.plan("st").cost == first.cost
 
 
 @pytest.mark.parametrize("chunk", range(4))
