@@ -244,10 +244,14 @@ def estimate_table_work(sc: Scenario, tables: tuple[str, ...] = ("dp", "st")) ->
     reach_step = 2 * (d["n_k"] - 1) + max(d["m_hi"], 0) + 1  # stations one step can advance
     states = _sum_min(d["j_goal"], reach_step, d["n_k"], d["i_horizon"]) * d["n_k"]
     checks = d["n_lanes"] * (sc.planning.substeps + 1) * max(len(sc.others), 1)
+    # h_ST over the cone tests a lane's vehicles from a bisected window (a scan of at most 8,
+    # then a binary search: CONVENTIONS 58), not every vehicle
+    n_o = len(sc.others)
+    st_checks = d["n_lanes"] * (sc.planning.substeps + 1) * max(min(n_o, 8) + math.log2(1 + n_o), 1)
     per_table = {
         "dp": d["n_j"] * d["n_k"] * n_m,
         "mb": d["n_j"] * d["n_k"],
-        "st": states * n_m * checks,
+        "st": states * n_m * st_checks,
         "oracle": states * n_m * checks * d["n_lanes"] * d["n_lc"],
     }
     return float(sum(per_table.get(name, 0) for name in tables))

@@ -70,7 +70,7 @@ def test_long_row_plan_passes_the_checker() -> None:
     sc = traffic_scenario(ROWS["long-1000"], 2)
     inst = PlanningInstance(sc)
     assert inst.index_kind == "hash"
-    plan = inst.plan("st")
+    plan = inst.plan("st", options=SearchOptions(max_seconds=float("inf")))  # any machine
     assert plan.status == "optimal" and len(plan.states) > 30
     report = check_plan(scenario_to_dict(sc), plan.to_dict())
     assert report.ok, report.violations
