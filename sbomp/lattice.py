@@ -244,10 +244,16 @@ def estimate_table_work(sc: Scenario, tables: tuple[str, ...] = ("dp", "st")) ->
     reach_step = 2 * (d["n_k"] - 1) + max(d["m_hi"], 0) + 1  # stations one step can advance
     states = _sum_min(d["j_goal"], reach_step, d["n_k"], d["i_horizon"]) * d["n_k"]
     checks = d["n_lanes"] * (sc.planning.substeps + 1) * max(len(sc.others), 1)
-    # h_ST over the cone tests a lane's vehicles from a bisected window (a scan of at most 8,
-    # then a binary search: CONVENTIONS 58), not every vehicle
-    n_o = len(sc.others)
-    st_checks = d["n_lanes"] * (sc.planning.substeps + 1) * max(min(n_o, 8) + math.log2(1 + n_o), 1)
+    # h_ST over the cone tests only the vehicles of one lane (bisected: CONVENTIONS 58): at
+    # most the most vehicles any lane ever holds, plus the bisection
+    per_lane = [0] * sc.road.lanes
+    for o in sc.others:
+        lanes = {x.lane for x in o.trajectory} if o.trajectory else {o.lane}
+        for lane in range(min(lanes), max(lanes) + 1):
+            per_lane[lane] += 1
+    busy = max(per_lane, default=0)
+    tests = min(max(len(sc.others), 1), busy + math.log2(1 + busy))
+    st_checks = d["n_lanes"] * (sc.planning.substeps + 1) * max(tests, 1.0)
     per_table = {
         "dp": d["n_j"] * d["n_k"] * n_m,
         "mb": d["n_j"] * d["n_k"],

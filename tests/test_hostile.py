@@ -155,12 +155,23 @@ def test_time_budget_covers_the_tables() -> None:
     assert time.perf_counter() - t < 10.0
 
 
-def test_memory_refusal_names_the_dominant_field() -> None:
-    code, _o, err = run_main(["plan", str(HOSTILE / "lattice_lane_change_steps.json")])
-    assert code == 2
+def test_memory_refusal_names_the_dominant_field(tmp_path: Path) -> None:
+    """A dense state index over 8 lanes x 99 lane-change codes would not fit: refused naming
+    the field. Since issue 32 the planner takes the hash index there instead and plans."""
+    from sbomp.lattice import check_size
+
+    sc = load_scenario(HOSTILE / "lattice_lane_change_steps.json")
+    with pytest.raises(ScenarioError) as e:
+        check_size(sc, oracle=False, index_kind="dense")
+    err = str(e.value)
     assert "planning.lane_change_steps: lattice too large" in err
+    assert "mostly the dense state index" in err
     assert "99 lane-change codes" in err and "use fewer lane_change_steps" in err
-    assert "lattice_lane_change_steps.json" in err  # the file is named too
+    plan = tmp_path / "p.json"
+    name = HOSTILE / "lattice_lane_change_steps.json"
+    code, _o, err = run_main(["plan", str(name), "--json", str(plan), "--max-seconds", "5"])
+    assert code in (0, 1) and "Traceback" not in err, err  # a plan, or the budget's claim
+    assert check_files(name, plan).ok
 
 
 # ------------------------------------------------------------------------ class 4: checkpoints
