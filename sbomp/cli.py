@@ -291,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
         *_extra_registrations(),
     ):
         add(sub)
+    _add_memory_limit(sub)
     return p
 
 
@@ -469,6 +470,19 @@ def _add_import_parsers(sub: Any) -> None:
     pis.set_defaults(func=cmd_import_commonroad_solution)
 
 
+#: the commands that plan (and so take ``--memory-limit``, issue 32)
+PLANNING_COMMANDS = ("plan", "check", "reference", "dataset", "train", "audit", "simulate")
+
+
+def _add_memory_limit(sub: Any) -> None:
+    """``--memory-limit`` on every command that plans (those registered here)."""
+    from sbomp.memory_limit import add_memory_limit_option
+
+    for name in PLANNING_COMMANDS:
+        if name in sub.choices:
+            add_memory_limit_option(sub.choices[name])
+
+
 def _extra_registrations() -> list[Callable[[Any], None]]:
     """Subcommands of the higher layers (datasets, learning, audit, simulation)."""
     regs: list[Callable[[Any], None]] = []
@@ -493,6 +507,9 @@ def main(argv: list[str] | None = None) -> int:
         return e.code if isinstance(e.code, int) else EXIT_USAGE
     code = EXIT_OK
     try:
+        from sbomp.memory_limit import apply_memory_limit
+
+        apply_memory_limit(args)
         code = int(args.func(args))
         sys.stdout.flush()  # here, where a closed pipe is handled, not at interpreter exit
         return code

@@ -27,17 +27,26 @@ from sbomp.heuristics import (
 )
 from sbomp.kernels import start_safe
 from sbomp.lattice import (
-    DEFAULT_MEMORY_LIMIT,
     SECONDS_PER_OP,
     Lattice,
     build_lattice,
     check_size,
     estimate_table_work,
+    lattice_states,
 )
+from sbomp.memory_limit import resolve_memory_limit
 from sbomp.plan import Plan, PlanAction, PlanState, search_stats
 from sbomp.registry import strategy
 from sbomp.scenario import Scenario
 from sbomp.search_types import IncumbentRule, SearchResult, search_result
+from sbomp.state_index import (
+    DEFAULT_CAPACITY,
+    DENSE_AFTER_SEARCHES,
+    choose_index_kind,
+    clear_hash_index,
+    hash_capacity_for,
+    new_hash_index,
+)
 
 ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
 BOUNDED = ("weighted", "clamped-oracle", "table", "ml")
@@ -62,37 +71,82 @@ class SearchOptions:
 class PlanningInstance:
     """A scenario's lattice and its heuristic tables, each computed once on first use."""
 
-    def __init__(self, scenario: Scenario, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        memory_limit: int | None = None,
+        state_index: str = "auto",
+    ) -> None:
         t = time.perf_counter()
         self.scenario = scenario
-        self.memory_limit = memory_limit
-        self.lattice: Lattice = build_lattice(scenario, memory_limit)
+        #: bytes the instance's tables may take (None: ``--memory-limit`` /
+        #: ``SBOMP_MEMORY_LIMIT``, else 2 GiB: :mod:`sbomp.memory_limit`)
+        self.memory_limit = resolve_memory_limit(memory_limit)
+        #: the state index of the instance's searches once it has searched
+        #: :data:`~sbomp.state_index.DENSE_AFTER_SEARCHES` times, ``dense`` or ``hash``
+        #: (``auto``: by the dense index's size, :func:`sbomp.state_index.choose_index_kind`);
+        #: :attr:`index_kind` is the next search's
+        self.steady_index_kind = choose_index_kind(
+            state_index, lattice_states(scenario), self.memory_limit
+        )
+        self._auto_index = state_index == "auto"
+        self._searches = 0
+        self.lattice: Lattice = build_lattice(scenario, self.memory_limit, self.steady_index_kind)
         self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
         self._tables: dict[str, Any] = {}
-        self._index: np.ndarray | None = None
+        self._index: Any = None
+        self._hash_capacity = DEFAULT_CAPACITY
 
     # ------------------------------------------------------------------ search index
-    def take_state_index(self) -> np.ndarray:
-        """An all-zero dense state index for one A* run (int32, one cell per lattice state).
+    @property
+    def index_kind(self) -> str:
+        """The state index of the next search: ``hash`` or ``dense``. With ``auto``, the hash
+        index for the first :data:`~sbomp.state_index.DENSE_AFTER_SEARCHES` searches (a
+        fresh dense index costs more than they save), then :attr:`steady_index_kind`."""
+        if self._auto_index and self._searches < DENSE_AFTER_SEARCHES:
+            return "hash"
+        return self.steady_index_kind
+
+    def take_state_index(self) -> Any:
+        """An empty state index for one A* run: the dense int32 array (one cell per lattice
+        state) or a :class:`sbomp.state_index.HashIndex`, as :attr:`index_kind` says.
 
         Allocated once per instance and handed back by :meth:`return_state_index`, which
         clears only the cells the search used: a fresh 10-20 MB allocation costs more than a
         short search (about 1 ms against 0.4 ms for a typical h_ST plan)."""
         idx, self._index = self._index, None
-        if idx is None:
-            idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
+        dense = self.index_kind == "dense"
+        if idx is None or isinstance(idx, np.ndarray) != dense:
+            if dense:
+                idx = np.zeros(state_index_size(self.lattice), dtype=np.int32)
+            else:
+                idx = new_hash_index(self._hash_capacity)
         return idx
 
     def warm_state_index(self) -> None:
         """Map every page of the state index now (allocating it if needed), so that no search
-        pays page faults for it (benchmarks time searches warm)."""
+        pays page faults for it (benchmarks time searches warm). With ``auto``, the instance
+        is taken to search many times: its searches use :attr:`steady_index_kind` from now."""
+        self._searches = max(self._searches, DENSE_AFTER_SEARCHES)
         index = self.take_state_index()
-        index[:] = 0
+        if isinstance(index, np.ndarray):
+            index[:] = 0
+        else:
+            clear_hash_index(index)
         self._index = index
 
-    def return_state_index(self, index: np.ndarray, keys: np.ndarray) -> None:
-        """Give back the index of a finished search; ``keys`` are the state keys it stored."""
-        index[keys[keys >= 0]] = 0
+    def return_state_index(self, index: Any, keys: np.ndarray) -> None:
+        """Give back the index of a finished search; ``keys`` are the state keys it stored.
+        A hash index is cleared (the kernel may have grown a copy: the next one is allocated
+        at the size this search reached)."""
+        if isinstance(index, np.ndarray):
+            index[keys[keys >= 0]] = 0
+        else:
+            need = hash_capacity_for(int(np.count_nonzero(keys >= 0)))
+            if need > index.keys.shape[0]:
+                self._hash_capacity = need
+                return  # dropped: the next search allocates the larger table
+            clear_hash_index(index)
         self._index = index
 
     # ------------------------------------------------------------------ tables
@@ -125,7 +179,7 @@ class PlanningInstance:
 
     def oracle(self) -> tuple[np.ndarray, float]:
         """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules."""
-        check_size(self.scenario, self.memory_limit, oracle=True)
+        check_size(self.scenario, self.memory_limit, oracle=True, index_kind=self.steady_index_kind)
         vfree = self.free_cost_to_go()
         return self.cached("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
 
@@ -341,6 +395,7 @@ class PlanningInstance:
         )
         res = search_result(raw, time.perf_counter() - t)
         self.return_state_index(index, res.keys)  # (not on an exception: then it is dropped)
+        self._searches += 1
         self.last_search = res
         return res
 
