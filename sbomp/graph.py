@@ -19,7 +19,7 @@ from sbomp.lattice import Lattice
 INF = np.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def reachable_states(L: Lattice) -> np.ndarray:
     """reach[i, lane, c, j, k]: non-terminal states reachable from the start by feasible steps."""
     n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1

@@ -38,7 +38,7 @@ from sbomp.model import VehicleParams, min_energy_per_metre
 INF = np.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def free_cost_to_go(L: Lattice) -> np.ndarray:
     """V_free[j, k] [J] for every lattice station and speed (0 at and beyond the goal)."""
     v = np.zeros((L.n_j, L.n_k))
@@ -109,7 +109,7 @@ def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
     """h_ST[i, j, k] for 1 <= i < i_horizon, j < j_goal (inf where unreachable or dead), and
     its value at the start state."""
@@ -210,7 +210,7 @@ def kinematic_reach(L: Lattice) -> np.ndarray:
     return reach
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
     """h_*[i, lane, c, j, k] for 1 <= i < i_horizon, j < j_goal, and C* (the start's value).
 

@@ -270,6 +270,38 @@ def test_sigint_during_a_search_exits_130_cleanly() -> None:
     assert "interrupted" in err and "Traceback" not in err and "SystemError" not in err
 
 
+def test_sigint_inside_a_table_kernel_exits_130_within_seconds() -> None:
+    """h_ST of slow_table takes a minute (substeps 16); Ctrl-C in its kernel ends the run at once
+    (CONVENTIONS 66), not when the kernel returns."""
+    cmd = [PY, "-m", "sbomp.cli", "plan", str(HOSTILE / "slow_table.json"), "--heuristic", "st"]
+    p = subprocess.Popen(
+        [*cmd, "--max-seconds", "3000"],
+        env=env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(10.0)  # start-up and h_DP (a few s), then h_ST (minutes)
+    assert p.poll() is None
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    elapsed = time.monotonic() - t0
+    assert p.returncode == 130, (out, err)
+    assert "interrupted" in err and "Traceback" not in err and "SystemError" not in err
+    assert elapsed < 5.0, f"exit {elapsed:.1f} s after SIGINT"
+
+
+def test_run_interruptibly_returns_and_raises_like_the_call() -> None:
+    from sbomp.interrupt import run_interruptibly
+
+    assert run_interruptibly(lambda: 41 + 1) == 42
+    with pytest.raises(ZeroDivisionError):
+        run_interruptibly(lambda: 1 / 0)
+    # nested calls (a table that needs another table) run in the worker directly
+    assert run_interruptibly(lambda: run_interruptibly(lambda: "inner")) == "inner"
+
+
 def test_closed_stdout_loses_no_file(tmp_path: Path) -> None:
     plan = tmp_path / "p.json"
     p = subprocess.Popen(
@@ -460,6 +492,54 @@ def test_resumed_audit_in_a_copied_folder_names_its_own_files(tmp_path: Path) ->
     assert str(first) + "/" not in text
     audit = json.loads(text)
     assert audit["rows"][0]["plan_file"].startswith(str(copy_))
+
+
+def test_audit_rows_store_paths_relative_so_a_moved_folder_resumes(tmp_path: Path) -> None:
+    sc = tmp_path / "one.json"
+    sc.write_text(json.dumps(BASE))
+    first, moved = tmp_path / "first", tmp_path / "elsewhere" / "moved"
+    argv = ["audit", "--suite", str(sc), "--heuristics", "st", "--no-plots", "--quiet"]
+    code, _o, err = run_main([*argv, "--out", str(first)])
+    assert code == 0, err
+    rows = list((first / "rows").glob("*.json"))
+    assert rows and all(str(first) not in p.read_text() for p in rows)
+    stored, sid = json.loads(rows[0].read_text()), rows[0].stem
+    assert stored["scenario"]["file"] == f"./scenarios/{sid}.json"
+    assert f" ./scenarios/{sid}.json " in stored["rows"][0]["reproduce"][0]
+    before = json.loads((first / "audit.json").read_text())
+    texts = [p.read_text() for p in sorted(rows)]
+    moved.parent.mkdir()
+    shutil.move(first, moved)
+    code, _o, err = run_main([*argv, "--out", str(moved)])
+    assert code == 0, err
+    assert [p.read_text() for p in sorted((moved / "rows").glob("*.json"))] == texts
+    audit = json.loads((moved / "audit.json").read_text())
+    assert audit["summary"]["reused_scenarios"] == 1
+    assert str(first) + "/" not in json.dumps(audit["rows"])
+    assert audit["rows"][0]["plan_file"] == str(moved / "plans" / sid / "st.json")
+    assert Path(audit["scenarios"][0]["file"]).is_file()
+    same = json.dumps(before["rows"]).replace(str(first) + "/", str(moved) + "/")
+    assert json.dumps(audit["rows"]) == same
+
+
+@given(
+    st.lists(
+        st.sampled_from(["./", "././", "scenarios/", "plans/x", "repro-a", "a b", ".", "x/", "/"]),
+        max_size=8,
+    ).map("".join),
+    st.sampled_from([".", "/tmp/audit", "rel/out", "/tmp/a b"]),
+)
+@settings(deadline=None)
+def test_stored_row_paths_round_trip(text: str, base: str) -> None:
+    from verification.audit_paths import from_stored, to_stored
+
+    out = Path(base)
+    obj = {"file": str(out / "scenarios" / "a.json"), "cmds": [text, f"sbomp plan {out}/{text}"]}
+    stored = to_stored(obj, out)
+    if " " not in base:
+        assert from_stored(stored, out) == obj
+        moved = Path("/elsewhere/m")
+        assert from_stored(stored, moved)["file"] == str(moved / "scenarios" / "a.json")
 
 
 # ------------------------------------------------------------------------------ class 8: help

@@ -42,6 +42,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from verification.audit_paths import from_stored, to_stored
+
 AUDIT_SCHEMA = "sbomp.audit/1"
 #: the JSON Schema of audit.json (in the source tree)
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "docs" / "audit-schema.json"
@@ -373,7 +375,7 @@ def _reproduce(ctx: _Context, spec: RowSpec, plan_file: str) -> list[str]:
         if not cfg.reopen:
             plan += " --no-reopen"
         plan += f" --json {plan_file}"
-    audit = f"sbomp audit --suite {sf} --out {ctx.out}/repro-{ctx.sid}"
+    audit = f"sbomp audit --suite {sf} --out {ctx.out / f'repro-{ctx.sid}'}"
     if spec.heuristic == "planted":
         audit += f" --heuristics st --epsilons {spec.epsilon:g} --anchors {spec.anchor}"
         audit += " --plant-violation"
@@ -933,7 +935,7 @@ def audit_scenario(task: dict[str, Any]) -> dict[str, Any]:
             ctx.notes.append(f"plot failed: {type(e).__name__}: {e}")
     info["seconds"] = time.perf_counter() - t_all
     result = {"schema": AUDIT_SCHEMA, "key": task["key"], "scenario": info, "rows": rows}
-    write_json_atomic(out / "rows" / f"{sid}.json", result)
+    write_json_atomic(out / "rows" / f"{sid}.json", to_stored(result, out))
     return result
 
 
@@ -947,37 +949,8 @@ def _load_existing(path: Path, key: str) -> dict[str, Any] | None:
     except (OSError, json.JSONDecodeError):
         return None
     if isinstance(obj, dict) and obj.get("key") == key and obj.get("schema") == AUDIT_SCHEMA:
-        return _rebased(obj, path.parent.parent)
+        return from_stored(obj, path.parent.parent)  # paths relative to the folder
     return None
-
-
-def _rebased(result: dict[str, Any], out: Path) -> dict[str, Any]:
-    """A reused result whose paths (files, plots, the reproduce commands) name the folder it
-    was written in, rewritten to name ``out``: an audit folder that was copied or moved and
-    is resumed there points at its own files (CONVENTIONS 27)."""
-    sid = Path(str(result.get("scenario", {}).get("file", ""))).stem
-    old = str(result.get("scenario", {}).get("file", ""))
-    tail = f"scenarios/{sid}.json"
-    if not sid or not old.endswith(tail):
-        return result
-    old_out = old[: -len(tail)].rstrip("/") or "."
-    if old_out == str(out):
-        return result
-    old_prefix, new_prefix = old_out + "/", str(out) + "/"
-
-    def fix(x: Any) -> Any:
-        if isinstance(x, str):
-            if x.startswith(old_prefix) or f" {old_prefix}" in x:
-                x = new_prefix + x[len(old_prefix) :] if x.startswith(old_prefix) else x
-                return x.replace(f" {old_prefix}", f" {new_prefix}")
-            return x
-        if isinstance(x, dict):
-            return {k: fix(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [fix(v) for v in x]
-        return x
-
-    return fix(result)  # type: ignore[no-any-return]
 
 
 def run_audit(
@@ -1120,7 +1093,9 @@ def _crashed(task: dict[str, Any], error: str) -> dict[str, Any]:
         "epsilon": 1.0,
         "weight": None,
         **_blank_row_fields(None, info["file"]),
-        "reproduce": [f"sbomp audit --suite {info['file']} --out {task['out']}/repro-{sid}"],
+        "reproduce": [
+            f"sbomp audit --suite {info['file']} --out {Path(task['out']) / f'repro-{sid}'}"
+        ],
         "note": msg,
         "violations": [{"kind": "error", "message": msg}],
     }

@@ -58,6 +58,7 @@ from verification.audit import (
     summary_markdown,
     validate_audit,
 )
+from verification.audit_paths import to_stored
 
 SCENARIO_SUFFIX = ".scenario.json"
 PLAN_SUFFIXES = {".plan.json": "plan", ".trajectory.json": "trajectory"}
@@ -446,7 +447,7 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
         _plot(sc, plan_for_plot, overlay, out / "plots" / f"{entry.sid}.png", info, label)
     info["seconds"] = time.perf_counter() - t_all
     result = {"schema": AUDIT_SCHEMA, "key": task["key"], "scenario": info, "rows": [row]}
-    write_json_atomic(out / "rows" / f"{entry.sid}.json", result)
+    write_json_atomic(out / "rows" / f"{entry.sid}.json", to_stored(result, out))
     return result
 
 
