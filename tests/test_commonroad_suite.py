@@ -340,3 +340,92 @@ def test_simulate_a_folder(tmp_path: Path, capsys: Any) -> None:
     captured = capsys.readouterr()
     assert "test_3d_points.xml: refused (no_planning_problem)" in captured.err
     assert (tmp_path / "sim" / "overtake_2_lanes" / "simulation.json").is_file()
+
+
+# --------------------------------------- exported solutions judged by the drivability checker
+
+
+def _drivability_python() -> str:
+    """An interpreter that runs commonroad-drivability-checker (``SBOMP_DRIVABILITY_PYTHON``,
+    else this one), or a skip saying why none does."""
+    import os
+    import subprocess
+    import sys
+
+    py = os.environ.get("SBOMP_DRIVABILITY_PYTHON", sys.executable)
+    probe = "import commonroad_dc.feasibility.feasibility_checker"
+    r = subprocess.run([py, "-c", probe], capture_output=True, text=True)
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or ["?"])[-1]
+        pytest.skip(f"commonroad-drivability-checker not usable with {py}: {last}")
+    return py
+
+
+def _drivability(py: str, xml: Path, solution: Path) -> tuple[int, dict[str, Any]]:
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "verification" / "drivability.py"
+    r = subprocess.run([py, str(script), str(xml), str(solution)], capture_output=True, text=True)
+    assert r.returncode in (0, 1), r.stderr
+    return r.returncode, json.loads(r.stdout)
+
+
+def _planted(solution: Path, out: Path) -> Path:
+    """The solution with its sixth state moved 3 m sideways (no vehicle jumps so)."""
+    import xml.etree.ElementTree as ET
+
+    tree = ET.parse(solution)
+    y = tree.getroot().findall(".//ksState")[5].find("y")
+    assert y is not None and y.text is not None
+    y.text = str(float(y.text) + 3.0)
+    tree.write(out)
+    return out
+
+
+_CORNER = pytest.mark.xfail(
+    strict=True,
+    reason="known (CONVENTIONS 68): the export follows the centreline polyline's corners; the "
+    "steering angle jumps there faster than 0.4 rad/s (BMW 320i)",
+)
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason="shared CommonRoad scenarios absent")
+@pytest.mark.parametrize(
+    "name",
+    ["ZAM_Tutorial-1_2_T-1", "DEU_A9-3_1_T-1", pytest.param("USA_Peach-4_8_T-1", marks=_CORNER)],
+)
+def test_exported_real_plans_are_drivable(tmp_path: Path, name: str) -> None:
+    """Plans of real files, exported (KS model, BMW 320i), pass the drivability checker's
+    trajectory feasibility; one state moved 3 m sideways does not (CONVENTIONS 68)."""
+    py = _drivability_python()
+    xml = REAL / f"{name}.xml"
+    plan, sol = tmp_path / f"{name}.plan.json", tmp_path / f"{name}.solution.xml"
+    assert main(["plan", str(xml), "--json", str(plan)]) == 0
+    assert main(["export-commonroad", str(xml), str(plan), "--out", str(sol)]) == 0
+    code, verdict = _drivability(py, xml, sol)
+    assert verdict["problems"][0]["feasible"], (name, verdict)
+    # known (CONVENTIONS 68): the export starts on the lane centreline, not at the recorded
+    # lateral position (DEU_A9: 0.916 m off); ZAM_Tutorial's ego starts on it
+    assert code == 0 or name != "ZAM_Tutorial-1_2_T-1", (name, verdict)
+    code, verdict = _drivability(py, xml, _planted(sol, tmp_path / "planted.xml"))
+    assert code == 1 and not verdict["problems"][0]["feasible"], (name, verdict)
+
+
+def test_exported_synthetic_plan_is_drivable(tmp_path: Path) -> None:
+    py = _drivability_python()
+    xml = _synthetic_xml(tmp_path)
+    assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
+    _round_trip(xml, tmp_path, tmp_path / "plan.json")
+    code, verdict = _drivability(py, xml, tmp_path / "solution.xml")
+    assert code == 0 and verdict["ok"], verdict
+    code, verdict = _drivability(py, xml, _planted(tmp_path / "solution.xml", tmp_path / "p.xml"))
+    assert code == 1 and not verdict["problems"][0]["feasible"], verdict
+
+
+@_CORNER
+def test_exported_lane_change_through_a_polyline_corner_is_drivable(tmp_path: Path) -> None:
+    py = _drivability_python()
+    xml = _synthetic_xml(tmp_path)
+    test_solution_round_trip_with_a_lane_change(tmp_path)  # writes the lane change's solution
+    code, verdict = _drivability(py, xml, tmp_path / "solution.xml")
+    assert code == 0 and verdict["ok"], verdict
