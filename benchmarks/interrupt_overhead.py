@@ -41,11 +41,11 @@ def main() -> None:
         L = build_lattice(sc)
         vfree = free_cost_to_go(L)
         kinds: dict[str, Callable[[], Any]] = {
-            "dp": lambda: free_cost_to_go(L),
-            "st": lambda: spatiotemporal_cost_to_go(L, vfree),
+            "dp": lambda L=L: free_cost_to_go(L),
+            "st": lambda L=L, vfree=vfree: spatiotemporal_cost_to_go(L, vfree),
         }
         if L.i_horizon * L.n_lanes * L.n_lc * L.j_goal * L.n_k < 30_000_000:
-            kinds["oracle"] = lambda: oracle_cost_to_go(L, vfree)
+            kinds["oracle"] = lambda L=L, vfree=vfree: oracle_cost_to_go(L, vfree)
         for name, fn in kinds.items():
             fn()  # compiled and warm
             direct, wrapped = [], []
