@@ -157,11 +157,13 @@ EXPECTED = {  # file -> (imported?, refusal code or a left-out lanelet that must
     "test_3d_points.xml": (False, "no_planning_problem"),
     "test_reading_obstacles.xml": (False, "no_planning_problem"),
     "test_reading_planning_problem.xml": (False, "empty_network"),
+    # road networks of commonroad-dataset-converter 2025.1.0 (maps/README.md): no ego
+    **{f.name: (False, "no_planning_problem") for f in (FIXTURES / "maps").glob("*.xml")},
 }
 
 
 def _all_public_files() -> list[Path]:
-    files = sorted(FIXTURES.glob("*.xml"))
+    files = sorted(FIXTURES.glob("*.xml")) + sorted((FIXTURES / "maps").glob("*.xml"))
     if REAL.is_dir():
         files += sorted(REAL.glob("*.xml"))
     return files
@@ -279,6 +281,13 @@ def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
     assert any("turned more than" in w for w in files["test_reading_ks_state.xml"]["warnings"])
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## CommonRoad files" in summary and "refused (unreadable)" in summary
+    page = (tmp_path / "out" / "report.html").read_text()
+    section = page[page.index('<h2 id="commonroad">') : page.index("<h2>Summary table</h2>")]
+    assert "<b>6</b> files, <b>2</b> imported" in section
+    assert "no_planning_problem <b>2</b>" in section and "unreadable <b>1</b>" in section
+    assert section.count('<tr class="bad">') == 4 + sum(c["infeasible"].values())
+    assert "lanelets left out (opposite direction): 66" in section
+    assert "feasible without light 87" in section and "refused (unreadable)" in section
     assert "feasible without light 87" in summary
     # resumable: a second run reuses every finished scenario
     again = _audit(folder, tmp_path / "out")

@@ -210,3 +210,69 @@ def test_report_in_headless_chromium(
     assert img.shape[0] == 1000 and img.shape[1] == 1400
     assert img[..., :3].std() > 0.05  # not a blank page
     os.chmod(shot, 0o644)
+
+
+CR_PROBE = r"""
+<script>
+window.addEventListener('load', function () {
+  var r = {};
+  try {
+    r.script = document.body.getAttribute('data-script');
+    r.errors = (window.sbompErrors || []).slice();
+    var box = document.getElementById('script-errors');
+    r.error_box = box ? box.textContent : null;
+    var t = document.getElementById('commonroad-files');
+    var head = Array.prototype.map.call(t.tHead.rows[0].cells, function (c) {
+      return c.textContent; });
+    var col = head.indexOf('file');
+    t.tHead.rows[0].cells[col].click();
+    r.sorted = Array.prototype.map.call(t.tBodies[0].rows, function (row) {
+      return row.cells[col].textContent.trim(); });
+    var bar = document.getElementById('commonroad-files-filter');
+    var q = bar.querySelector('input[type=search]');
+    q.value = 'refused no_planning_problem'; q.dispatchEvent(new Event('input'));
+    r.visible = Array.prototype.filter.call(t.tBodies[0].rows, function (row) {
+      return !row.hidden; }).length;
+    r.details = document.querySelectorAll('#commonroad ~ details').length;
+  } catch (e) { r.probe_error = String(e); }
+  var pre = document.createElement('pre');
+  pre.id = 'browser-probe';
+  pre.textContent = JSON.stringify(r);
+  document.body.appendChild(pre);
+});
+</script>
+"""
+
+
+def test_commonroad_section_in_headless_chromium(tmp_path: Path) -> None:
+    """The CommonRoad section of an ``audit --suite commonroad:DIR`` report (issue 29): the
+    table script sorts and filters it without a script error."""
+    browser = _chromium()
+    pytest.importorskip("commonroad")
+    folder = REPO / "tests" / "fixtures" / "commonroad"
+    out = tmp_path / "audit"
+    args = ["audit", "--suite", f"commonroad:{folder}:explain_s=0", "--heuristics", "st"]
+    assert main([*args, "--no-plots", "--jobs", "1", "--quiet", "--out", str(out)]) == 0
+    audit = json.loads((out / "audit.json").read_text())
+    page = out / "report.html"
+    probe_page = tmp_path / "probe.html"
+    probe_page.write_text(
+        page.read_text(encoding="utf-8").replace("</body>", CR_PROBE + "</body>"), encoding="utf-8"
+    )
+    res = _run(
+        browser,
+        ["--virtual-time-budget=15000", "--dump-dom", probe_page.as_uri()],
+        tmp_path / "profile-dom",
+    )
+    m = re.search(r'<pre id="browser-probe">(.*?)</pre>', res.stdout, re.S)
+    assert m, f"no probe result (rc {res.returncode}): {res.stderr[-2000:]}"
+    r = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    assert "probe_error" not in r, r["probe_error"]
+    assert r["script"] == "ok" and r["errors"] == [] and not r["error_box"], r
+    files = [f["file"] for f in audit["commonroad"]["files"]]
+    assert sorted(r["sorted"]) == sorted(files) and r["sorted"] in (
+        sorted(files),
+        sorted(files)[::-1],
+    )
+    assert r["visible"] == audit["commonroad"]["counts"]["refused"]["no_planning_problem"] == 2
+    assert r["details"] >= 3  # warnings of both imported files, the refusals

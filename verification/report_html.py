@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from verification.audit import group_rows, group_stats, violations_by_row
+from verification.report_commonroad import commonroad_section
 from verification.report_glance import ERROR_SCRIPT, TABLE_SCRIPT, filter_bar, glance_svgs
 
 _CSS = """
@@ -438,6 +439,7 @@ def render_report(audit: dict[str, Any]) -> str:
         )
     parts.append("</tbody></table>")
 
+    parts += commonroad_section(audit)  # audit --suite commonroad:DIR (issue 29)
     parts.append("<h2>Summary table</h2>")
     parts.append(
         '<p class="small">Every scenario &times; heuristic &times; &epsilon;; rows with '
