@@ -2,8 +2,10 @@
 
 For each scenario (the built-in suite and random scenarios at the default lattice), h_DP, h_ST
 and (where it fits) the oracle h_* are built ``--repeats`` times by a direct kernel call and by
-:func:`sbomp.interrupt.run_interruptibly`, alternating (direct, wrapped, direct, ...) so that
-both see the same machine load. Prints per table kind the summed median times and the ratio.
+:func:`sbomp.interrupt.run_interruptibly` (with the table's work estimate, as the planner
+calls it: tables estimated under 0.25 s run directly), alternating (direct, wrapped,
+direct, ...) so that both see the same machine load. Prints per table kind the summed
+median times and the ratio.
 
     .venv/bin/python benchmarks/interrupt_overhead.py
     .venv/bin/python benchmarks/interrupt_overhead.py --random 20 --repeats 7
@@ -18,7 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sbomp.heuristics import free_cost_to_go, oracle_cost_to_go, spatiotemporal_cost_to_go
-from sbomp.interrupt import run_interruptibly
+from sbomp.interrupt import run_interruptibly, table_seconds
 from sbomp.lattice import build_lattice
 from sbomp.suite import builtin_scenarios, random_scenarios
 
@@ -51,7 +53,8 @@ def main() -> None:
             direct, wrapped = [], []
             for _ in range(args.repeats):
                 direct.append(_time(fn))
-                wrapped.append(_time(lambda fn=fn: run_interruptibly(fn)))  # type: ignore[misc]
+                expected = table_seconds(sc, name)  # as PlanningInstance.cached passes it
+                wrapped.append(_time(lambda fn=fn, e=expected: run_interruptibly(fn, e)))  # type: ignore[misc]
             totals[name][0] += statistics.median(direct)
             totals[name][1] += statistics.median(wrapped)
     print(f"{len(scenarios)} scenarios, median of {args.repeats} per variant, summed")

@@ -17,23 +17,33 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
 #: how long the main thread sleeps between checks for a signal [s]
 POLL_SECONDS = 0.05
+#: work expected to take less than this [s] runs directly: a thread hand-off costs 0.1-5 ms on
+#: a loaded machine, more than a small table (h_DP: about 1 ms), and Ctrl-C waits at most this
+DIRECT_BELOW_S = 0.25
 
 
-def run_interruptibly(fn: Callable[[], T], poll_seconds: float = POLL_SECONDS) -> T:
+def run_interruptibly(
+    fn: Callable[[], T],
+    expected_seconds: float | None = None,
+    poll_seconds: float = POLL_SECONDS,
+) -> T:
     """``fn()``, computed in a worker thread while the main thread stays responsive to signals.
 
     Returns what ``fn`` returns and raises what it raises (any exception, re-raised in the
     caller's thread). Called from a thread other than the main one (signals are delivered to
-    the main thread only), or from inside another :func:`run_interruptibly`, it calls ``fn``
+    the main thread only), from inside another :func:`run_interruptibly`, or with an
+    ``expected_seconds`` [s] (an upper estimate) below :data:`DIRECT_BELOW_S`, it calls ``fn``
     directly.
     """
     if threading.current_thread() is not threading.main_thread():
+        return fn()
+    if expected_seconds is not None and expected_seconds < DIRECT_BELOW_S:
         return fn()
     box: dict[str, object] = {}
     done = threading.Event()
@@ -56,4 +66,14 @@ def run_interruptibly(fn: Callable[[], T], poll_seconds: float = POLL_SECONDS) -
     return box["value"]  # type: ignore[return-value]
 
 
-__all__ = ["run_interruptibly", "POLL_SECONDS"]
+def table_seconds(sc: Any, name: str) -> float | None:
+    """Upper estimate [s] of building heuristic table ``name`` (``dp``, ``mb``, ``st``,
+    ``oracle``) of scenario ``sc``; None for other tables (h_ML's: not estimated)."""
+    from sbomp.lattice import SECONDS_PER_OP, estimate_table_work
+
+    if name not in ("dp", "mb", "st", "oracle"):
+        return None
+    return estimate_table_work(sc, (name,)) * SECONDS_PER_OP
+
+
+__all__ = ["run_interruptibly", "table_seconds", "POLL_SECONDS", "DIRECT_BELOW_S"]

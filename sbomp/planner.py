@@ -25,7 +25,7 @@ from sbomp.heuristics import (
     oracle_cost_to_go,
     spatiotemporal_cost_to_go,
 )
-from sbomp.interrupt import run_interruptibly
+from sbomp.interrupt import run_interruptibly, table_seconds
 from sbomp.kernels import start_safe
 from sbomp.lattice import (
     DEFAULT_MEMORY_LIMIT,
@@ -101,7 +101,8 @@ class PlanningInstance:
         ``build_seconds[name]`` (heuristic tables, h_ML's situation tables)."""
         if name not in self._tables:
             t = time.perf_counter()
-            self._tables[name] = run_interruptibly(fn)  # Ctrl-C within 0.05 s (CONVENTIONS 66)
+            expected = table_seconds(self.scenario, name)
+            self._tables[name] = run_interruptibly(fn, expected)  # Ctrl-C: CONVENTIONS 66
             self.build_seconds[name] = time.perf_counter() - t
         return self._tables[name]
 

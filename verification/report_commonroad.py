@@ -15,8 +15,8 @@ from typing import Any
 
 from verification.report_glance import filter_bar
 
-_HEAD = ("file", "lanes", "vehicles", "lights", "status", "reason", "relaxation", "cost kJ")
-_HEAD += ("expanded", "warnings", "left out")
+_HEAD: tuple[str, ...] = ("file", "lanes", "vehicles", "lights", "status", "reason")
+_HEAD += ("relaxation", "cost kJ", "expanded", "warnings", "left out")
 
 
 def _e(x: Any) -> str:
