@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sbomp.heuristics import free_cost_to_go, oracle_cost_to_go, spatiotemporal_cost_to_go
-from sbomp.interrupt import run_interruptibly, table_seconds
+from sbomp.interrupt import DIRECT_BELOW_S, run_interruptibly, table_seconds
 from sbomp.lattice import build_lattice
 from sbomp.suite import builtin_scenarios, random_scenarios
 
@@ -39,6 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     scenarios = builtin_scenarios() + random_scenarios(args.random, args.seed)
     totals: dict[str, list[float]] = {"dp": [0.0, 0.0], "st": [0.0, 0.0], "oracle": [0.0, 0.0]}
+    threaded = {name: 0 for name in totals}
     for sc in scenarios:
         L = build_lattice(sc)
         vfree = free_cost_to_go(L)
@@ -51,20 +52,31 @@ def main() -> None:
         for name, fn in kinds.items():
             fn()  # compiled and warm
             direct, wrapped = [], []
-            for _ in range(args.repeats):
-                direct.append(_time(fn))
-                expected = table_seconds(sc, name)  # as PlanningInstance.cached passes it
-                wrapped.append(_time(lambda fn=fn, e=expected: run_interruptibly(fn, e)))  # type: ignore[misc]
+            expected = table_seconds(sc, name)  # as PlanningInstance.cached passes it
+            for n in range(args.repeats):
+                for first in (n % 2 == 0, n % 2 == 1):  # each variant first in every other pair
+                    if first:
+                        direct.append(_time(fn))
+                    else:
+                        wrapped.append(_time(lambda fn=fn, e=expected: run_interruptibly(fn, e)))  # type: ignore[misc]
+            threaded[name] += expected is None or expected >= DIRECT_BELOW_S
             totals[name][0] += statistics.median(direct)
             totals[name][1] += statistics.median(wrapped)
     print(f"{len(scenarios)} scenarios, median of {args.repeats} per variant, summed")
-    print("| table | direct ms | in worker thread ms | ratio |")
-    print("|---|--:|--:|--:|")
+    print("| table | built in a thread | direct ms | interruptible ms | ratio |")
+    print("|---|--:|--:|--:|--:|")
     for name, (d, w) in totals.items():
-        print(f"| {name} | {1e3 * d:.1f} | {1e3 * w:.1f} | {w / d:.4f} |")
+        print(f"| {name} | {threaded[name]} | {1e3 * d:.1f} | {1e3 * w:.1f} | {w / d:.4f} |")
     d_all = sum(v[0] for v in totals.values())
     w_all = sum(v[1] for v in totals.values())
-    print(f"| all | {1e3 * d_all:.1f} | {1e3 * w_all:.1f} | {w_all / d_all:.4f} |")
+    print(f"| all | {sum(threaded.values())} | {1e3 * d_all:.1f} | {1e3 * w_all:.1f} |", end="")
+    print(f" {w_all / d_all:.4f} |")
+    d_def, w_def = totals["dp"][0] + totals["st"][0], totals["dp"][1] + totals["st"][1]
+    print(
+        f"| dp + st (what a default plan builds) | | {1e3 * d_def:.1f} | {1e3 * w_def:.1f} |",
+        end="",
+    )
+    print(f" {w_def / d_def:.4f} |")
 
 
 if __name__ == "__main__":

@@ -154,6 +154,7 @@ def test_solution_round_trip_real(tmp_path: Path) -> None:
 EXPECTED = {  # file -> (imported?, refusal code or a left-out lanelet that must be reported)
     "XML_commonRoad_minimalExample_2020a.xml": (True, (66, "opposite direction")),
     "test_reading_ks_state.xml": (True, None),
+    "test_reading_pm_state.xml": (True, None),  # the zip again, the leader in PM states
     "test_3d_points.xml": (False, "no_planning_problem"),
     "test_reading_obstacles.xml": (False, "no_planning_problem"),
     "test_reading_planning_problem.xml": (False, "empty_network"),
@@ -256,9 +257,9 @@ def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
     (folder / "broken.xml").write_text("not xml")
     audit = _audit(folder, tmp_path / "out")
     c = audit["commonroad"]["counts"]
-    assert c["files"] == 6 and c["imported"] == 2
+    assert c["files"] == 7 and c["imported"] == 3
     assert c["refused"] == {"no_planning_problem": 2, "empty_network": 1, "unreadable": 1}
-    assert c["planned"] + sum(c["infeasible"].values()) + sum(c["other"].values()) == 2
+    assert c["planned"] + sum(c["infeasible"].values()) + sum(c["other"].values()) == 3
     files = {f["file"]: f for f in audit["commonroad"]["files"]}
     assert files["broken.xml"]["code"] == "unreadable"
     assert any(
@@ -275,15 +276,18 @@ def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
     mini = files["XML_commonRoad_minimalExample_2020a.xml"]["plan"]
     assert (mini["status"], mini["reason"]) == ("infeasible", "search_exhausted")
     assert mini["relaxation"]["found"]["kind"] == "drop_light"
-    zip_ = files["test_reading_ks_state.xml"]["plan"]
-    assert (zip_["status"], zip_["reason"]) == ("infeasible", "unsafe_start")
-    assert zip_["relaxation"]["found"]["kind"] == "drop_vehicle"
+    # the same start with the leader's PM states: it drives on (11 m/s), so headway 0 is enough
+    for name, fix in (("test_reading_ks_state.xml", "drop_vehicle"),
+                      ("test_reading_pm_state.xml", "no_time_headway")):  # fmt: skip
+        zip_ = files[name]["plan"]
+        assert (zip_["status"], zip_["reason"]) == ("infeasible", "unsafe_start")
+        assert zip_["relaxation"]["found"]["kind"] == fix
     assert any("turned more than" in w for w in files["test_reading_ks_state.xml"]["warnings"])
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## CommonRoad files" in summary and "refused (unreadable)" in summary
     page = (tmp_path / "out" / "report.html").read_text()
     section = page[page.index('<h2 id="commonroad">') : page.index("<h2>Summary table</h2>")]
-    assert "<b>6</b> files, <b>2</b> imported" in section
+    assert "<b>7</b> files, <b>3</b> imported" in section
     assert "no_planning_problem <b>2</b>" in section and "unreadable <b>1</b>" in section
     assert section.count('<tr class="bad">') == 4 + sum(c["infeasible"].values())
     assert "lanelets left out (opposite direction): 66" in section
