@@ -45,6 +45,7 @@ from sbomp.commonroad import (
     _Net,
     read_commonroad,
 )
+from sbomp.commonroad_tracking import KsVehicle, track
 from sbomp.plan import Plan, load_plan
 from sbomp.scenario import ScenarioError
 
@@ -169,6 +170,7 @@ def export_solution(
     vehicle_model: str = DEFAULT_VEHICLE_MODEL,
     vehicle_type: str = DEFAULT_VEHICLE_TYPE,
     cost_function: str = DEFAULT_COST_FUNCTION,
+    tracked: bool = True,
 ) -> SampledMotion:
     """Write ``plan`` as a CommonRoad solution of ``scenario_path`` to ``out`` (atomically) and
     return the sampled motion. Raises :class:`~sbomp.scenario.ScenarioError` naming the field."""
@@ -226,7 +228,15 @@ def export_solution(
         d_dot = np.zeros_like(d)
     psi = np.where(v > 0.1, head + np.arctan2(d_dot, np.maximum(v, 1e-9)), head)
     params = vehicle_parameters[vtype]
-    delta = _steering(x, y, psi, float(params.a + params.b), params.steering)
+    if tracked and len(tt) > 1:  # the KS vehicle drives it from the recorded start (CONVENTIONS 69)
+        lim = params.steering
+        veh = KsVehicle(float(params.a), float(params.b), float(lim.min), float(lim.max),
+                        float(lim.v_min), float(lim.v_max))  # fmt: skip
+        x, y, psi, delta = track(
+            tt, v, x, y, (float(ego.xy[0]), float(ego.xy[1]), ego.psi, 0.0), veh
+        )
+    else:
+        delta = _steering(x, y, psi, float(params.a + params.b), params.steering)
     motion = SampledMotion(ks, tt, s, v, lane, x, y, psi, delta)
     states = []
     for n in range(len(ks)):
@@ -289,6 +299,7 @@ def cli_export(args: Any) -> int:
             vehicle_model=args.vehicle_model,
             vehicle_type=args.vehicle_type,
             cost_function=args.cost_function,
+            tracked=args.path == "tracked",
         )
     except (ScenarioError, CommonRoadImportError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -335,5 +346,13 @@ def register(sub: Any) -> None:
         "--cost-function",
         default=DEFAULT_COST_FUNCTION,
         help=f"CommonRoad cost function id (default: {DEFAULT_COST_FUNCTION})",
+    )
+    p.add_argument(
+        "--path",
+        choices=("tracked", "centreline"),
+        default="tracked",
+        help="tracked: the kinematic single-track vehicle drives the plan from the recorded "
+        "start, steering within its limits (drivable); centreline: the lane centrelines "
+        "exactly, heading and steering from their polyline (default: tracked)",
     )
     p.set_defaults(func=cli_export)

@@ -50,13 +50,16 @@ def _corridor(path: Path) -> Any:
     return cr, ego, cor
 
 
-def _round_trip(xml: Path, tmp: Path, plan_file: Path) -> None:
-    """Export, read back with commonroad-io, compare with the plan at its states' times."""
+def _round_trip(xml: Path, tmp: Path, plan_file: Path, path: str = "centreline") -> None:
+    """Export, read back with commonroad-io, compare with the plan at its states' times:
+    exactly on the centreline (``--path centreline``); the tracked path (the default) has the
+    plan's speeds exactly and stays within 0.5 m of its stations (CONVENTIONS 69)."""
     from commonroad.common.solution import CommonRoadSolutionReader
     from shapely import Point
 
     out = tmp / "solution.xml"
-    assert main(["export-commonroad", str(xml), str(plan_file), "--out", str(out)]) == 0
+    argv = ["export-commonroad", str(xml), str(plan_file), "--out", str(out), "--path", path]
+    assert main(argv) == 0
     plan = load_plan(plan_file)
     sol = CommonRoadSolutionReader.open(str(out))
     (pps,) = sol.planning_problem_solutions
@@ -76,10 +79,11 @@ def _round_trip(xml: Path, tmp: Path, plan_file: Path) -> None:
         x = by_step[k]
         s_ref, _d, _h = cor.ref.project(np.asarray(x.position, dtype=float))
         # positions: the plan's station (front bumper = centre + L/2) along the corridor ...
-        assert float(s_ref[0]) + half == pytest.approx(st.s, abs=1e-6)
+        tol = 1e-6 if path == "centreline" else 0.5
+        assert float(s_ref[0]) + half == pytest.approx(st.s, abs=tol)
         assert float(x.velocity) == pytest.approx(st.v, abs=1e-9)
         # ... on the plan's lane (inside its lanelets) when not mid-change
-        if st.lane == st.to_lane:
+        if st.lane == st.to_lane and path == "centreline":
             assert cor.lane_polys[st.lane].buffer(1e-6).contains(Point(*x.position))
         checked += 1
     assert checked == len(plan.states) or checked >= 2
@@ -89,6 +93,7 @@ def test_solution_round_trip_synthetic(tmp_path: Path) -> None:
     xml = _synthetic_xml(tmp_path)
     assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
     _round_trip(xml, tmp_path, tmp_path / "plan.json")
+    _round_trip(xml, tmp_path, tmp_path / "plan.json", path="tracked")
 
 
 def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
@@ -115,6 +120,7 @@ def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
         st[m] = PlanState(st[m].t, st[m].s, st[m].v, lane, target)
     hand = replace(plan, states=tuple(st), actions=tuple(acts))
     save_plan(hand, tmp_path / "lc.json")
+    _round_trip(xml, tmp_path, tmp_path / "lc.json", path="tracked")
     _round_trip(xml, tmp_path, tmp_path / "lc.json")
     # mid-change the exported point lies between the two lane centrelines
     from commonroad.common.solution import CommonRoadSolutionReader
@@ -395,17 +401,10 @@ def _planted(solution: Path, out: Path) -> Path:
     return out
 
 
-_CORNER = pytest.mark.xfail(
-    strict=True,
-    reason="known (CONVENTIONS 68): the export follows the centreline polyline's corners; the "
-    "steering angle jumps there faster than 0.4 rad/s (BMW 320i)",
-)
-
-
 @pytest.mark.skipif(not REAL.is_dir(), reason="shared CommonRoad scenarios absent")
 @pytest.mark.parametrize(
     "name",
-    ["ZAM_Tutorial-1_2_T-1", "DEU_A9-3_1_T-1", pytest.param("USA_Peach-4_8_T-1", marks=_CORNER)],
+    ["ZAM_Tutorial-1_2_T-1", "DEU_A9-3_1_T-1", "USA_Peach-4_8_T-1"],
 )
 def test_exported_real_plans_are_drivable(tmp_path: Path, name: str) -> None:
     """Plans of real files, exported (KS model, BMW 320i), pass the drivability checker's
@@ -416,10 +415,13 @@ def test_exported_real_plans_are_drivable(tmp_path: Path, name: str) -> None:
     assert main(["plan", str(xml), "--json", str(plan)]) == 0
     assert main(["export-commonroad", str(xml), str(plan), "--out", str(sol)]) == 0
     code, verdict = _drivability(py, xml, sol)
-    assert verdict["problems"][0]["feasible"], (name, verdict)
-    # known (CONVENTIONS 68): the export starts on the lane centreline, not at the recorded
-    # lateral position (DEU_A9: 0.916 m off); ZAM_Tutorial's ego starts on it
-    assert code == 0 or name != "ZAM_Tutorial-1_2_T-1", (name, verdict)
+    assert code == 0 and verdict["ok"], (name, verdict)
+    # on the centreline the polyline's corners (USA_Peach) are not drivable, and the start is
+    # the lane centre, not the recorded position (DEU_A9: 0.916 m off; CONVENTIONS 69)
+    argv = ["export-commonroad", str(xml), str(plan), "--out", str(sol), "--path", "centreline"]
+    assert main(argv) == 0
+    code, verdict = _drivability(py, xml, sol)
+    assert (code == 0) is (name == "ZAM_Tutorial-1_2_T-1"), (name, verdict)
     code, verdict = _drivability(py, xml, _planted(sol, tmp_path / "planted.xml"))
     assert code == 1 and not verdict["problems"][0]["feasible"], (name, verdict)
 
@@ -428,17 +430,22 @@ def test_exported_synthetic_plan_is_drivable(tmp_path: Path) -> None:
     py = _drivability_python()
     xml = _synthetic_xml(tmp_path)
     assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
-    _round_trip(xml, tmp_path, tmp_path / "plan.json")
+    _round_trip(xml, tmp_path, tmp_path / "plan.json", path="tracked")
     code, verdict = _drivability(py, xml, tmp_path / "solution.xml")
     assert code == 0 and verdict["ok"], verdict
     code, verdict = _drivability(py, xml, _planted(tmp_path / "solution.xml", tmp_path / "p.xml"))
     assert code == 1 and not verdict["problems"][0]["feasible"], verdict
 
 
-@_CORNER
-def test_exported_lane_change_through_a_polyline_corner_is_drivable(tmp_path: Path) -> None:
+def test_exported_lane_change_is_drivable_when_tracked(tmp_path: Path) -> None:
+    """The hand-made lane change: on the centreline (a linear blend; the heading jumps at its
+    ends, and the road's corner) not drivable; tracked drivable (CONVENTIONS 69)."""
     py = _drivability_python()
     xml = _synthetic_xml(tmp_path)
-    test_solution_round_trip_with_a_lane_change(tmp_path)  # writes the lane change's solution
-    code, verdict = _drivability(py, xml, tmp_path / "solution.xml")
+    test_solution_round_trip_with_a_lane_change(tmp_path)  # writes lc.json, solution.xml
+    code, verdict = _drivability(py, xml, tmp_path / "solution.xml")  # --path centreline
+    assert code == 1 and not verdict["problems"][0]["feasible"], verdict
+    sol = tmp_path / "tracked.xml"
+    assert main(["export-commonroad", str(xml), str(tmp_path / "lc.json"), "--out", str(sol)]) == 0
+    code, verdict = _drivability(py, xml, sol)
     assert code == 0 and verdict["ok"], verdict
