@@ -331,11 +331,11 @@ def test_plan_a_folder_is_resumable(tmp_path: Path, capsys: Any) -> None:
     assert main(["scenarios", "export", "overtake_2_lanes", "--out", str(folder / "ot.json")]) == 0
     out = tmp_path / "plans"
     argv = ["plan", str(folder), "--json", str(out), "--explain-seconds", "5"]
-    assert main(argv) == 1  # two files are infeasible
+    assert main(argv) == 1  # three files are infeasible
     text = capsys.readouterr().out
     assert "test_3d_points.xml: refused (no_planning_problem)" in text
     assert "reason: search_exhausted" in text and "feasible without light 87" in text
-    assert "counts: infeasible:search_exhausted 1, infeasible:unsafe_start 1, optimal 1" in text
+    assert "counts: infeasible:search_exhausted 1, infeasible:unsafe_start 2, optimal 1" in text
     index = json.loads((out / "index.json").read_text())
     assert index["ot.json"]["status"] == "optimal"
     assert index["test_reading_planning_problem.xml"]["code"] == "empty_network"
@@ -345,7 +345,7 @@ def test_plan_a_folder_is_resumable(tmp_path: Path, capsys: Any) -> None:
     assert main(["check", str(out / "ot.scenario.json"), str(out / "ot.plan.json")]) == 0
     capsys.readouterr()
     assert main(argv) == 1
-    assert capsys.readouterr().out.count("(reused)") == 3
+    assert capsys.readouterr().out.count("(reused)") == 4
 
 
 def test_simulate_a_folder(tmp_path: Path, capsys: Any) -> None:
