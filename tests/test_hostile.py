@@ -270,18 +270,32 @@ def test_sigint_during_a_search_exits_130_cleanly() -> None:
     assert "interrupted" in err and "Traceback" not in err and "SystemError" not in err
 
 
+_TABLE_RUN = """
+import sys
+from sbomp.cli import main
+from sbomp.planner import PlanningInstance
+from sbomp.scenario import load_scenario
+from sbomp.suite import builtin_scenario
+PlanningInstance(builtin_scenario("free_road")).spatiotemporal()  # kernels compiled or loaded
+print("ready", flush=True)
+sys.exit(main(["plan", sys.argv[1], "--heuristic", "st", "--max-seconds", "3000"]))
+"""
+
+
 def test_sigint_inside_a_table_kernel_exits_130_within_seconds() -> None:
-    """h_ST of slow_table takes a minute (substeps 16); Ctrl-C in its kernel ends the run at once
-    (CONVENTIONS 66), not when the kernel returns."""
-    cmd = [PY, "-m", "sbomp.cli", "plan", str(HOSTILE / "slow_table.json"), "--heuristic", "st"]
+    """h_ST of slow_table takes 15-40 s (substeps 16); the lattice and h_DP before it under a
+    second. Ctrl-C 3 s after start-up (the kernels compiled on a small scenario first), inside
+    the h_ST kernel, ends the run at once (CONVENTIONS 66), not when the kernel returns."""
     p = subprocess.Popen(
-        [*cmd, "--max-seconds", "3000"],
+        [PY, "-c", _TABLE_RUN, str(HOSTILE / "slow_table.json")],
         env=env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(10.0)  # start-up and h_DP (a few s), then h_ST (minutes)
+    assert p.stdout is not None
+    assert p.stdout.readline().strip() == "ready"
+    time.sleep(3.0)
     assert p.poll() is None
     t0 = time.monotonic()
     p.send_signal(signal.SIGINT)
