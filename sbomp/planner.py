@@ -101,8 +101,8 @@ class PlanningInstance:
         ``build_seconds[name]`` (heuristic tables, h_ML's situation tables)."""
         if name not in self._tables:
             t = time.perf_counter()
-            expected = table_seconds(self.scenario, name)
-            self._tables[name] = run_interruptibly(fn, expected)  # Ctrl-C: CONVENTIONS 66
+            expected = table_seconds(self.scenario, name)  # None: not a kernel table (h_ML's)
+            self._tables[name] = fn() if expected is None else run_interruptibly(fn, expected)
             self.build_seconds[name] = time.perf_counter() - t
         return self._tables[name]
 
