@@ -39,7 +39,7 @@ from sbomp.model import VehicleParams, min_energy_per_metre
 INF = np.inf
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def free_cost_to_go(L: Lattice) -> np.ndarray:
     """V_free[j, k] [J] for every lattice station and speed (0 at and beyond the goal)."""
     v = np.zeros((L.n_j, L.n_k))
@@ -313,7 +313,7 @@ def _mark(reach, band, i1, j1, k1):  # type: ignore[no-untyped-def]
         band[i1, 3 + 2 * j1] = k1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
     """h_ST[i, j, k] for 1 <= i < i_horizon, j < j_goal, computed over the reachable cone
     only, and its value at the start state (:func:`spatiotemporal_cone`)."""
@@ -321,7 +321,7 @@ def spatiotemporal_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray
     return h, h0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def spatiotemporal_cone(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """(h_ST[i, j, k], h_ST(start), cone[i, j, k]): h_ST computed over the reachable cone
     only, ``cone`` the states of the cone (reached from the start by relaxed-feasible
@@ -445,7 +445,7 @@ def kinematic_reach(L: Lattice) -> np.ndarray:
     return reach
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
     """h_*[i, lane, c, j, k] for 1 <= i < i_horizon, j < j_goal, and C* (the start's value).
 

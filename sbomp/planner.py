@@ -25,6 +25,7 @@ from sbomp.heuristics import (
     oracle_cost_to_go,
     spatiotemporal_cost_to_go,
 )
+from sbomp.interrupt import run_interruptibly, table_seconds
 from sbomp.kernels import start_safe
 from sbomp.lattice import (
     SECONDS_PER_OP,
@@ -155,7 +156,8 @@ class PlanningInstance:
         ``build_seconds[name]`` (heuristic tables, h_ML's situation tables)."""
         if name not in self._tables:
             t = time.perf_counter()
-            self._tables[name] = fn()
+            expected = table_seconds(self.scenario, name)  # None: not a kernel table (h_ML's)
+            self._tables[name] = fn() if expected is None else run_interruptibly(fn, expected)
             self.build_seconds[name] = time.perf_counter() - t
         return self._tables[name]
 

@@ -50,13 +50,16 @@ def _corridor(path: Path) -> Any:
     return cr, ego, cor
 
 
-def _round_trip(xml: Path, tmp: Path, plan_file: Path) -> None:
-    """Export, read back with commonroad-io, compare with the plan at its states' times."""
+def _round_trip(xml: Path, tmp: Path, plan_file: Path, path: str = "centreline") -> None:
+    """Export, read back with commonroad-io, compare with the plan at its states' times:
+    exactly on the centreline (``--path centreline``); the tracked path (the default) has the
+    plan's speeds exactly and stays within 0.5 m of its stations (CONVENTIONS 69)."""
     from commonroad.common.solution import CommonRoadSolutionReader
     from shapely import Point
 
     out = tmp / "solution.xml"
-    assert main(["export-commonroad", str(xml), str(plan_file), "--out", str(out)]) == 0
+    argv = ["export-commonroad", str(xml), str(plan_file), "--out", str(out), "--path", path]
+    assert main(argv) == 0
     plan = load_plan(plan_file)
     sol = CommonRoadSolutionReader.open(str(out))
     (pps,) = sol.planning_problem_solutions
@@ -76,10 +79,11 @@ def _round_trip(xml: Path, tmp: Path, plan_file: Path) -> None:
         x = by_step[k]
         s_ref, _d, _h = cor.ref.project(np.asarray(x.position, dtype=float))
         # positions: the plan's station (front bumper = centre + L/2) along the corridor ...
-        assert float(s_ref[0]) + half == pytest.approx(st.s, abs=1e-6)
+        tol = 1e-6 if path == "centreline" else 0.5
+        assert float(s_ref[0]) + half == pytest.approx(st.s, abs=tol)
         assert float(x.velocity) == pytest.approx(st.v, abs=1e-9)
         # ... on the plan's lane (inside its lanelets) when not mid-change
-        if st.lane == st.to_lane:
+        if st.lane == st.to_lane and path == "centreline":
             assert cor.lane_polys[st.lane].buffer(1e-6).contains(Point(*x.position))
         checked += 1
     assert checked == len(plan.states) or checked >= 2
@@ -89,6 +93,7 @@ def test_solution_round_trip_synthetic(tmp_path: Path) -> None:
     xml = _synthetic_xml(tmp_path)
     assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
     _round_trip(xml, tmp_path, tmp_path / "plan.json")
+    _round_trip(xml, tmp_path, tmp_path / "plan.json", path="tracked")
 
 
 def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
@@ -115,6 +120,7 @@ def test_solution_round_trip_with_a_lane_change(tmp_path: Path) -> None:
         st[m] = PlanState(st[m].t, st[m].s, st[m].v, lane, target)
     hand = replace(plan, states=tuple(st), actions=tuple(acts))
     save_plan(hand, tmp_path / "lc.json")
+    _round_trip(xml, tmp_path, tmp_path / "lc.json", path="tracked")
     _round_trip(xml, tmp_path, tmp_path / "lc.json")
     # mid-change the exported point lies between the two lane centrelines
     from commonroad.common.solution import CommonRoadSolutionReader
@@ -154,14 +160,17 @@ def test_solution_round_trip_real(tmp_path: Path) -> None:
 EXPECTED = {  # file -> (imported?, refusal code or a left-out lanelet that must be reported)
     "XML_commonRoad_minimalExample_2020a.xml": (True, (66, "opposite direction")),
     "test_reading_ks_state.xml": (True, None),
+    "test_reading_pm_state.xml": (True, None),  # the zip again, the leader in PM states
     "test_3d_points.xml": (False, "no_planning_problem"),
     "test_reading_obstacles.xml": (False, "no_planning_problem"),
     "test_reading_planning_problem.xml": (False, "empty_network"),
+    # road networks of commonroad-dataset-converter 2025.1.0 (maps/README.md): no ego
+    **{f.name: (False, "no_planning_problem") for f in (FIXTURES / "maps").glob("*.xml")},
 }
 
 
 def _all_public_files() -> list[Path]:
-    files = sorted(FIXTURES.glob("*.xml"))
+    files = sorted(FIXTURES.glob("*.xml")) + sorted((FIXTURES / "maps").glob("*.xml"))
     if REAL.is_dir():
         files += sorted(REAL.glob("*.xml"))
     return files
@@ -254,9 +263,9 @@ def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
     (folder / "broken.xml").write_text("not xml")
     audit = _audit(folder, tmp_path / "out")
     c = audit["commonroad"]["counts"]
-    assert c["files"] == 6 and c["imported"] == 2
+    assert c["files"] == 7 and c["imported"] == 3
     assert c["refused"] == {"no_planning_problem": 2, "empty_network": 1, "unreadable": 1}
-    assert c["planned"] + sum(c["infeasible"].values()) + sum(c["other"].values()) == 2
+    assert c["planned"] + sum(c["infeasible"].values()) + sum(c["other"].values()) == 3
     files = {f["file"]: f for f in audit["commonroad"]["files"]}
     assert files["broken.xml"]["code"] == "unreadable"
     assert any(
@@ -273,12 +282,22 @@ def test_audit_suite_of_the_fixtures(tmp_path: Path) -> None:
     mini = files["XML_commonRoad_minimalExample_2020a.xml"]["plan"]
     assert (mini["status"], mini["reason"]) == ("infeasible", "search_exhausted")
     assert mini["relaxation"]["found"]["kind"] == "drop_light"
-    zip_ = files["test_reading_ks_state.xml"]["plan"]
-    assert (zip_["status"], zip_["reason"]) == ("infeasible", "unsafe_start")
-    assert zip_["relaxation"]["found"]["kind"] == "drop_vehicle"
+    # the same start with the leader's PM states: it drives on (11 m/s), so headway 0 is enough
+    for name, fix in (("test_reading_ks_state.xml", "drop_vehicle"),
+                      ("test_reading_pm_state.xml", "no_time_headway")):  # fmt: skip
+        zip_ = files[name]["plan"]
+        assert (zip_["status"], zip_["reason"]) == ("infeasible", "unsafe_start")
+        assert zip_["relaxation"]["found"]["kind"] == fix
     assert any("turned more than" in w for w in files["test_reading_ks_state.xml"]["warnings"])
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "## CommonRoad files" in summary and "refused (unreadable)" in summary
+    page = (tmp_path / "out" / "report.html").read_text()
+    section = page[page.index('<h2 id="commonroad">') : page.index("<h2>Summary table</h2>")]
+    assert "<b>7</b> files, <b>3</b> imported" in section
+    assert "no_planning_problem <b>2</b>" in section and "unreadable <b>1</b>" in section
+    assert section.count('<tr class="bad">') == 4 + sum(c["infeasible"].values())
+    assert "lanelets left out (opposite direction): 66" in section
+    assert "feasible without light 87" in section and "refused (unreadable)" in section
     assert "feasible without light 87" in summary
     # resumable: a second run reuses every finished scenario
     again = _audit(folder, tmp_path / "out")
@@ -312,11 +331,11 @@ def test_plan_a_folder_is_resumable(tmp_path: Path, capsys: Any) -> None:
     assert main(["scenarios", "export", "overtake_2_lanes", "--out", str(folder / "ot.json")]) == 0
     out = tmp_path / "plans"
     argv = ["plan", str(folder), "--json", str(out), "--explain-seconds", "5"]
-    assert main(argv) == 1  # two files are infeasible
+    assert main(argv) == 1  # three files are infeasible
     text = capsys.readouterr().out
     assert "test_3d_points.xml: refused (no_planning_problem)" in text
     assert "reason: search_exhausted" in text and "feasible without light 87" in text
-    assert "counts: infeasible:search_exhausted 1, infeasible:unsafe_start 1, optimal 1" in text
+    assert "counts: infeasible:search_exhausted 1, infeasible:unsafe_start 2, optimal 1" in text
     index = json.loads((out / "index.json").read_text())
     assert index["ot.json"]["status"] == "optimal"
     assert index["test_reading_planning_problem.xml"]["code"] == "empty_network"
@@ -326,7 +345,7 @@ def test_plan_a_folder_is_resumable(tmp_path: Path, capsys: Any) -> None:
     assert main(["check", str(out / "ot.scenario.json"), str(out / "ot.plan.json")]) == 0
     capsys.readouterr()
     assert main(argv) == 1
-    assert capsys.readouterr().out.count("(reused)") == 3
+    assert capsys.readouterr().out.count("(reused)") == 4
 
 
 def test_simulate_a_folder(tmp_path: Path, capsys: Any) -> None:
@@ -340,3 +359,93 @@ def test_simulate_a_folder(tmp_path: Path, capsys: Any) -> None:
     captured = capsys.readouterr()
     assert "test_3d_points.xml: refused (no_planning_problem)" in captured.err
     assert (tmp_path / "sim" / "overtake_2_lanes" / "simulation.json").is_file()
+
+
+# --------------------------------------- exported solutions judged by the drivability checker
+
+
+def _drivability_python() -> str:
+    """An interpreter that runs commonroad-drivability-checker (``SBOMP_DRIVABILITY_PYTHON``,
+    else this one), or a skip saying why none does."""
+    import os
+    import subprocess
+    import sys
+
+    py = os.environ.get("SBOMP_DRIVABILITY_PYTHON", sys.executable)
+    probe = "import commonroad_dc.feasibility.feasibility_checker"
+    r = subprocess.run([py, "-c", probe], capture_output=True, text=True)
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or ["?"])[-1]
+        pytest.skip(f"commonroad-drivability-checker not usable with {py}: {last}")
+    return py
+
+
+def _drivability(py: str, xml: Path, solution: Path) -> tuple[int, dict[str, Any]]:
+    import subprocess
+
+    script = Path(__file__).resolve().parents[1] / "verification" / "drivability.py"
+    r = subprocess.run([py, str(script), str(xml), str(solution)], capture_output=True, text=True)
+    assert r.returncode in (0, 1), r.stderr
+    return r.returncode, json.loads(r.stdout)
+
+
+def _planted(solution: Path, out: Path) -> Path:
+    """The solution with its sixth state moved 3 m sideways (no vehicle jumps so)."""
+    import xml.etree.ElementTree as ET
+
+    tree = ET.parse(solution)
+    y = tree.getroot().findall(".//ksState")[5].find("y")
+    assert y is not None and y.text is not None
+    y.text = str(float(y.text) + 3.0)
+    tree.write(out)
+    return out
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason="shared CommonRoad scenarios absent")
+@pytest.mark.parametrize(
+    "name",
+    ["ZAM_Tutorial-1_2_T-1", "DEU_A9-3_1_T-1", "USA_Peach-4_8_T-1"],
+)
+def test_exported_real_plans_are_drivable(tmp_path: Path, name: str) -> None:
+    """Plans of real files, exported (KS model, BMW 320i), pass the drivability checker's
+    trajectory feasibility; one state moved 3 m sideways does not (CONVENTIONS 68)."""
+    py = _drivability_python()
+    xml = REAL / f"{name}.xml"
+    plan, sol = tmp_path / f"{name}.plan.json", tmp_path / f"{name}.solution.xml"
+    assert main(["plan", str(xml), "--json", str(plan)]) == 0
+    assert main(["export-commonroad", str(xml), str(plan), "--out", str(sol)]) == 0
+    code, verdict = _drivability(py, xml, sol)
+    assert code == 0 and verdict["ok"], (name, verdict)
+    # on the centreline the polyline's corners (USA_Peach) are not drivable, and the start is
+    # the lane centre, not the recorded position (DEU_A9: 0.916 m off; CONVENTIONS 69)
+    argv = ["export-commonroad", str(xml), str(plan), "--out", str(sol), "--path", "centreline"]
+    assert main(argv) == 0
+    code, verdict = _drivability(py, xml, sol)
+    assert (code == 0) is (name == "ZAM_Tutorial-1_2_T-1"), (name, verdict)
+    code, verdict = _drivability(py, xml, _planted(sol, tmp_path / "planted.xml"))
+    assert code == 1 and not verdict["problems"][0]["feasible"], (name, verdict)
+
+
+def test_exported_synthetic_plan_is_drivable(tmp_path: Path) -> None:
+    py = _drivability_python()
+    xml = _synthetic_xml(tmp_path)
+    assert main(["plan", str(xml), "--json", str(tmp_path / "plan.json")]) == 0
+    _round_trip(xml, tmp_path, tmp_path / "plan.json", path="tracked")
+    code, verdict = _drivability(py, xml, tmp_path / "solution.xml")
+    assert code == 0 and verdict["ok"], verdict
+    code, verdict = _drivability(py, xml, _planted(tmp_path / "solution.xml", tmp_path / "p.xml"))
+    assert code == 1 and not verdict["problems"][0]["feasible"], verdict
+
+
+def test_exported_lane_change_is_drivable_when_tracked(tmp_path: Path) -> None:
+    """The hand-made lane change: on the centreline (a linear blend; the heading jumps at its
+    ends, and the road's corner) not drivable; tracked drivable (CONVENTIONS 69)."""
+    py = _drivability_python()
+    xml = _synthetic_xml(tmp_path)
+    test_solution_round_trip_with_a_lane_change(tmp_path)  # writes lc.json, solution.xml
+    code, verdict = _drivability(py, xml, tmp_path / "solution.xml")  # --path centreline
+    assert code == 1 and not verdict["problems"][0]["feasible"], verdict
+    sol = tmp_path / "tracked.xml"
+    assert main(["export-commonroad", str(xml), str(tmp_path / "lc.json"), "--out", str(sol)]) == 0
+    code, verdict = _drivability(py, xml, sol)
+    assert code == 0 and verdict["ok"], verdict
