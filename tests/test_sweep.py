@@ -23,7 +23,13 @@ from typing import Any
 import pytest
 
 from sbomp.cli import main
-from sbomp.learning.dataset import DatasetConfig, _worker, generate, load_manifest
+from sbomp.learning.dataset import (
+    DatasetConfig,
+    _worker,
+    generate,
+    load_manifest,
+    write_shard,
+)
 from sbomp.sweep import INPUT, OK, EngineConfig, EngineError, Sweep, Task
 from verification.audit import AuditConfig, run_audit
 
@@ -172,12 +178,58 @@ def local_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+def _columns(path: Path) -> dict[str, Any]:
+    import h5py
+    import numpy as np
+
+    with h5py.File(path, "r") as f:
+        out: dict[str, Any] = {f"nodes/{k}": np.asarray(v[()]) for k, v in f["nodes"].items()}
+        for q, g in f["scenarios"].items():
+            out.update({f"scenarios/{q}@{k}": g.attrs[k] for k in g.attrs})
+            if "grid" in g:
+                out[f"scenarios/{q}/grid"] = np.asarray(g["grid"][()])
+    return out
+
+
+def _shard_difference(a: Path, b: Path, name: str) -> str:
+    """What differs between two shards, and which of them a fresh regeneration in this process
+    reproduces (a diagnosis for a failure that cannot be rerun at will)."""
+    import numpy as np
+
+    shard = int(name.split("-")[1].split(".")[0])
+    fresh = a.parent / f"fresh-{name}"
+    fresh.mkdir(exist_ok=True)
+    write_shard(_tiny(), fresh, shard)
+    cols = {"local": _columns(a / name), "other": _columns(b / name)}
+    cols["fresh"] = _columns(fresh / name)
+
+    def _shape(v: Any) -> Any:
+        return None if v is None else np.asarray(v).shape
+
+    def same(x: Any, y: Any) -> bool:
+        x, y = np.asarray(x), np.asarray(y)
+        return x.shape == y.shape and bool(np.array_equal(x, y))
+
+    lines = [f"{name}: the shards differ"]
+    for key in sorted(set(cols["local"]) | set(cols["other"])):
+        x, y = cols["local"].get(key), cols["other"].get(key)
+        if x is None or y is None or not same(x, y):
+            z = cols["fresh"].get(key)
+            lines.append(
+                f"  {key}: local {_shape(x)} other {_shape(y)}; a fresh run equals "
+                f"local {z is not None and x is not None and same(z, x)}, "
+                f"other {z is not None and y is not None and same(z, y)}"
+            )
+    return "\n".join(lines)
+
+
 def _same_dataset(a: Path, b: Path) -> None:
     """Every shard byte for byte; the manifests equal but for the runs (engine, cost)."""
     shards = sorted(p.name for p in a.glob("shard-*.h5"))
     assert shards == sorted(p.name for p in b.glob("shard-*.h5")) and len(shards) == N_SHARDS
     for name in shards:
-        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+        if (a / name).read_bytes() != (b / name).read_bytes():
+            raise AssertionError(_shard_difference(a, b, name))
     ma, mb = load_manifest(a), load_manifest(b)
     ma.pop("runs"), mb.pop("runs")
     assert ma == mb and ma["complete"] and not ma["failures"]

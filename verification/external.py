@@ -56,8 +56,8 @@ from verification.audit import (
     _write_text_atomic,
     code_fingerprint,
 )
-from verification.audit_report import summary_markdown, validate_audit
 from verification.audit_paths import to_stored
+from verification.audit_report import summary_markdown, validate_audit
 
 SCENARIO_SUFFIX = ".scenario.json"
 PLAN_SUFFIXES = {".plan.json": "plan", ".trajectory.json": "trajectory"}
