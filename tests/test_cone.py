@@ -33,7 +33,7 @@ def _check(sc: Scenario, seed: int = 0) -> None:
     options = SearchOptions(max_expansions=200_000)
     for table in (h, _garbled(h, cone, seed)):
         view = np.broadcast_to(table[:, None, None], inst.shape)
-        res, _ = inst.search(view, view, 1.0, options)
+        res = inst.search(view, view, 1.0, options)[:-1]  # all but the wall time
         if table is h:
             first = res
             continue
