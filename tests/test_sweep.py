@@ -28,6 +28,7 @@ from sbomp.learning.dataset import (
     _worker,
     generate,
     load_manifest,
+    shard_content,
     write_shard,
 )
 from sbomp.sweep import INPUT, OK, EngineConfig, EngineError, Sweep, Task
@@ -224,11 +225,13 @@ def _shard_difference(a: Path, b: Path, name: str) -> str:
 
 
 def _same_dataset(a: Path, b: Path) -> None:
-    """Every shard byte for byte; the manifests equal but for the runs (engine, cost)."""
+    """Every shard's content byte for byte (every array's dtype, shape and bytes, every
+    attribute; not the HDF5 container, which may carry uninitialised bytes from the library:
+    CONVENTIONS 41); the manifests equal but for the runs (engine, cost)."""
     shards = sorted(p.name for p in a.glob("shard-*.h5"))
     assert shards == sorted(p.name for p in b.glob("shard-*.h5")) and len(shards) == N_SHARDS
     for name in shards:
-        if (a / name).read_bytes() != (b / name).read_bytes():
+        if shard_content(a / name) != shard_content(b / name):
             raise AssertionError(_shard_difference(a, b, name))
     ma, mb = load_manifest(a), load_manifest(b)
     ma.pop("runs"), mb.pop("runs")

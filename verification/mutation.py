@@ -426,6 +426,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "sbomp/heuristics.py",
         "for lane in range(L.n_lanes):\n        if k1 <= L.kcap[lane, j1]",
         "for lane in range(1):\n        if k1 <= L.kcap[lane, j1]",
+        2,  # the cone h_ST (planned with) and the box h_ST (its reference) share the check
     ),
     Mutant(
         "mb-drive-losses-overcounted",

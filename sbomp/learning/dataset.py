@@ -285,6 +285,35 @@ def _empty_rows() -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------------- shards
 
 
+def shard_content(path: Path) -> str:
+    """sha256 of a shard's content: every group's and dataset's name and attributes (name,
+    dtype, value) and every dataset's dtype, shape and bytes, in order. Equal content, equal
+    digest; the HDF5 container's own bytes are left out, as the library may write
+    uninitialised memory into unused parts of a file (HDFGroup/hdf5 issue 3372), so two
+    shards of the same content are not always equal byte for byte (CONVENTIONS 41)."""
+    import hashlib
+
+    import h5py
+
+    h = hashlib.sha256()
+
+    def add(name: str, obj: Any) -> None:
+        h.update(f"{name}\0{type(obj).__name__}\0".encode())
+        for key in sorted(obj.attrs):
+            value = np.asarray(obj.attrs[key])
+            h.update(f"@{key}\0{value.dtype.str}\0".encode())
+            h.update(value.tobytes() if value.dtype.kind != "O" else repr(value.tolist()).encode())
+        if isinstance(obj, h5py.Dataset):
+            data = np.ascontiguousarray(obj[()])
+            h.update(f"{data.dtype.str}{data.shape}\0".encode())
+            h.update(data.tobytes())
+
+    with h5py.File(path, "r") as f:
+        add("/", f)
+        f.visititems(add)
+    return h.hexdigest()
+
+
 def shard_path(out: Path, shard: int) -> Path:
     return out / f"shard-{shard:05d}.h5"
 
