@@ -12,7 +12,8 @@ timed call) at 1 and 2 CPUs, and prints one table:
   (start-up, scheduling, transfers, idle tails; on a shared machine also the CPU other
   processes took);
 * vs local: wall / the local pool's wall at the same CPUs (target at 2 CPUs: <= 1.15);
-* identical: the outputs equal the first run's byte for byte (dataset shards) or with timings
+* identical: the outputs equal the first run's: every shard's content (arrays and attributes,
+  ``dataset.shard_content``; the file bytes may differ, CONVENTIONS 41) or with timings
   dropped (audit row files).
 
 The local engine at 1 CPU runs the tasks in the (warm) driver process; every other run starts
@@ -57,6 +58,12 @@ def _strip(x: Any) -> Any:
 
 def _dataset_bytes(out: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(out.glob("shard-*.h5"))}
+
+
+def _digests(out: Path) -> dict[str, str]:
+    from sbomp.learning.dataset import shard_content
+
+    return {p.name: shard_content(p) for p in sorted(out.glob("shard-*.h5"))}
 
 
 def _shard_differences(
@@ -120,8 +127,10 @@ def bench_dataset(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
         row = _row("dataset", engine, cpus, wall, m["runs"][-1])
         content = _dataset_bytes(out)
         first = first or content
-        row["identical"] = content == first
-        if not row["identical"]:  # say which shards, and whether their decoded content differs
+        # identical = equal content (every array and attribute: dataset.shard_content); the
+        # HDF5 file bytes may differ (uninitialised library memory; CONVENTIONS 41)
+        row["identical"] = _digests(out) == _digests(root / "dataset-local-1")
+        if content != first:  # say which shards' bytes differ, and whether their content does
             row["differs"] = _shard_differences(first, content, out, root)
         rows.append(row)
         print(f"  dataset {engine} x{cpus}: {wall:.1f} s", file=sys.stderr)
