@@ -18,6 +18,8 @@ INF = np.inf
 #: passing and reading their arrays calls nothing (README, Development: in a search loop those
 #: calls cost more than the work). A helper that allocates cannot take them (numba refuses).
 NO_REFCOUNT: dict[str, Any] = {"cache": True, "_nrt": False}
+#: the same for an ``@overload``'s ``jit_options`` (an overload takes no ``cache``)
+OVERLOAD_NO_REFCOUNT: Any = {"_nrt": False}
 
 
 @numba.njit(cache=True, inline="always")

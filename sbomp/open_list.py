@@ -10,6 +10,8 @@ overflow them.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
@@ -83,3 +85,44 @@ def heap_pop(hf, hg, hn, size):  # type: ignore[no-untyped-def]
         hg[pos] = g
         hn[pos] = n
     return f0, g0, n0, size
+
+
+class OpenList(NamedTuple):
+    """OPEN as arrays: the f-heap (``f``, ``g``, ``node`` per entry, ordered by the policy's
+    key) and, with the incumbent rule, the LB-heap (``lb_f`` = g + h_bound, ``lb_g``,
+    ``lb_node``; a one-entry dummy without the rule). The sizes live with the search's
+    counters (:mod:`sbomp.node_store`)."""
+
+    f: np.ndarray
+    g: np.ndarray
+    node: np.ndarray
+    lb_f: np.ndarray
+    lb_g: np.ndarray
+    lb_node: np.ndarray
+
+
+@numba.njit(cache=True)
+def new_open_list(capacity, with_lb):  # type: ignore[no-untyped-def]
+    """An empty :class:`OpenList` with room for ``capacity`` entries per heap (the LB-heap
+    only ``with_lb``)."""
+    lb_cap = capacity if with_lb else 1
+    return OpenList(
+        np.empty(capacity, dtype=np.float64),
+        np.empty(capacity, dtype=np.float64),
+        np.empty(capacity, dtype=np.int64),
+        np.empty(lb_cap, dtype=np.float64),
+        np.empty(lb_cap, dtype=np.float64),
+        np.empty(lb_cap, dtype=np.int64),
+    )
+
+
+@numba.njit(cache=True)
+def grown_open_list(O, size, lb_size, room, with_lb):  # type: ignore[no-untyped-def]
+    """``O``, each heap doubled where ``room`` more entries would not fit after its size."""
+    f, g, n = O.f, O.g, O.node
+    if size + room > f.shape[0]:
+        f, g, n = grow_array(f), grow_array(g), grow_array(n)
+    lf, lg, ln = O.lb_f, O.lb_g, O.lb_node
+    if with_lb and lb_size + room > lf.shape[0]:
+        lf, lg, ln = grow_array(lf), grow_array(lg), grow_array(ln)
+    return OpenList(f, g, n, lf, lg, ln)

@@ -18,7 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from sbomp.astar import STATUS_BUDGET, STATUS_FOUND, astar, state_index_size
+from sbomp.astar import (
+    STATUS_BUDGET,
+    STATUS_FOUND,
+    SearchTables,
+    astar,
+    search_spec,
+    state_index_size,
+)
 from sbomp.heuristics import (
     free_cost_to_go,
     model_based_bound,
@@ -56,7 +63,6 @@ ANCHORS = ("dp", "st")
 
 
 #: the kernel's incumbent rule when there is none (its ``plan_memo`` is never read)
-_NO_RULE = IncumbentRule(np.zeros((1, 1, 1, 1, 1)), 1.0)
 
 
 @dataclass(frozen=True)
@@ -364,37 +370,21 @@ class PlanningInstance:
         exhaust: bool = False,
         defer: bool = False,
         rule: IncumbentRule | None = None,
+        policy: Any = None,
     ) -> SearchResult:
         """One run of the A* kernel (:func:`sbomp.astar.astar`), its :class:`SearchResult`
         (also kept as ``last_search``). ``h_order`` is anything the kernel can index like a
         table (an array, or h_ML's lazy field with ``defer=True``). ``rule`` (with ``defer``):
         the incumbent rule (:class:`sbomp.search_types.IncumbentRule`; ``h_order`` must lie in
         [h_bound, epsilon * h_bound]): the search stops as soon as a known plan is proven
-        within epsilon times the optimum; None: A* (weighted by ``weight``)."""
-        use = _NO_RULE if rule is None else rule.checked()
+        within epsilon times the optimum; None: A* (weighted by ``weight``). ``policy``: the
+        selection policy (:mod:`sbomp.selection`; None: best-first, or the focal policy where
+        the rule has a cleanup share)."""
+        spec = search_spec(weight, options, exhaust=exhaust, defer=defer, rule=rule, policy=policy)
+        tables = SearchTables(self.free_cost_to_go(), h_order, h_bound)
         index = self.take_state_index()
         t = time.perf_counter()
-        raw = astar(
-            self.lattice,
-            self.free_cost_to_go(),
-            h_order,
-            h_bound,
-            weight,
-            options.reopen,
-            options.max_expansions,
-            options.max_seconds,
-            exhaust,
-            index,
-            defer,
-            use.plan_memo,
-            use.epsilon if rule is not None else 0.0,
-            use.cleanup,
-            use.inherit,
-            use.initial,
-            use.stall_after,
-            use.stall_ratio,
-            use.probe_every,
-        )
+        raw = astar(self.lattice, tables, index, spec)
         res = search_result(raw, time.perf_counter() - t)
         self.return_state_index(index, res.keys)  # (not on an exception: then it is dropped)
         self._searches += 1

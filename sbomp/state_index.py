@@ -18,12 +18,15 @@ arrays of the one passed in then hold a stale copy and must not be read again).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 from numba.core import types
 from numba.extending import overload
+
+#: an overload compiled without reference counts (as sbomp.kernels.NO_REFCOUNT)
+OVERLOAD_NO_REFCOUNT: Any = {"_nrt": False}
 
 #: the hash table grows before more than this share of its slots are full
 MAX_LOAD = 0.5
@@ -162,7 +165,7 @@ def index_put(index, key, value):  # type: ignore[no-untyped-def]
     return hash_put(index, key, value)
 
 
-@overload(index_get, inline="always")
+@overload(index_get, jit_options=OVERLOAD_NO_REFCOUNT)
 def _index_get_nb(index, key):  # type: ignore[no-untyped-def]
     if isinstance(index, types.Array):
         return lambda index, key: np.int64(index[key]) - 1
@@ -171,7 +174,7 @@ def _index_get_nb(index, key):  # type: ignore[no-untyped-def]
     return None
 
 
-@overload(index_put, inline="always")
+@overload(index_put)
 def _index_put_nb(index, key, value):  # type: ignore[no-untyped-def]
     if isinstance(index, types.Array):
 
@@ -182,6 +185,64 @@ def _index_put_nb(index, key, value):  # type: ignore[no-untyped-def]
         return dense
     if _is_hash(index):
         return lambda index, key, value: hash_put(index, key, value)
+    return None
+
+
+def index_store(index, key, value):  # type: ignore[no-untyped-def]
+    """Store node id ``value`` under state key ``key`` in an index that has room for it
+    (:func:`index_has_room`; a hash index never grows here, so that the search loop, compiled
+    without reference counts, allocates nothing). numba only."""
+
+
+def index_has_room(index, n):  # type: ignore[no-untyped-def]
+    """True when ``n`` more keys fit in the index without growing it (numba only)."""
+
+
+@overload(index_store, jit_options=OVERLOAD_NO_REFCOUNT)
+def _index_store_nb(index, key, value):  # type: ignore[no-untyped-def]
+    if isinstance(index, types.Array):
+
+        def dense(index, key, value):  # type: ignore[no-untyped-def]
+            index[key] = value + 1
+
+        return dense
+    if _is_hash(index):
+
+        def hashed(index, key, value):  # type: ignore[no-untyped-def]
+            if _insert(index.keys, index.vals, index.meta[1], key, value):
+                index.meta[0] += 1
+
+        return hashed
+    return None
+
+
+@overload(index_has_room, jit_options=OVERLOAD_NO_REFCOUNT)
+def _index_has_room_nb(index, n):  # type: ignore[no-untyped-def]
+    if isinstance(index, types.Array):
+        return lambda index, n: True
+    if _is_hash(index):
+        return lambda index, n: index.meta[0] + n <= MAX_LOAD * index.keys.shape[0]
+    return None
+
+
+@numba.njit(cache=True)
+def index_with_room(index, n):  # type: ignore[no-untyped-def]
+    """``index``, or a grown copy of a hash index, with room for ``n`` more keys."""
+    while not index_has_room(index, n):
+        index = _grown_index(index)
+    return index
+
+
+def _grown_index(index):  # type: ignore[no-untyped-def]
+    """A hash index with twice the slots (numba only; a dense index never grows)."""
+
+
+@overload(_grown_index)
+def _grown_index_nb(index):  # type: ignore[no-untyped-def]
+    if isinstance(index, types.Array):
+        return lambda index: index
+    if _is_hash(index):
+        return lambda index: _grown(index)
     return None
 
 

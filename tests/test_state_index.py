@@ -19,7 +19,10 @@ from sbomp.state_index import (
     clear_hash_index,
     hash_capacity_for,
     index_get,
+    index_has_room,
     index_put,
+    index_store,
+    index_with_room,
     new_hash_index,
 )
 from sbomp.suite import builtin_scenarios, random_scenario
@@ -153,3 +156,44 @@ def test_hash_index_plans_equal_dense_random(chunk: int) -> None:
     """200 generated scenarios (50 per chunk): same costs, plans and search statistics."""
     for seed in range(chunk * 50, chunk * 50 + 50):
         _same_plans(random_scenario(seed), ("st", "dp"))
+
+
+@numba.njit(cache=True)
+def _store_with_room(index, ops_key, ops_val, room):  # type: ignore[no-untyped-def]
+    """The search's use of the index: grow (index_with_room) only between batches of at most
+    ``room`` stores, store without growing (index_store) inside a batch."""
+    full = 0  # stores made without room (must stay 0)
+    for q in range(ops_key.shape[0]):
+        if q % room == 0:
+            index = index_with_room(index, room)
+        if not index_has_room(index, 1):
+            full += 1
+        index_store(index, ops_key[q], ops_val[q])
+    return index, full
+
+
+@given(ops=_ops, capacity=st.sampled_from([1, 2, 8, 4096]), room=st.sampled_from([1, 3, 33]))
+@settings(max_examples=40)
+def test_index_grows_only_between_batches(
+    ops: list[tuple[int, int]], capacity: int, room: int
+) -> None:
+    """Stores within a batch never grow the table; after the batches it reads as a dict."""
+    pairs = [(k, v) for k, v in ops if v >= 0]
+    if not pairs:
+        return
+    keys = np.array([k for k, _ in pairs], dtype=np.int64)
+    vals = np.array([v for _, v in pairs], dtype=np.int64)
+    for index in (new_hash_index(capacity), np.zeros(2**16 + 1, dtype=np.int32)):
+        if isinstance(index, np.ndarray):
+            keep = keys <= 2**16
+            k_arr, v_arr = keys[keep], vals[keep]
+            if k_arr.size == 0:
+                continue
+        else:
+            k_arr, v_arr = keys, vals
+        out, full = _store_with_room(index, k_arr, v_arr, room)
+        assert full == 0
+        ref = dict(zip(k_arr.tolist(), v_arr.tolist(), strict=True))
+        assert all(index_get(out, k) == v for k, v in ref.items())
+        if not isinstance(out, np.ndarray):
+            assert out.meta[0] == len(ref) and out.meta[0] <= 0.5 * out.keys.shape[0]

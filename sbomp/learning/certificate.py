@@ -25,9 +25,10 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
-from sbomp.kernels import lane_transitions, start_safe, step_feasible, terminal_cost
+from sbomp.kernels import start_safe
 from sbomp.learning.features import CERT_TOL, anchor_value, walk_steps
 from sbomp.learning.unmanaged import unmanaged
+from sbomp.successors import successor_buffer, successor_room, successors
 
 INF = np.inf
 #: first steps whose own walk is tried (in the order of g + h_A)
@@ -89,43 +90,30 @@ def _start_certificate(L, A, eps):  # type: ignore[no-untyped-def]
     first = np.zeros(4, dtype=np.int64)
     if not start_safe(L):
         return False, INF, INF, first, best_states[:0], best_acc[:0], best_cost[:0], INF
-    n_act = L.first_k.shape[0]
-    out_lane = np.zeros(3, dtype=np.int64)
-    out_c = np.zeros(3, dtype=np.int64)
-    out_start = np.zeros(3, dtype=np.int64)
-    n_tr = lane_transitions(L, L.lane0, 0, out_lane, out_c, out_start)
-    n_max = n_act * n_tr
+    S = successor_buffer(L)
+    n_max = successor_room(L)
     lb = np.empty(n_max)
     cand = np.empty((n_max, 6), dtype=np.int64)  # col, lane, code, start dir, j1, k1
     cand_g = np.empty(n_max)
     cand_tc = np.empty(n_max)
     n = 0
-    for col in range(n_act):  # the search's expansion of the start (sbomp.astar.astar)
-        k1 = L.first_k[col]
-        j1 = k1
-        a = L.first_a[col]
-        s1 = L.s_base + j1 * L.ds
-        tc = terminal_cost(L, 1, j1, k1, A.vfree)
-        if tc == INF:
+    # the search's expansion of the start (sbomp.astar.astar), its bound the anchor's value
+    for q in range(successors(L, A.vfree, None, True, (0, L.lane0, 0, 0, 0), S)):
+        j1, k1, sd, tc = S.j[q], S.k[q], S.starts[q], S.term[q]
+        hbv = tc if tc >= 0.0 else anchor_value(A, 1, j1, k1)
+        if hbv == INF:
             continue
-        for q in range(n_tr):
-            nl, nc, sd = out_lane[q], out_c[q], out_start[q]
-            g1 = L.first_cost[col] + (L.lc_cost if sd != 0 else 0.0)
-            hbv = tc if tc >= 0.0 else anchor_value(A, 1, j1, k1)
-            if hbv == INF:
-                continue
-            if not step_feasible(L, 0, L.lane0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
-                continue
-            lb[n] = g1 + hbv
-            cand[n, 0] = col
-            cand[n, 1] = nl
-            cand[n, 2] = nc
-            cand[n, 3] = sd
-            cand[n, 4] = j1
-            cand[n, 5] = k1
-            cand_g[n] = g1
-            cand_tc[n] = tc
-            n += 1
+        g1 = S.cost[q] + (L.lc_cost if sd != 0 else 0.0)
+        lb[n] = g1 + hbv
+        cand[n, 0] = S.col[q]
+        cand[n, 1] = S.lane[q]
+        cand[n, 2] = S.code[q]
+        cand[n, 3] = sd
+        cand[n, 4] = j1
+        cand[n, 5] = k1
+        cand_g[n] = g1
+        cand_tc[n] = tc
+        n += 1
     if n == 0:
         return False, INF, INF, first, best_states[:0], best_acc[:0], best_cost[:0], INF
     lb_min = INF

@@ -53,7 +53,6 @@ from numba.core import types
 from numba.experimental import structref
 from numba.extending import overload
 
-from sbomp.astar import lookup, probe
 from sbomp.kernels import NO_REFCOUNT
 from sbomp.learning.certificate import Certificate, start_certificate
 from sbomp.learning.features import (
@@ -87,6 +86,7 @@ from sbomp.learning.representation import (
 from sbomp.learning.unmanaged import unmanaged
 from sbomp.plan import Plan
 from sbomp.scenario import ScenarioError, parse_json_text
+from sbomp.table_access import lookup, probe
 
 CHECKPOINT_FORMAT = "sbomp.h_ml/1"
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "data" / "h_ml.json"

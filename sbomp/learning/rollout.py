@@ -7,12 +7,11 @@ of the successors nearly equal at small eps). Where the best successor's estimat
 (h_hat = U_min), the rollout ends with that walk, a feasible plan; where a state has no
 successor with a finite estimate (or every one leads to such states), it backtracks, depth
 first, the states found dead remembered, within a budget of expanded states. The successors
-are the search's own (:func:`sbomp.kernels.action_step`, ``lane_transitions``,
-``step_feasible``, ``terminal_cost``), so the plan is a path of the lattice and its cost is
-exact.
+are the search's own (the successor iterator :func:`sbomp.successors.successors`), so the
+plan is a path of the lattice and its cost is exact.
 
 The plan's cost U is an upper bound of C*: the search takes it as its first incumbent
-(:func:`sbomp.astar.astar`'s ``inc_init``, CONVENTIONS 20) and, with the start certificate's
+(the incumbent rule's ``initial`` incumbent, CONVENTIONS 20) and, with the start certificate's
 lower bound LB, the plan settles the instance at once when U <= eps LB.
 """
 
@@ -25,20 +24,12 @@ import numpy as np
 from numba.core import types
 from numba.typed import Dict
 
-from sbomp.astar import lookup
-from sbomp.kernels import (
-    NO_REFCOUNT,
-    action_step,
-    lane_transitions,
-    node_motion,
-    start_safe,
-    state_key,
-    step_feasible,
-    terminal_cost,
-)
+from sbomp.kernels import NO_REFCOUNT, start_safe, state_key
 from sbomp.learning.features import anchor_value, certified, cheapest_walk, node_features
 from sbomp.learning.heuristic import mlp_forward, record_plan
 from sbomp.plan import Plan, PlanAction, PlanState
+from sbomp.successors import successor_buffer, successor_room, successors
+from sbomp.table_access import lookup
 
 INF = np.inf
 
@@ -101,7 +92,7 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
     n_i = L.i_horizon
     if not start_safe(L):
         return INF, 0, np.zeros((0, 5), dtype=np.int64), np.zeros(0), np.zeros(0, np.int64), 0, 0
-    n_cand = 3 * max(L.m_hi - L.m_lo + 1, L.first_k.shape[0])
+    n_cand = successor_room(L)
     # per depth d (the state at layer d): its successors sorted by estimate, the next to try
     c_val = np.empty((n_i, n_cand))
     c_walk = np.zeros((n_i, n_cand), dtype=np.bool_)
@@ -117,9 +108,7 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
     step_cost = np.zeros(n_i)
     walk_acc = np.zeros(n_i)
     walk_cost = np.zeros(n_i)
-    out_lane = np.zeros(3, dtype=np.int64)
-    out_c = np.zeros(3, dtype=np.int64)
-    out_start = np.zeros(3, dtype=np.int64)
+    S = successor_buffer(L)
     dead = Dict.empty(key_type=types.int64, value_type=types.boolean)
     n_exp = 0
     n_eval = 0
@@ -130,54 +119,43 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
         if expand:
             # ---- the successors of the state at depth d, sorted by step cost + estimate
             n_exp += 1
-            s, v, n_act = node_motion(L, d == 0, j, k)
-            n_tr = lane_transitions(L, lane, c, out_lane, out_c, out_start)
             n = 0
-            for col in range(n_act):
-                j1, k1, a, sc0, ok = action_step(L, d == 0, j, k, col)
-                if not ok:
+            for q in range(successors(L, vfree, None, d == 0, (d, lane, c, j, k), S)):
+                nl, nc, j1, k1, sd = S.lane[q], S.code[q], S.j[q], S.k[q], S.starts[q]
+                tc, a = S.term[q], S.acc[q]
+                if tc < 0.0 and state_key(L, d + 1, nl, nc, j1, k1) in dead:
                     continue
-                tc = terminal_cost(L, d + 1, j1, k1, vfree)
-                if tc == INF:
-                    continue
-                s1 = L.s_base + j1 * L.ds
-                for q in range(n_tr):
-                    nl, nc, sd = out_lane[q], out_c[q], out_start[q]
-                    if tc < 0.0 and state_key(L, d + 1, nl, nc, j1, k1) in dead:
+                sc = S.cost[q] + (L.lc_cost if sd != 0 else 0.0)
+                is_walk = False
+                if tc >= 0.0:
+                    h = tc
+                else:
+                    n_eval += 1
+                    h, is_walk = rollout_estimate(V, d + 1, nl, nc, j1, k1)
+                    if not h < INF:
                         continue
-                    if not step_feasible(L, d, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
-                        continue
-                    sc = sc0 + (L.lc_cost if sd != 0 else 0.0)
-                    is_walk = False
-                    if tc >= 0.0:
-                        h = tc
-                    else:
-                        n_eval += 1
-                        h, is_walk = rollout_estimate(V, d + 1, nl, nc, j1, k1)
-                        if not h < INF:
-                            continue
-                    val = sc + h
-                    # insertion into the sorted candidates of depth d
-                    p = n
-                    while p > 0 and c_val[d, p - 1] > val:
-                        c_val[d, p] = c_val[d, p - 1]
-                        c_walk[d, p] = c_walk[d, p - 1]
-                        c_term[d, p] = c_term[d, p - 1]
-                        c_step[d, p] = c_step[d, p - 1]
-                        c_acc[d, p] = c_acc[d, p - 1]
-                        c_st[d, p, :] = c_st[d, p - 1, :]
-                        p -= 1
-                    c_val[d, p] = val
-                    c_walk[d, p] = is_walk
-                    c_term[d, p] = tc
-                    c_step[d, p] = sc
-                    c_acc[d, p] = a
-                    c_st[d, p, 0] = nl
-                    c_st[d, p, 1] = nc
-                    c_st[d, p, 2] = j1
-                    c_st[d, p, 3] = k1
-                    c_st[d, p, 4] = sd
-                    n += 1
+                val = sc + h
+                # insertion into the sorted candidates of depth d
+                p = n
+                while p > 0 and c_val[d, p - 1] > val:
+                    c_val[d, p] = c_val[d, p - 1]
+                    c_walk[d, p] = c_walk[d, p - 1]
+                    c_term[d, p] = c_term[d, p - 1]
+                    c_step[d, p] = c_step[d, p - 1]
+                    c_acc[d, p] = c_acc[d, p - 1]
+                    c_st[d, p, :] = c_st[d, p - 1, :]
+                    p -= 1
+                c_val[d, p] = val
+                c_walk[d, p] = is_walk
+                c_term[d, p] = tc
+                c_step[d, p] = sc
+                c_acc[d, p] = a
+                c_st[d, p, 0] = nl
+                c_st[d, p, 1] = nc
+                c_st[d, p, 2] = j1
+                c_st[d, p, 3] = k1
+                c_st[d, p, 4] = sd
+                n += 1
             n_c[d] = n
             nxt[d] = 0
             expand = False
