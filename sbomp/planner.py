@@ -47,6 +47,7 @@ from sbomp.plan import Plan, PlanAction, PlanState, search_stats
 from sbomp.registry import strategy
 from sbomp.scenario import Scenario
 from sbomp.search_types import IncumbentRule, SearchResult, search_result
+from sbomp.selection import DPS
 from sbomp.state_index import (
     DEFAULT_CAPACITY,
     DENSE_AFTER_SEARCHES,
@@ -57,7 +58,7 @@ from sbomp.state_index import (
 )
 
 ADMISSIBLE = ("zero", "dp", "mb", "st", "oracle")
-BOUNDED = ("weighted", "clamped-oracle", "table", "ml")
+BOUNDED = ("weighted", "dps", "clamped-oracle", "table", "ml")
 HEURISTICS = ADMISSIBLE + BOUNDED
 ANCHORS = ("dp", "st")
 
@@ -266,9 +267,9 @@ class PlanningInstance:
         else:
             h_bound = self.table(anchor)
             eps = float(epsilon)
-            if heuristic == "weighted":
+            if heuristic in ("weighted", "dps"):
                 h_order = h_bound
-                weight = eps
+                weight = eps if heuristic == "weighted" else 1.0
             elif heuristic == "clamped-oracle":
                 h_order = clamp_to_band(self.table("oracle"), h_bound, eps)
             else:
@@ -280,7 +281,13 @@ class PlanningInstance:
         # the time budget covers the tables: the search gets what their building left
         left = options.max_seconds - (time.perf_counter() - t_start)
         options = replace(options, max_seconds=max(left, 0.0))
-        res = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
+        if heuristic == "dps":  # Dynamic Potential Search: its bound is the incumbent rule's
+            if not options.reopen or exhaust:
+                raise ValueError("heuristic: 'dps' needs reopening and no exhaustive search")
+            rule = IncumbentRule(np.zeros((1, 1, 1, 1, 1)), eps)
+            res = self.search(h_order, h_bound, 1.0, options, rule=rule, policy=DPS())
+        else:
+            res = self.search(h_order, h_bound, weight, options, exhaust=exhaust)
         plan = self.plan_of_result(res, label or heuristic, eps, heuristic in ADMISSIBLE)
         plan = self.finish(plan, heuristic, anchor, t_start, built_before)
         return self._with_reason(plan, diagnose)

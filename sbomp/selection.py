@@ -15,6 +15,10 @@ selection, its loop and one line of :func:`run_policy`.
   incumbent is known, a ``cleanup`` share of the selections take the node of least g + h_bound
   (the one holding the lower bound down) instead, every ``probe_every``-th of them probed for
   plans (CONVENTIONS 20, 26); otherwise :func:`pop_best`.
+* :class:`DPS`: Dynamic Potential Search (Gilon, Felner & Stern 2016), parameter-free: the
+  node of largest potential (eps LB - g) / h_order, LB = min over OPEN of g + h_bound (the f-heap
+  re-keyed whenever LB rises); the first terminal it generates below the bound is the
+  incumbent, and the search stops once that costs <= eps LB. Needs the incumbent rule.
 
 The bound of each policy is the termination rule's (the incumbent proven within eps LB, or the
 first terminal taken from the top of OPEN when the keys lie in the band), not the order's.
@@ -29,7 +33,14 @@ import numpy as np
 from numba.core import types
 from numba.extending import overload
 
-from sbomp.expansion import budget_spent, close, expand, stop_on_budget, uses_incumbent
+from sbomp.expansion import (
+    budget_spent,
+    close,
+    expand,
+    potential_key,
+    stop_on_budget,
+    uses_incumbent,
+)
 from sbomp.kernels import NO_REFCOUNT, OVERLOAD_NO_REFCOUNT, decode_key
 from sbomp.node_store import (
     CLEANUPS,
@@ -37,6 +48,7 @@ from sbomp.node_store import (
     GOAL,
     INC_COST,
     INC_NODE,
+    LB_KEY,
     LB_ONLY,
     LB_SIZE,
     NEXT,
@@ -71,6 +83,10 @@ class Focal(NamedTuple):
     probe_every: int
 
 
+class DPS(NamedTuple):
+    """Dynamic Potential Search: no parameter (its bound is the incumbent rule's epsilon)."""
+
+
 def _policy_is(policy, cls) -> bool:  # type: ignore[no-untyped-def]
     return (
         isinstance(policy, types.BaseNamedTuple) and getattr(policy, "instance_class", None) is cls
@@ -94,6 +110,8 @@ def _run_policy_nb(policy, L, T, W, index, spec, t_start):  # type: ignore[no-un
         return lambda policy, L, T, W, index, spec, t_start: _run_focal(
             L, T, W, index, spec, t_start
         )
+    if _policy_is(policy, DPS):
+        return lambda policy, L, T, W, index, spec, t_start: _run_dps(L, T, W, index, spec, t_start)
     return None
 
 
@@ -242,3 +260,59 @@ def _focal_select(policy, L, T, W, rule, settings):  # type: ignore[no-untyped-d
                     )
                 return node, O.lb_f[0], N.g[node]
     return pop_best(L, T, W, rule, settings)
+
+
+@numba.njit(**NO_REFCOUNT)
+def _run_dps(L, T, W, index, spec, t_start):  # type: ignore[no-untyped-def]
+    """The search loop of :class:`DPS` (see :func:`run_policy`)."""
+    room = successor_room(L)
+    node = W.ints[NEXT] if uses_incumbent(spec.rule, spec.settings) else -1
+    while node >= 0 and fits(W, room, True) and index_has_room(index, room):
+        expand(L, T, W, index, node, spec, 1.0, True)
+        node, f0, g0 = _dps_select(W, spec.rule)
+        node = _after_selection(W, spec, node, f0, g0, t_start)
+    W.ints[NEXT] = node
+
+
+@numba.njit(cache=True, inline="always")
+def _rekey(W, rule, lb):  # type: ignore[no-untyped-def]
+    """Rebuild the f-heap with the potential keys of bound eps ``lb`` (stale entries
+    dropped): Dynamic Potential Search's reordering of OPEN when LB rises."""
+    N, O, ints = W.nodes, W.open, W.ints
+    W.floats[LB_KEY] = lb
+    bound = rule.epsilon * lb
+    n_old, size = ints[SIZE], 0
+    for q in range(n_old):  # pushing entry q writes only positions <= q: read it first
+        n0, g0 = O.node[q], O.g[q]
+        if N.closed[n0] or g0 != N.g[n0]:
+            continue
+        size = heap_push(O.f, O.g, O.node, size, potential_key(bound, g0, N.ho[n0]), g0, n0)
+    ints[SIZE] = size
+
+
+@numba.njit(cache=True, inline="always")
+def _dps_select(W, rule):  # type: ignore[no-untyped-def]
+    """The selection of :class:`DPS`: stop when the incumbent costs <= eps LB (or OPEN is
+    empty: nothing cheaper remains); else re-key OPEN if LB rose and take the node of
+    largest potential (terminal nodes, incumbents already, are closed on the way)."""
+    N, O, ints, fl = W.nodes, W.open, W.ints, W.floats
+    while True:
+        lsize = drop_stale_top(O.lb_f, O.lb_g, O.lb_node, ints[LB_SIZE], N.closed, N.g)
+        ints[LB_SIZE] = lsize
+        inc = fl[INC_COST]
+        if lsize == 0 or inc <= rule.epsilon * O.lb_f[0]:
+            if inc < INF:
+                stop_found(W, ints[INC_NODE])
+            return -1, 0.0, 0.0
+        if O.lb_f[0] > fl[LB_KEY]:
+            _rekey(W, rule, O.lb_f[0])
+        if ints[SIZE] == 0:
+            return -1, 0.0, 0.0
+        f0, g0, n0, size = heap_pop(O.f, O.g, O.node, ints[SIZE])
+        ints[SIZE] = size
+        if N.closed[n0] or g0 != N.g[n0]:
+            continue  # stale entry
+        if N.term[n0] >= 0.0:
+            N.closed[n0] = True  # a terminal: its plan is an incumbent since its generation
+            continue
+        return n0, f0, g0
