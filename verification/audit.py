@@ -528,12 +528,9 @@ class _Masked:
     mask: Any
 
 
-def _guarantee(ctx: _Context, spec: RowSpec, table: Any) -> dict[str, Any]:
-    """The heuristic's guarantee checked over the reachable states (see the module doc), or
-    over the states a search evaluated when ``table`` is :class:`_Masked`."""
-    from sbomp.graph import admissibility_violation
-
-    out: dict[str, Any] = {
+def _unchecked_guarantee() -> dict[str, Any]:
+    """A row's ``guarantee`` object before (or without) the check: nothing checked."""
+    return {
         "checked": False,
         "admissibility": None,
         "admissibility_at": None,
@@ -542,6 +539,14 @@ def _guarantee(ctx: _Context, spec: RowSpec, table: Any) -> dict[str, Any]:
         "states": None,
         "note": "",
     }
+
+
+def _guarantee(ctx: _Context, spec: RowSpec, table: Any) -> dict[str, Any]:
+    """The heuristic's guarantee checked over the reachable states (see the module doc), or
+    over the states a search evaluated when ``table`` is :class:`_Masked`."""
+    from sbomp.graph import admissibility_violation
+
+    out = _unchecked_guarantee()
     if table is None:
         out["note"] = "the heuristic's values on the states were not evaluated (not checked)"
         return out
@@ -684,15 +689,7 @@ def _blank_row_fields(c_star: float | None, scenario_file: str | None) -> dict[s
         "search_seconds": None,
         "wall_seconds": None,
         "checker": None,
-        "guarantee": {
-            "checked": False,
-            "admissibility": None,
-            "admissibility_at": None,
-            "band": None,
-            "band_at": None,
-            "states": None,
-            "note": "",
-        },
+        "guarantee": _unchecked_guarantee(),
         "ocp": None,
         "plan_file": None,
         "scenario_file": scenario_file,
@@ -850,6 +847,42 @@ def warm_up(config: AuditConfig) -> float:
     return time.perf_counter() - t
 
 
+def scenario_info(
+    sid: str, source: str, file: str, key: str, sc: Any = None, **known: Any
+) -> dict[str, Any]:
+    """The audit's scenario object (docs/audit-schema.json), every field in its order: what
+    the Scenario ``sc`` says of itself (None: name ``sid``, no lanes, vehicles or lights), the
+    measured fields null (``oracle_status`` "not computed", no notes) until ``known`` sets
+    them. A name in ``known`` that the object does not have is a KeyError."""
+    info: dict[str, Any] = {
+        "id": sid,
+        "name": sid if sc is None else sc.name,
+        "description": "" if sc is None else sc.description,
+        "source": source,
+        "file": file,
+        "key": key,
+        "lanes": 0 if sc is None else sc.road.lanes,
+        "others": 0 if sc is None else len(sc.others),
+        "lights": 0 if sc is None else len(sc.traffic_lights),
+        "c_star": None,
+        "oracle_status": "not computed",
+        "oracle_seconds": None,
+        "lattice_seconds": None,
+        "reachable_states": None,
+        "start_safe": None,
+        "plot": None,
+        "plot_plan": None,
+        "notes": [],
+        "seconds": None,
+        "warm_up_seconds": None,
+    }
+    unknown = sorted(set(known) - set(info))
+    if unknown:
+        raise KeyError(f"scenario_info: no field {unknown[0]!r}")
+    info.update(known)
+    return info
+
+
 def audit_scenario(task: dict[str, Any]) -> dict[str, Any]:
     """Audit one scenario (run in a worker process) and write ``OUT/rows/<sid>.json``.
 
@@ -874,28 +907,17 @@ def audit_scenario(task: dict[str, Any]) -> dict[str, Any]:
     save_scenario(sc, out / "scenarios" / f"{sid}.json")
     inst = PlanningInstance(sc)
     ctx = _Context(task["scenario"], sid, out, cfg, inst)
-    info: dict[str, Any] = {
-        "id": sid,
-        "name": sc.name,
-        "description": sc.description,
-        "source": task["source"],
-        "file": ctx.scenario_file,
-        "key": task["key"],
-        "lanes": sc.road.lanes,
-        "others": len(sc.others),
-        "lights": len(sc.traffic_lights),
-        "c_star": None,
-        "oracle_status": "not computed",
-        "oracle_seconds": None,
-        "lattice_seconds": float(inst.build_seconds.get("lattice", 0.0)),
-        "reachable_states": None,
-        "start_safe": bool(inst.start_is_safe()),
-        "plot": None,
-        "plot_plan": None,
-        "notes": ctx.notes,
-        "seconds": None,
-        "warm_up_seconds": warm,
-    }
+    info = scenario_info(
+        sid,
+        task["source"],
+        ctx.scenario_file,
+        task["key"],
+        sc,
+        lattice_seconds=float(inst.build_seconds.get("lattice", 0.0)),
+        start_safe=bool(inst.start_is_safe()),
+        notes=ctx.notes,
+        warm_up_seconds=warm,
+    )
     try:
         t = time.perf_counter()
         ctx.h_star, c = inst.oracle()
@@ -1065,28 +1087,15 @@ def _crashed(task: dict[str, Any], error: str) -> dict[str, Any]:
     worker died)."""
     msg = f"worker failed: {error}"
     sid = task["sid"]
-    info = {
-        "id": sid,
-        "name": task["scenario"].get("name", sid),
-        "description": "",
-        "source": task["source"],
-        "file": str(Path(task["out"]) / "scenarios" / f"{sid}.json"),
-        "key": task["key"],
-        "lanes": 0,
-        "others": 0,
-        "lights": 0,
-        "c_star": None,
-        "oracle_status": "unavailable",
-        "oracle_seconds": None,
-        "lattice_seconds": None,
-        "reachable_states": None,
-        "start_safe": None,
-        "plot": None,
-        "plot_plan": None,
-        "notes": [msg],
-        "seconds": None,
-        "warm_up_seconds": None,
-    }
+    info = scenario_info(
+        sid,
+        task["source"],
+        str(Path(task["out"]) / "scenarios" / f"{sid}.json"),
+        task["key"],
+        name=task["scenario"].get("name", sid),
+        oracle_status="unavailable",
+        notes=[msg],
+    )
     row = {
         "id": f"{sid}/*",
         "scenario": sid,

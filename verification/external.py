@@ -55,6 +55,7 @@ from verification.audit import (
     _safe_id,
     _write_text_atomic,
     code_fingerprint,
+    scenario_info,
 )
 from verification.audit_paths import to_stored
 from verification.audit_report import summary_markdown, validate_audit
@@ -356,7 +357,9 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
     sc = scenario_from_dict(scenario)
     sfile = out / "scenarios" / f"{entry.sid}.json"
     save_scenario(sc, sfile)
-    info = _scenario_info(entry, sc, sfile, task["key"])
+    info = scenario_info(
+        entry.sid, entry.scenario_file, str(sfile), task["key"], sc, warm_up_seconds=0.0
+    )
     notes: list[str] = info["notes"]
     obj = task["plan"]
     label = _label(entry, obj)
@@ -448,32 +451,6 @@ def audit_external(task: dict[str, Any]) -> dict[str, Any]:
     result = {"schema": AUDIT_SCHEMA, "key": task["key"], "scenario": info, "rows": [row]}
     write_json_atomic(out / "rows" / f"{entry.sid}.json", to_stored(result, out))
     return result
-
-
-def _scenario_info(entry: ExternalEntry, sc: Any, sfile: Path, key: str) -> dict[str, Any]:
-    """The audit's scenario object of an external plan (oracle fields filled in later)."""
-    return {
-        "id": entry.sid,
-        "name": sc.name,
-        "description": sc.description,
-        "source": entry.scenario_file,
-        "file": str(sfile),
-        "key": key,
-        "lanes": sc.road.lanes,
-        "others": len(sc.others),
-        "lights": len(sc.traffic_lights),
-        "c_star": None,
-        "oracle_status": "not computed",
-        "oracle_seconds": None,
-        "lattice_seconds": None,
-        "reachable_states": None,
-        "start_safe": None,
-        "plot": None,
-        "plot_plan": None,
-        "notes": [],
-        "seconds": None,
-        "warm_up_seconds": 0.0,
-    }
 
 
 def _plan_claims(row: dict[str, Any], obj: dict[str, Any], n_steps: int) -> None:
