@@ -335,8 +335,8 @@ def _first_screen(audit: dict[str, Any]) -> list[str]:
     return parts
 
 
-def render_report(audit: dict[str, Any]) -> str:
-    """The report as one HTML string."""
+def _header(audit: dict[str, Any]) -> list[str]:
+    """The page's head and its first paragraph: the verdict, the suite, the configuration."""
     s = audit["summary"]
     c = audit["config"]
     verdict = '<span class="pass">PASS</span>' if s["ok"] else '<span class="fail">FAIL</span>'
@@ -362,52 +362,62 @@ def render_report(audit: dict[str, Any]) -> str:
     ]
     if audit.get("command"):
         parts.append(f'<p class="small">Command: <code>{_e(audit["command"])}</code></p>')
-    parts += _first_screen(audit)
-    parts.append(f'<h2 id="violations">Violations ({s["violations"]})</h2>')
+    return parts
+
+
+def _violations_section(audit: dict[str, Any]) -> list[str]:
+    """Every violation, grouped by row, with the scenario file and the commands reproducing it."""
+    s = audit["summary"]
+    parts = [f'<h2 id="violations">Violations ({s["violations"]})</h2>']
     if not audit["violations"]:
         parts.append(
             "<p>None: every plan passed the independent checker, every cost/C* &le; epsilon, "
             "every certified lower bound &le; C*, every heuristic within its guarantee"
-            f"{', every OCP reference at or below its plan' if c['with_ocp'] else ''}.</p>"
+            f"{', every OCP reference at or below its plan' if audit['config']['with_ocp'] else ''}"
+            ".</p>"
         )
-    else:
-        parts.append('<ol class="viol">')
-        for v, group in violations_by_row(audit):
-            eps = f" &epsilon;={v['epsilon']:g}" if v["anchor"] is not None else ""
-            msgs = "".join(
-                f'<li><span class="kind">{_e(x["kind"])}</span>: {_e(x["message"])}</li>'
-                for x in group
-            )
-            cmds = "".join(f"<li><code>{_e(x)}</code></li>" for x in v["reproduce"])
-            plan = f"; plan file <code>{_e(v['plan_file'])}</code>" if v["plan_file"] else ""
-            parts.append(
-                f'<li id="v-{_e(v["row"])}"><b>{_e(v["scenario"])}</b> {_e(v["label"])}{eps}'
-                f"<ul>{msgs}</ul>"
-                f'<span class="small">scenario file <code>{_e(v["scenario_file"])}</code>{plan};'
-                f' reproduce:</span><ul class="small">{cmds}</ul></li>'
-            )
-        parts.append("</ol>")
+        return parts
+    parts.append('<ol class="viol">')
+    for v, group in violations_by_row(audit):
+        eps = f" &epsilon;={v['epsilon']:g}" if v["anchor"] is not None else ""
+        msgs = "".join(
+            f'<li><span class="kind">{_e(x["kind"])}</span>: {_e(x["message"])}</li>' for x in group
+        )
+        cmds = "".join(f"<li><code>{_e(x)}</code></li>" for x in v["reproduce"])
+        plan = f"; plan file <code>{_e(v['plan_file'])}</code>" if v["plan_file"] else ""
+        parts.append(
+            f'<li id="v-{_e(v["row"])}"><b>{_e(v["scenario"])}</b> {_e(v["label"])}{eps}'
+            f"<ul>{msgs}</ul>"
+            f'<span class="small">scenario file <code>{_e(v["scenario_file"])}</code>{plan};'
+            f' reproduce:</span><ul class="small">{cmds}</ul></li>'
+        )
+    parts.append("</ol>")
+    return parts
 
-    parts += _external_table(audit)
-    parts.append('<h2>Heuristics</h2><table class="sortable" id="groups"><thead><tr>')
-    head = [
-        "heuristic",
-        "eps",
-        "rows",
-        "solved",
-        "max cost/C*",
-        "max certified",
-        "median exp.",
-        "max exp.",
-        "median exp./path",
-        "max exp./path",
-        "max guarantee viol.",
-        "checker fails",
-        "violations",
-        "search s",
-        "tables s",
-    ]
-    parts.append("".join(f"<th>{h}</th>" for h in head) + "</tr></thead><tbody>")
+
+_GROUP_HEAD = [
+    "heuristic",
+    "eps",
+    "rows",
+    "solved",
+    "max cost/C*",
+    "max certified",
+    "median exp.",
+    "max exp.",
+    "median exp./path",
+    "max exp./path",
+    "max guarantee viol.",
+    "checker fails",
+    "violations",
+    "search s",
+    "tables s",
+]
+
+
+def _heuristics_table(audit: dict[str, Any]) -> list[str]:
+    """One row per heuristic and epsilon: the group's statistics (:func:`group_stats`)."""
+    parts = ['<h2>Heuristics</h2><table class="sortable" id="groups"><thead><tr>']
+    parts.append("".join(f"<th>{h}</th>" for h in _GROUP_HEAD) + "</tr></thead><tbody>")
     for g, rows in group_rows(audit).items():
         st = group_stats(rows)
         cls = "bad" if st["violations"] else ("na" if st["run"] == 0 else "")
@@ -438,9 +448,12 @@ def render_report(audit: dict[str, Any]) -> str:
             + "</tr>"
         )
     parts.append("</tbody></table>")
+    return parts
 
-    parts += commonroad_section(audit)  # audit --suite commonroad:DIR (issue 29)
-    parts.append("<h2>Summary table</h2>")
+
+def _rows_table(audit: dict[str, Any]) -> list[str]:
+    """The summary table: every row of the audit (:func:`_row_html`), filterable."""
+    parts = ["<h2>Summary table</h2>"]
     parts.append(
         '<p class="small">Every scenario &times; heuristic &times; &epsilon;; rows with '
         "violations first (red). Costs in kJ; guarantee violation: the largest "
@@ -459,13 +472,13 @@ def render_report(audit: dict[str, Any]) -> str:
     for r in audit["rows"]:
         parts.append(_row_html(r))
     parts.append("</tbody></table>")
+    return parts
 
-    parts.append('<h2>Plots</h2><div class="plots">')
-    for title, uri in plots(audit):
-        parts.append(f'<img alt="{_e(title)}" title="{_e(title)}" src="{uri}">')
-    parts.append("</div>")
 
-    parts.append("<h2>Scenarios</h2>")
+def _scenarios_section(audit: dict[str, Any]) -> list[str]:
+    """Per scenario a folding section: C*, the oracle, the s-t diagram, the notes (open where
+    the scenario has a violation)."""
+    parts = ["<h2>Scenarios</h2>"]
     for sc in audit["scenarios"]:
         img = _file_uri(sc.get("plot"))
         bad = sum(len(r["violations"]) for r in audit["rows"] if r["scenario"] == sc["id"])
@@ -483,7 +496,12 @@ def render_report(audit: dict[str, Any]) -> str:
         for n in sc["notes"]:
             parts.append(f'<p class="small">{_e(n)}</p>')
         parts.append("</details>")
+    return parts
 
+
+def _closing(audit: dict[str, Any]) -> list[str]:
+    """The audit's notes, where its data lie, and the table script."""
+    parts = []
     if audit["notes"]:
         parts.append("<h2>Notes</h2><ul>")
         parts += [f"<li>{_e(n)}</li>" for n in audit["notes"]]
@@ -494,6 +512,24 @@ def render_report(audit: dict[str, Any]) -> str:
         "<code>summary.md</code>.</p>"
     )
     parts.append(f"<script>{TABLE_SCRIPT}</script></body></html>")
+    return parts
+
+
+def render_report(audit: dict[str, Any]) -> str:
+    """The report as one HTML string."""
+    parts = _header(audit)
+    parts += _first_screen(audit)
+    parts += _violations_section(audit)
+    parts += _external_table(audit)
+    parts += _heuristics_table(audit)
+    parts += commonroad_section(audit)  # audit --suite commonroad:DIR (issue 29)
+    parts += _rows_table(audit)
+    parts.append('<h2>Plots</h2><div class="plots">')
+    for title, uri in plots(audit):
+        parts.append(f'<img alt="{_e(title)}" title="{_e(title)}" src="{uri}">')
+    parts.append("</div>")
+    parts += _scenarios_section(audit)
+    parts += _closing(audit)
     return "\n".join(parts)
 
 
