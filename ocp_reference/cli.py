@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -116,42 +117,55 @@ def _finished(path: Path, key: str) -> dict[str, Any] | None:
     }
 
 
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """What ``sbomp reference`` computes: the scenarios (``scenario``, a scenario file or
+    ``builtin:NAME``, or ``suite``, ``"builtin"``: exactly one of them), the seed
+    (``plan_path``, a `sbomp.plan/1` file, single scenario only; None: the optimal h_DP plan)
+    and the references' settings (``refine`` >= 1 control intervals per planner step,
+    ``enumerate_combinations``, the OCP ``options``), as :func:`compute_reference` takes
+    them. Checked by :func:`run_reference` (ValueError naming the option)."""
+
+    scenario: str | None = None
+    suite: str | None = None
+    plan_path: str | None = None
+    refine: int = 1
+    enumerate_combinations: bool = False
+    options: OCPOptions | None = None
+
+
 def run_reference(
-    scenario: str | None = None,
-    suite: str | None = None,
-    plan_path: str | None = None,
+    config: ReferenceConfig,
     out_dir: str = "out/reference",
-    refine: int = 1,
-    enumerate_combinations: bool = False,
     *,
-    options: OCPOptions | None = None,
     stream: TextIO | None = None,
     engine: Any = None,
     progress: TextIO | None = None,
     fresh: bool = False,
 ) -> int:
-    """Compute and write references; returns the exit code (0 all solved, 1 some failed).
+    """Compute and write the references of ``config``; returns the exit code (0 all solved,
+    1 some failed).
 
-    ``scenario`` is a scenario file or ``builtin:NAME``; ``suite`` is ``"builtin"``;
-    ``plan_path`` a `sbomp.plan/1` seed (single scenario only). One task per scenario on
-    ``engine`` (a :class:`sbomp.sweep.EngineConfig`; default: this process). A reference file
-    written by a task of the same key (hash of the scenario, the seed plan and the options)
-    is kept, not recomputed, unless ``fresh``; ``DIR/reference-manifest.json`` records the
-    scenarios, their keys and statuses, the failures and the runs (engine, versions, cost).
+    One task per scenario on ``engine`` (a :class:`sbomp.sweep.EngineConfig`; default: this
+    process). A reference file written by a task of the same key (hash of the scenario, the
+    seed plan and the options) is kept, not recomputed, unless ``fresh``;
+    ``DIR/reference-manifest.json`` records the scenarios, their keys and statuses, the
+    failures and the runs (engine, versions, cost).
     """
     from sbomp.plan import load_plan
     from sbomp.scenario import scenario_to_dict
     from sbomp.sweep import EngineConfig, Sweep, Task, versions
 
     out = stream or sys.stdout
-    if refine < 1:
-        raise ValueError(f"--refine: must be >= 1, got {refine}")
-    scenarios = _scenarios(scenario, suite)
+    c = config
+    if c.refine < 1:
+        raise ValueError(f"--refine: must be >= 1, got {c.refine}")
+    scenarios = _scenarios(c.scenario, c.suite)
     plan = None
-    if plan_path is not None:
+    if c.plan_path is not None:
         if len(scenarios) != 1:
             raise ValueError("--plan: only with a single SCENARIO")
-        plan = load_plan(plan_path)
+        plan = load_plan(c.plan_path)
     names = [sc.name for sc in scenarios]
     if len(set(names)) != len(names):
         raise ValueError("reference: scenario names must be unique (one file per name)")
@@ -163,7 +177,7 @@ def run_reference(
     tasks = []
     for sc in scenarios:
         sd = scenario_to_dict(sc)
-        key = _key(sd, plan_d, refine, enumerate_combinations, options)
+        key = _key(sd, plan_d, c.refine, c.enumerate_combinations, c.options)
         path = folder / f"{sc.name}.reference.json"
         old = None if fresh else _finished(path, key)
         if old is not None:
@@ -172,9 +186,9 @@ def run_reference(
         task = {
             "scenario": sd,
             "plan": plan_d,
-            "refine": refine,
-            "enumerate": enumerate_combinations,
-            "options": options,
+            "refine": c.refine,
+            "enumerate": c.enumerate_combinations,
+            "options": c.options,
             "path": str(path),
             "key": key,
         }

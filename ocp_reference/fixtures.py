@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ocp_reference.cli import run_reference
+from ocp_reference.cli import ReferenceConfig, run_reference
 
 FIXTURES = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "ocp"
 
@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     """Write the fixtures (default folder: ``tests/fixtures/ocp``); returns the exit code."""
     args = sys.argv[1:] if argv is None else argv
     out = args[0] if args else str(FIXTURES)
-    return run_reference(suite="builtin", out_dir=out)
+    return run_reference(ReferenceConfig(suite="builtin"), out_dir=out)
 
 
 if __name__ == "__main__":

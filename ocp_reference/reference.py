@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -358,17 +358,16 @@ def _enumerate(
     st: Structure,
     opt: OCPOptions,
     first: _Evaluated,
-    max_candidates: int,
-    max_step_solves: int,
+    budget: EnumerationBudget,
 ) -> list[_Evaluated]:
     """The seed's structure (already solved: ``first``), its changes and, for a goal-reaching
     seed, other step counts of each (:func:`_search_steps`)."""
     i_horizon = max(1, math.ceil(sc.planning.horizon_t / sc.planning.dt - 1e-9))
     out: list[_Evaluated] = []
-    for change in [None, *changes(sc, st, max_candidates)]:
+    for change in [None, *changes(sc, st, budget.max_candidates)]:
         base = first if change is None else _solve(sc, apply_change(st, change), opt)[0]
         out.append(base)
-        if not st.goal or max_step_solves <= 0:
+        if not st.goal or budget.max_step_solves <= 0:
             continue
 
         def solve_steps(n: int, change: Change | None = change) -> float:
@@ -389,11 +388,31 @@ def _enumerate(
             out.append(res)
             return res.reference_cost
 
-        _search_steps(solve_steps, seed.n, base.reference_cost, 1, i_horizon, max_step_solves)
+        _search_steps(
+            solve_steps, seed.n, base.reference_cost, 1, i_horizon, budget.max_step_solves
+        )
     return out
 
 
 # ---------------------------------------------------------------------------- the API
+
+
+@dataclass(frozen=True)
+class EnumerationBudget:
+    """What :func:`compute_reference` with ``enumerate_combinations`` may solve: up to
+    ``max_candidates`` other light windows and vehicle orders and, for each, at most
+    ``max_step_solves`` solves of the pattern search over step counts."""
+
+    max_candidates: int = 8
+    max_step_solves: int = 12
+
+
+class WarmStart(NamedTuple):
+    """The OCP's starting point: the trajectory and the time-horizon tail (None: the seed
+    plan's, refined, and the seed's tail)."""
+
+    trajectory: Trajectory | None = None
+    tail: Trajectory | None = None
 
 
 def seed_plan(sc: Scenario, inst: PlanningInstance | None = None) -> tuple[Plan, PlanningInstance]:
@@ -408,23 +427,21 @@ def compute_reference(
     *,
     refine: int = 1,
     enumerate_combinations: bool = False,
-    max_candidates: int = 8,
-    max_step_solves: int = 12,
+    budget: EnumerationBudget = EnumerationBudget(),  # noqa: B008 - frozen
     options: OCPOptions | None = None,
     instance: PlanningInstance | None = None,
-    guess: Trajectory | None = None,
-    tail_guess: Trajectory | None = None,
+    warm_start: WarmStart = WarmStart(),  # noqa: B008 - immutable
 ) -> Reference:
     """The continuous reference of ``sc`` for the lane sequence of ``plan`` (default: the
     optimal h_DP plan), with ``refine`` control intervals per planner step.
 
-    With ``enumerate_combinations``, up to ``max_candidates`` other light windows and vehicle
-    orders (:func:`ocp_reference.structure.changes`) are solved too and, for a seed that
-    reaches the goal, other step counts for each of them (a pattern search of at most
-    ``max_step_solves`` solves each); the cheapest converged candidate is kept.
+    With ``enumerate_combinations``, up to ``budget.max_candidates`` other light windows and
+    vehicle orders (:func:`ocp_reference.structure.changes`) are solved too and, for a seed
+    that reaches the goal, other step counts for each of them (a pattern search of at most
+    ``budget.max_step_solves`` solves each); the cheapest converged candidate is kept.
     Failures are results: ``status`` is then ``infeasible`` or ``budget`` and
-    ``solver_status`` IPOPT's status. ``guess``/``tail_guess`` override the warm start
-    (default: the plan, refined).
+    ``solver_status`` IPOPT's status. ``warm_start`` overrides the starting point (default:
+    the plan, refined).
     """
     t_all = time.perf_counter()
     opt = options or OCPOptions()
@@ -437,8 +454,8 @@ def compute_reference(
         "terminal": opt.terminal,
         "checks": opt.checks,
         "enumerate": enumerate_combinations,
-        "max_candidates": max_candidates,
-        "max_step_solves": max_step_solves,
+        "max_candidates": budget.max_candidates,
+        "max_step_solves": budget.max_step_solves,
         "seed": plan.heuristic,
     }
     base: dict[str, Any] = {"scenario": sc.name, "refine": refine, "dt": dt, "options": opts}
@@ -479,10 +496,12 @@ def compute_reference(
             **base,
         )
     terminal = "goal" if goal else opt.terminal
-    first, seed_objective, seed_violation = _solve(sc, st, opt, guess, tail_guess, audit_seed=True)
+    first, seed_objective, seed_violation = _solve(
+        sc, st, opt, warm_start.trajectory, warm_start.tail, audit_seed=True
+    )
     results = [first]
     if enumerate_combinations:
-        results = _enumerate(sc, seed, st, opt, first, max_candidates, max_step_solves)
+        results = _enumerate(sc, seed, st, opt, first, budget)
     fields = {
         "plan_cost": plan.cost,
         "plan_terminal_cost": plan_terminal,
@@ -557,18 +576,14 @@ def refinement_series(
     if plan is None:
         plan, inst = seed_plan(sc)
     out: list[Reference] = []
-    guess: Trajectory | None = None
-    tail_guess: Trajectory | None = None
+    warm = WarmStart()
     k_prev = 1
     for k in ks:
         if out and out[-1].ok and out[-1].trajectory is not None:
             if k % k_prev:
                 raise ValueError(f"refine: {k} is not a multiple of {k_prev}")
-            guess = out[-1].trajectory.refined(k // k_prev)
-            tail_guess = out[-1].tail
-        ref = compute_reference(
-            sc, plan, refine=k, options=options, instance=inst, guess=guess, tail_guess=tail_guess
-        )
+            warm = WarmStart(out[-1].trajectory.refined(k // k_prev), out[-1].tail)
+        ref = compute_reference(sc, plan, refine=k, options=options, instance=inst, warm_start=warm)
         out.append(ref)
         k_prev = k
     return out

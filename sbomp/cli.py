@@ -189,17 +189,20 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
-    from ocp_reference.cli import run_reference
+    from ocp_reference.cli import ReferenceConfig, run_reference
     from sbomp.sweep import engine_from_args
 
+    config = ReferenceConfig(
+        scenario=args.scenario,
+        suite=args.suite,
+        plan_path=args.plan,
+        refine=args.refine,
+        enumerate_combinations=args.enumerate,
+    )
     return int(
         run_reference(
-            scenario=args.scenario,
-            suite=args.suite,
-            plan_path=args.plan,
+            config,
             out_dir=args.out,
-            refine=args.refine,
-            enumerate_combinations=args.enumerate,
             engine=engine_from_args(args, workers=args.jobs),
             progress=None if args.quiet else sys.stderr,
             fresh=args.fresh,

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ocp_reference.cli import run_reference
+from ocp_reference.cli import ReferenceConfig, run_reference
 from ocp_reference.ocp import (
     LongitudinalOCP,
     OCPOptions,
@@ -305,22 +305,23 @@ def test_cli_writes_one_reference_per_scenario(tmp_path: Path) -> None:
     save_plan(plan, plan_file)
     out = tmp_path / "out"
     code = run_reference(
-        scenario="builtin:receding_vehicle", plan_path=str(plan_file), out_dir=str(out)
+        ReferenceConfig(scenario="builtin:receding_vehicle", plan_path=str(plan_file)),
+        out_dir=str(out),
     )
     assert code == 0
     d = json.loads((out / "receding_vehicle.reference.json").read_text())
     assert d["status"] == "optimal" and d["plan_cost"] == pytest.approx(plan.cost, rel=1e-12)
     scenario_file = tmp_path / "sc.json"
     scenario_file.write_text(json.dumps(builtin_dict("green_wave")))
-    assert run_reference(scenario=str(scenario_file), out_dir=str(out), refine=2) == 0
+    assert run_reference(ReferenceConfig(scenario=str(scenario_file), refine=2), str(out)) == 0
     d = json.loads((out / "green_wave.reference.json").read_text())
     assert d["refine"] == 2 and d["control_dt"] == 0.5
     with pytest.raises(ValueError):
-        run_reference(out_dir=str(out))
+        run_reference(ReferenceConfig(), out_dir=str(out))
     with pytest.raises(ValueError):
-        run_reference(scenario="builtin:nope", out_dir=str(out))
+        run_reference(ReferenceConfig(scenario="builtin:nope"), out_dir=str(out))
     with pytest.raises(ValueError):
-        run_reference(suite="builtin", plan_path=str(plan_file), out_dir=str(out))
+        run_reference(ReferenceConfig(suite="builtin", plan_path=str(plan_file)), str(out))
 
 
 # ----------------------------------------------------------------------------- fixtures

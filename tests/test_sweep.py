@@ -552,12 +552,11 @@ def _reference_content(out: Path) -> dict[str, Any]:
 def _references(out: Path, eng: EngineConfig | None = None) -> tuple[int, str]:
     import io
 
-    from ocp_reference.cli import run_reference
+    from ocp_reference.cli import ReferenceConfig, run_reference
 
     text = io.StringIO()
-    code = run_reference(
-        scenario="builtin:receding_vehicle", out_dir=str(out), stream=text, engine=eng
-    )
+    config = ReferenceConfig(scenario="builtin:receding_vehicle")
+    code = run_reference(config, out_dir=str(out), stream=text, engine=eng)
     return code, text.getvalue()
 
 
