@@ -1103,6 +1103,77 @@ def _choose_planning_problem(pps: Any, wanted: int | None, src: str) -> tuple[in
     return wanted, probs[wanted]
 
 
+def _ego_on_corridor(
+    ego: _Ego, cor: _Corridor, src: str, warnings: list[str]
+) -> tuple[int, float, float]:
+    """The ego's lane, its station s [m] (front bumper) and the corridor's length ahead of it
+    [m]; CommonRoadImportError when too little of the corridor lies ahead, a warning when the
+    ego's heading is far from its lane's."""
+    ego_sc, _d, ego_head = cor.ref.project(ego.xy)
+    ego_s = round(float(ego_sc[0]) + 0.5 * ego.vehicle.length, 6)
+    ego_lane = cor.offsets.index(0)
+    ahead = cor.ref.length - ego_s
+    if ahead < MIN_CORRIDOR_AHEAD:
+        raise CommonRoadImportError(
+            f"{src}: the corridor ends {ahead:.1f} m ahead of the ego (at the end of lanelet"
+            f" {cor.slices[-1][0]}): nothing to plan",
+            code="corridor_too_short",
+        )
+    turn = abs(float(_wrap(ego.psi - ego_head[0])))
+    if turn > math.radians(MAX_HEADING_DEG):
+        warnings.append(
+            f"the ego's heading differs from its lane's by {math.degrees(turn):.0f} deg"
+        )
+    return ego_lane, ego_s, ahead
+
+
+def _goal_horizon_t(cr_scenario: Any, pp: Any, dt: float, t0: float, warnings: list[str]) -> float:
+    """The default horizon_t [s]: to the planning problem's goal time (module docstring), or
+    Planning's default with a warning when the goal has no time after ``t0``."""
+    horizon_t = _default_horizon_t(cr_scenario, pp, dt, t0)
+    if not horizon_t > 0:
+        warnings.append(f"no goal time after t0: horizon_t {Planning().horizon_t} s used")
+        horizon_t = Planning().horizon_t
+    return horizon_t
+
+
+def _planning(
+    horizon_s: float | None,
+    horizon_t: float,
+    overrides: dict[str, Any] | None,
+    ahead: float,
+    warnings: list[str],
+) -> Planning:
+    """The imported scenario's planning settings: ``horizon_s`` [m] (None: the corridor ahead,
+    at most HORIZON_S_CAP; a warning when it reaches past the corridor's end), ``horizon_t``
+    [s], then ``overrides`` (Planning fields; an unknown one is a CommonRoadImportError)."""
+    if horizon_s is None:
+        horizon_s = min(HORIZON_S_CAP, ahead)
+    elif horizon_s > ahead + 1e-9:
+        warnings.append(
+            f"horizon_s {horizon_s:.1f} m reaches past the corridor's end ({ahead:.1f} m ahead)"
+        )
+    planning = replace(Planning(), horizon_s=round(float(horizon_s), 6), horizon_t=horizon_t)
+    if overrides:
+        unknown = sorted(set(overrides) - set(Planning.__dataclass_fields__))
+        if unknown:
+            raise CommonRoadImportError(
+                f"planning_overrides: unknown setting {unknown[0]!r}", code="bad_option"
+            )
+        planning = replace(planning, **overrides)
+    return planning
+
+
+def _validated(sc: Scenario, src: str) -> Scenario:
+    """``sc`` validated exactly as a file is (CommonRoadImportError when it is invalid)."""
+    try:
+        return scenario_from_dict(scenario_to_dict(sc))
+    except ScenarioError as e:
+        raise CommonRoadImportError(
+            f"{src}: the imported scenario is invalid: {e}", code="invalid_scenario"
+        ) from None
+
+
 def convert_commonroad(
     cr_scenario: Any,
     planning_problems: Any,
@@ -1136,42 +1207,12 @@ def convert_commonroad(
 
     # ---- ego, route, corridor
     ego, cor, ego_lanelet = _ego_and_corridor(cr_scenario, pp, nt, dt, warnings)
-    ego_sc, _d, ego_head = cor.ref.project(ego.xy)
-    ego_s = round(float(ego_sc[0]) + 0.5 * ego.vehicle.length, 6)
-    ego_lane = cor.offsets.index(0)
-    ahead = cor.ref.length - ego_s
-    if ahead < MIN_CORRIDOR_AHEAD:
-        raise CommonRoadImportError(
-            f"{src}: the corridor ends {ahead:.1f} m ahead of the ego (at the end of lanelet"
-            f" {cor.slices[-1][0]}): nothing to plan",
-            code="corridor_too_short",
-        )
-    turn = abs(float(_wrap(ego.psi - ego_head[0])))
-    if turn > math.radians(MAX_HEADING_DEG):
-        warnings.append(
-            f"the ego's heading differs from its lane's by {math.degrees(turn):.0f} deg"
-        )
+    ego_lane, ego_s, ahead = _ego_on_corridor(ego, cor, src, warnings)
 
     # ---- planning settings
     if horizon_t is None:
-        horizon_t = _default_horizon_t(cr_scenario, pp, dt, ego.t0)
-        if not horizon_t > 0:
-            warnings.append(f"no goal time after t0: horizon_t {Planning().horizon_t} s used")
-            horizon_t = Planning().horizon_t
-    if horizon_s is None:
-        horizon_s = min(HORIZON_S_CAP, ahead)
-    elif horizon_s > ahead + 1e-9:
-        warnings.append(
-            f"horizon_s {horizon_s:.1f} m reaches past the corridor's end ({ahead:.1f} m ahead)"
-        )
-    planning = replace(Planning(), horizon_s=round(float(horizon_s), 6), horizon_t=horizon_t)
-    if planning_overrides:
-        unknown = sorted(set(planning_overrides) - set(Planning.__dataclass_fields__))
-        if unknown:
-            raise CommonRoadImportError(
-                f"planning_overrides: unknown setting {unknown[0]!r}", code="bad_option"
-            )
-        planning = replace(planning, **planning_overrides)
+        horizon_t = _goal_horizon_t(cr_scenario, pp, dt, ego.t0, warnings)
+    planning = _planning(horizon_s, horizon_t, planning_overrides, ahead, warnings)
 
     # ---- road users, lights, limits
     stride = max(1, int(math.floor(sample_dt / dt + 1e-9))) if sample_dt > 0 else 1
@@ -1199,12 +1240,7 @@ def convert_commonroad(
             " s = 0 at the corridor's start."
         ),
     )
-    try:  # validate exactly as a file is validated
-        sc = scenario_from_dict(scenario_to_dict(sc))
-    except ScenarioError as e:
-        raise CommonRoadImportError(
-            f"{src}: the imported scenario is invalid: {e}", code="invalid_scenario"
-        ) from None
+    sc = _validated(sc, src)
     report = ImportReport(
         source=src,
         name=name,
