@@ -11,6 +11,13 @@ from typing import Any
 
 from sbomp.lattice import Lattice
 
+#: a search node's (time layer i, lane, lane-change code c, station s [m], speed v [m/s])
+Node = tuple[int, int, int, float, float]
+#: an action's (station index j1, speed index k1, acceleration a [m/s^2], step cost [J])
+Action = tuple[int, int, float, float]
+#: a lane move's (lane, lane-change code, side of a change starting now: -1, 0, 1)
+Move = tuple[int, int, int]
+
 
 def _lane_moves(L: Lattice, lane: int, c: int) -> list[tuple[int, int, int]]:
     n = L.lc_steps
@@ -45,20 +52,12 @@ def _safe(L: Lattice, inst: int, mask: int, se: float, ve: float) -> bool:
     return True
 
 
-def _feasible(
-    L: Lattice,
-    i: int,
-    lane: int,
-    c: int,
-    s: float,
-    v: float,
-    a: float,
-    j1: int,
-    k1: int,
-    nl: int,
-    nc: int,
-    sd: int,
-) -> bool:
+def _feasible(L: Lattice, node: Node, action: Action, move: Move) -> bool:
+    """Whether the edge from ``node`` by ``action`` with lane ``move`` keeps every rule:
+    speed caps, lane-change bans, traffic lights and the gaps to the other vehicles."""
+    i, lane, c, s, v = node
+    j1, k1, a, _cost = action
+    nl, nc, sd = move
     s1 = L.s_base + j1 * L.ds
     m1 = _lanes(L, nl, nc)
     for ln in range(L.n_lanes):
@@ -132,7 +131,7 @@ def python_astar(L: Lattice, vfree: Any, h: Any, max_seconds: float = 120.0) -> 
             break
         if state == start:
             i, lane, c, s, v = 0, L.lane0, 0, L.s0, L.v0
-            actions = [
+            actions: list[Action] = [
                 (int(L.first_k[n]), int(L.first_k[n]), float(L.first_a[n]), float(L.first_cost[n]))
                 for n in range(len(L.first_k))
             ]
@@ -145,10 +144,13 @@ def python_astar(L: Lattice, vfree: Any, h: Any, max_seconds: float = 120.0) -> 
                 k1 = k + m
                 if 0 <= k1 < L.n_k and k1 <= L.kcap_relaxed[j + 2 * k + m]:
                     actions.append((j + 2 * k + m, k1, m * L.da, cost_table[k][col]))
-        for j1, k1, a, step_cost in actions:
-            for nl, nc, sd in _lane_moves(L, lane, c):
-                if not _feasible(L, i, lane, c, s, v, a, j1, k1, nl, nc, sd):
+        node = (i, lane, c, s, v)
+        for action in actions:
+            j1, k1, _a, step_cost = action
+            for move in _lane_moves(L, lane, c):
+                if not _feasible(L, node, action, move):
                     continue
+                nl, nc, sd = move
                 generated += 1
                 g1 = g[state] + step_cost + (L.lc_cost if sd else 0.0)
                 if j1 >= L.j_goal:
