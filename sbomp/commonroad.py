@@ -1316,6 +1316,18 @@ def is_commonroad_file(path: str | Path) -> bool:
     return Path(path).suffix.lower() == ".xml"
 
 
+def cli_error(e: ScenarioError | OSError, out: object) -> int:
+    """How every CommonRoad command (import, solution import, export) reports a failure:
+    ``error: MESSAGE`` on stderr for bad input (a ScenarioError, message naming the file and
+    the field), ``error: OUT: cannot write (REASON)`` for an output that cannot be written
+    (an OSError). Returns the exit code, 2."""
+    if isinstance(e, OSError):
+        print(f"error: {out}: cannot write ({e.strerror})", file=sys.stderr)
+    else:
+        print(f"error: {e}", file=sys.stderr)
+    return 2
+
+
 def cli_import(path: str | Path, out: str | Path | None, **kw: Any) -> int:
     """``sbomp import-commonroad FILE.xml --out SCENARIO.json``: import, save (when ``out``
     is given), print the report's summary to stdout. Returns the exit code: 0 on success, 2
@@ -1325,12 +1337,8 @@ def cli_import(path: str | Path, out: str | Path | None, **kw: Any) -> int:
         sc, report = import_commonroad(path, **kw)
         if out is not None:
             save_scenario(sc, out)
-    except ScenarioError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {out}: cannot write ({e.strerror})", file=sys.stderr)
-        return 2
+    except (ScenarioError, OSError) as e:
+        return cli_error(e, out)
     print(report.summary())
     if out is not None:
         print(f"  wrote {out}")

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,10 +38,10 @@ from typing import Any
 import numpy as np
 
 from sbomp.commonroad import (
-    CommonRoadImportError,
     _choose_planning_problem,
     _ego_and_corridor,
     _Net,
+    cli_error,
     read_commonroad,
 )
 from sbomp.commonroad_tracking import KsVehicle, track
@@ -301,12 +300,8 @@ def cli_export(args: Any) -> int:
             cost_function=args.cost_function,
             tracked=args.path == "tracked",
         )
-    except (ScenarioError, CommonRoadImportError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {args.out}: cannot write ({e.strerror})", file=sys.stderr)
-        return 2
+    except (ScenarioError, OSError) as e:  # (CommonRoadImportError is a ScenarioError)
+        return cli_error(e, args.out)
     print(
         f"wrote {args.out}: {len(motion.time_step)} states, time steps {int(motion.time_step[0])}"
         f"..{int(motion.time_step[-1])}, {args.vehicle_model} model, {args.vehicle_type},"

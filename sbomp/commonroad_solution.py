@@ -35,7 +35,6 @@ stations and lanes), and each state is mapped onto the corridor the same way:
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -50,6 +49,7 @@ from sbomp.commonroad import (
     _Polyline,
     _quiet_commonroad,
     _xy,
+    cli_error,
     convert_commonroad,
 )
 from sbomp.scenario import Scenario, ScenarioError, save_scenario, write_json_atomic
@@ -251,12 +251,8 @@ def cli_import_solution(scenario_xml: str, solution_xml: str, out: str) -> int:
         sc, traj, info = import_solution(scenario_xml, solution_xml)
         save_scenario(sc, f"{out}.scenario.json")
         write_json_atomic(f"{out}.trajectory.json", traj)
-    except ScenarioError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"error: {out}: cannot write ({e.strerror})", file=sys.stderr)
-        return 2
+    except (ScenarioError, OSError) as e:
+        return cli_error(e, out)
     print(
         f"{info['solution']}: planning problem {info['planning_problem_id']}, "
         f"{info['vehicle_model']} states {info['states_used']}/{info['states']}; largest station "
