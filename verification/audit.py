@@ -37,7 +37,7 @@ import re
 import sys
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -989,7 +989,6 @@ def run_audit(
 
     One task per scenario on ``engine`` (a :class:`sbomp.sweep.EngineConfig`; default:
     ``config.jobs`` local processes)."""
-    from sbomp.scenario import write_json_atomic
 
     config.validate()
     out = Path(out)
@@ -1053,22 +1052,39 @@ def run_audit(
         from verification.commonroad_suite import suite_report
 
         audit["commonroad"] = suite_report(config.suite, ordered, out)
-    from verification.audit_report import summary_markdown, validate_audit
+    write_audit_files(audit, out, _suite_summary)
+    return audit
 
-    problems = validate_audit(audit)
-    if problems:  # never expected: the writer and the schema are tested together
-        audit["notes"].append("audit.json does not validate: " + "; ".join(problems[:5]))
-    write_json_atomic(out / "audit.json", audit)
-    from verification.report_html import write_report
 
-    write_report(audit, out / "report.html")
+def _suite_summary(audit: dict[str, Any]) -> str:
+    """``summary.md`` of a suite's audit: the audit's summary, then the CommonRoad suite's
+    report where the suite is ``commonroad:DIR``."""
+    from verification.audit_report import summary_markdown
+
     text = summary_markdown(audit)
     if "commonroad" in audit:
         from verification.commonroad_suite import report_markdown
 
         text += report_markdown(audit["commonroad"])
-    _write_text_atomic(out / "summary.md", text)
-    return audit
+    return text
+
+
+def write_audit_files(
+    audit: dict[str, Any], out: Path, summary: Callable[[dict[str, Any]], str]
+) -> None:
+    """Write an audit's files under ``out``, each atomically: ``audit.json`` (checked against
+    docs/audit-schema.json first; a failure, never expected, becomes a note), ``report.html``
+    and ``summary.md`` (the text ``summary(audit)``)."""
+    from sbomp.scenario import write_json_atomic
+    from verification.audit_report import validate_audit
+    from verification.report_html import write_report
+
+    problems = validate_audit(audit)
+    if problems:  # never expected: the writer and the schema are tested together
+        audit["notes"].append("audit.json does not validate: " + "; ".join(problems[:5]))
+    write_json_atomic(out / "audit.json", audit)
+    write_report(audit, out / "report.html")
+    _write_text_atomic(out / "summary.md", summary(audit))
 
 
 def _write_text_atomic(path: Path, text: str) -> None:

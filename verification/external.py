@@ -53,12 +53,12 @@ from verification.audit import (
     _load_existing,
     _num,
     _safe_id,
-    _write_text_atomic,
     code_fingerprint,
     scenario_info,
+    write_audit_files,
 )
 from verification.audit_paths import to_stored
-from verification.audit_report import summary_markdown, validate_audit
+from verification.audit_report import summary_markdown
 
 SCENARIO_SUFFIX = ".scenario.json"
 PLAN_SUFFIXES = {".plan.json": "plan", ".trajectory.json": "trajectory"}
@@ -601,7 +601,7 @@ def run_external_audit(
     and return the audit object (``summary.ok`` False when any violation was found).
     Input files that cannot be read raise :class:`sbomp.scenario.ScenarioError` (or
     :class:`verification.checker.CheckerInputError`) naming the file and the field."""
-    from sbomp.scenario import ScenarioError, scenario_from_dict, write_json_atomic
+    from sbomp.scenario import ScenarioError, scenario_from_dict
     from verification.checker import CheckerInputError
     from verification.trajectory import timed_plan
 
@@ -687,14 +687,7 @@ def run_external_audit(
     )
     audit = _assemble(config, out, ordered, argv, time.perf_counter() - t0, reused, jobs)
     audit["config"]["plans"] = source
-    problems = validate_audit(audit)
-    if problems:  # never expected: the writer and the schema are tested together
-        audit["notes"].append("audit.json does not validate: " + "; ".join(problems[:5]))
-    write_json_atomic(out / "audit.json", audit)
-    from verification.report_html import write_report
-
-    write_report(audit, out / "report.html")
-    _write_text_atomic(out / "summary.md", external_summary(audit))
+    write_audit_files(audit, out, external_summary)
     return audit
 
 
