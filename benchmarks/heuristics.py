@@ -46,6 +46,7 @@ import time
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -219,26 +220,42 @@ def warm_situation_seconds(inst: PlanningInstance, rep: RepresentationConfig) ->
     return time.perf_counter() - t
 
 
+@dataclass(frozen=True)
+class RunOrder:
+    """The order of the runs (module docstring): ``order`` (method-major, interleaved,
+    shuffled, flushed), ``chunk`` instances per chunk (method-major), ``seed`` of the
+    shuffled order, ``flush_mib`` MiB the flushed order reads and writes before every plan."""
+
+    order: str = "method-major"
+    chunk: int = 10
+    seed: int = 0
+    flush_mib: int = 64
+
+    def note(self) -> str:
+        """What the order line says of the options that apply to ``order``."""
+        return {
+            "method-major": f", chunks of {self.chunk} instances",
+            "shuffled": f", drawn per instance (seed {self.seed})",
+            "flushed": f", {self.flush_mib} MiB read and written before every plan",
+        }.get(self.order, "")
+
+
 def bench(
     scenarios: list[Any],
     ms: list[tuple[str, str, str, float]],
     ckpt: str | None,
     rep: RepresentationConfig,
     label: str,
-    order: str = "method-major",
-    chunk: int = 10,
-    order_seed: int = 0,
-    flush_mib: int = 64,
+    order: RunOrder = RunOrder(),  # noqa: B008 - frozen
 ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[float]]]:
     """Per method, per scenario numbers (in the scenarios' order); and the situation tables'
     build time as charged (``cold``: built in ``prepare`` right after the h_ST tables) and
-    rebuilt warm. ``order``: see the module docstring (``order_seed``: the shuffled order's,
-    ``flush_mib``: the flushed order's flush)."""
+    rebuilt warm. ``order``: the order of the runs (:class:`RunOrder`)."""
     res: dict[str, dict[str, list[float]]] = {m[0]: {} for m in ms}
     sit: dict[str, list[float]] = {"cold": [], "warm": []}
-    step = max(chunk, 1) if order == "method-major" else 1
-    rng = np.random.default_rng(order_seed)
-    flush = CacheFlush(flush_mib) if order == "flushed" else None
+    step = max(order.chunk, 1) if order.order == "method-major" else 1
+    rng = np.random.default_rng(order.seed)
+    flush = CacheFlush(order.flush_mib) if order.order == "flushed" else None
     t0 = time.perf_counter()
     for start in range(0, len(scenarios), step):
         insts = []
@@ -249,7 +266,7 @@ def bench(
             sit["warm"].append(warm_situation_seconds(inst, rep))
             insts.append((inst, inst.oracle()[1]))
         gc.collect()  # (the plans run with the collector paused: gc_paused)
-        run_order = [ms[q] for q in rng.permutation(len(ms))] if order == "shuffled" else ms
+        run_order = [ms[q] for q in rng.permutation(len(ms))] if order.order == "shuffled" else ms
         for m_label, kind, anchor, eps in run_order:
             for inst, c_star in insts:
                 if flush is not None:
@@ -405,12 +422,8 @@ def main(argv: list[str] | None = None) -> int:
         run_one(warm, kind, anchor, eps, args.checkpoint, warm.oracle()[1])
     warm_up(warm, args.checkpoint)  # h_ML's search path too (the certificate settles `warm`)
     print(f"checkpoint {ck.path} (representation {ck.representation.hash()})")
-    order_note = {
-        "method-major": f", chunks of {args.chunk} instances",
-        "shuffled": f", drawn per instance (seed {args.order_seed})",
-        "flushed": f", {args.flush_mib} MiB read and written before every plan",
-    }.get(args.order, "")
-    print(f"order of the runs: {args.order}{order_note}")
+    order = RunOrder(args.order, args.chunk, args.order_seed, args.flush_mib)
+    print(f"order of the runs: {order.order}{order.note()}")
     scen = held_out(args.scenarios)
     groups = {
         f"held-out random scenarios with traffic (n={len(scen)}, seeds from {SEED_BASE})": scen
@@ -419,17 +432,7 @@ def main(argv: list[str] | None = None) -> int:
         groups[f"built-in suite (n={len(builtin_scenarios())})"] = builtin_scenarios()
     out: dict[str, Any] = {}
     for title, scs in groups.items():
-        res, sit = bench(
-            scs,
-            ms,
-            args.checkpoint,
-            ck.representation,
-            title.split(" (")[0],
-            order=args.order,
-            chunk=args.chunk,
-            order_seed=args.order_seed,
-            flush_mib=args.flush_mib,
-        )
+        res, sit = bench(scs, ms, args.checkpoint, ck.representation, title.split(" (")[0], order)
         out[title] = {**res, "situation tables": sit}
         print()
         print(table(res, title))
