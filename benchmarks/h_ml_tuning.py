@@ -33,8 +33,9 @@ import math
 import sys
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -77,7 +78,7 @@ def validation_scenarios(n: int, seed_base: int) -> list[Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--anchor", choices=("dp", "st"), default="st")
     p.add_argument("--scenarios", type=int, default=200)
@@ -155,6 +156,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also run the anchor alone and the clamped oracle, and print each h_ML row's "
         "share of the oracle's reduction in expansions (the benchmark's >= 70 %% target)",
     )
+    return p
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    p = _parser()
     args = p.parse_args(argv)
     if args.repeat < 1:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
@@ -166,14 +172,28 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--prelude: must be >= 0")
     if any(m < 0 for m in args.probe or []):
         p.error("--probe: must be >= 0")
-    ckpts: list[str | None] = list(args.checkpoint or [None])
-    warnings.simplefilter("ignore")
-    hold_warm_memos()
-    rep = load_checkpoint(ckpts[0]).representation
-    warm = PlanningInstance(builtin_scenarios()[4])
-    prepare(warm, rep)
-    for ck in ckpts:
-        warm_up(warm, ck, (args.anchor,))
+    return args
+
+
+class Run(NamedTuple):
+    """One h_ML row: its name, checkpoint and the options of plan_with_learned_heuristic
+    (None: the anchor's preset)."""
+
+    name: str
+    checkpoint: str | None
+    incumbent: bool
+    inflation: float | None
+    cleanup: float | None
+    inherit: float | None
+    rollout: bool | None
+    prelude: int | None
+    stall: tuple[int, float] | None
+    probe: int | None
+
+
+def _runs(args: argparse.Namespace, ckpts: list[str | None]) -> list[Run]:
+    """Every h_ML row: each checkpoint with every combination of the repeatable options, then
+    the --toggle-rollout and --no-incumbent-too copies; a name given twice gets ``#2``..."""
     short = [Path(c).name if c else "shipped" for c in ckpts]
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
@@ -184,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     stalls: list[tuple[int, float] | None] = list(args.stall or [None])
     probes: list[int | None] = list(args.probe or [None])
     runs = [
-        (
+        Run(
             f"h_ML {s}"
             + (f" lam {lam:g}" if lam is not None else "")
             + (f" cl {cl:g}" if cl is not None else "")
@@ -213,35 +233,51 @@ def main(argv: list[str] | None = None) -> int:
     if args.toggle_rollout:
         on = not presets_for(None)[args.anchor].rollout
         tag = "+roll" if on else "-roll"
-        runs += [
-            (f"{n} {tag}", ck, inc, lam, cl, ih, on, pr, st, pb)
-            for n, ck, inc, lam, cl, ih, _, pr, st, pb in runs
-        ]
+        runs += [r._replace(name=f"{r.name} {tag}", rollout=on) for r in runs]
     if args.no_incumbent_too:
-        runs += [
-            (f"{n} -inc", ck, False, lam, cl, ih, ro, pr, st, pb)
-            for n, ck, _, lam, cl, ih, ro, pr, st, pb in runs
-        ]
+        runs += [r._replace(name=f"{r.name} -inc", incumbent=False) for r in runs]
     seen: dict[str, int] = {}
     for q, r in enumerate(runs):  # (a row asked for twice is run twice, under its own name)
-        seen[r[0]] = seen.get(r[0], 0) + 1
-        if seen[r[0]] > 1:
-            runs[q] = (f"{r[0]} #{seen[r[0]]}",) + r[1:]
-    names = ["weighted"] + [r[0] for r in runs]
-    worst = {n: 0.0 for n in names}  # the largest cost / C*
+        seen[r.name] = seen.get(r.name, 0) + 1
+        if seen[r.name] > 1:
+            runs[q] = r._replace(name=f"{r.name} #{seen[r.name]}")
+    return runs
+
+
+@dataclass
+class Totals:
+    """Per (row name, epsilon): expansions and wall time [s] of every scenario; per row the
+    largest cost / (eps C*); with --oracle the clamped oracle's expansions per epsilon and the
+    anchor's alone."""
+
+    names: list[str]
+    exp: dict[tuple[str, float], list[int]]
+    wall: dict[tuple[str, float], list[float]]
+    worst: dict[str, float]
+    oracle_exp: dict[float, int]
+    anchor_exp: int = 0
+
+    @classmethod
+    def empty(cls, names: list[str]) -> Totals:
+        return cls(
+            names,
+            {(n, e): [] for n in names for e in EPSILONS},
+            {(n, e): [] for n in names for e in EPSILONS},
+            {n: 0.0 for n in names},
+            {e: 0 for e in EPSILONS},
+        )
+
+
+def _measure(args: argparse.Namespace, runs: list[Run], scen: list[Any], rep: Any) -> Totals:
+    """Weighted A* and every h_ML row on every scenario and epsilon (progress on stderr)."""
+    tot = Totals.empty(["weighted"] + [r.name for r in runs])
     n_rep = args.repeat
-    # per (method, eps): expansions and wall time [s] of every scenario
-    exp: dict[tuple[str, float], list[int]] = {(n, e): [] for n in names for e in EPSILONS}
-    wall: dict[tuple[str, float], list[float]] = {(n, e): [] for n in names for e in EPSILONS}
-    oracle_exp = {e: 0 for e in EPSILONS}  # (with --oracle) the clamped oracle's expansions
-    anchor_exp = 0  # and the anchor's alone
-    scen = validation_scenarios(args.scenarios, args.seed_base)
     t0 = time.perf_counter()
     for q, sc in enumerate(scen):
         inst = PlanningInstance(sc)
         prepare(inst, rep)
         if args.oracle:
-            anchor_exp += int(inst.plan(args.anchor).stats["expanded"])
+            tot.anchor_exp += int(inst.plan(args.anchor).stats["expanded"])
         anchor_s = inst.heuristic_build_seconds("weighted", args.anchor)
         for e in EPSILONS:
             best = math.inf
@@ -249,76 +285,104 @@ def main(argv: list[str] | None = None) -> int:
                 t = time.perf_counter()
                 w = inst.plan("weighted", epsilon=e, anchor=args.anchor)
                 best = min(best, time.perf_counter() - t)
-            exp[("weighted", e)].append(int(w.stats["expanded"]))
-            wall[("weighted", e)].append(best)
+            tot.exp[("weighted", e)].append(int(w.stats["expanded"]))
+            tot.wall[("weighted", e)].append(best)
             c_star = inst.oracle()[1]
-            worst["weighted"] = max(worst["weighted"], w.cost / c_star / e)
+            tot.worst["weighted"] = max(tot.worst["weighted"], w.cost / c_star / e)
             if args.oracle:
                 o = inst.plan("clamped-oracle", epsilon=e, anchor=args.anchor)
-                oracle_exp[e] += int(o.stats["expanded"])
-            for name, ck, inc, lam, cl, ih, ro, pr, st, pb in runs:
+                tot.oracle_exp[e] += int(o.stats["expanded"])
+            for r in runs:
                 best = math.inf
                 for _ in range(n_rep):
                     m = plan_with_learned_heuristic(
                         inst,
-                        checkpoint=ck,
+                        checkpoint=r.checkpoint,
                         epsilon=e,
                         anchor=args.anchor,
-                        incumbent=inc,
-                        inflation=lam,
-                        cleanup=cl,
-                        inherit=ih,
-                        rollout=ro,
-                        prelude=pr,
-                        stall=st,
-                        probe_every=pb,
+                        incumbent=r.incumbent,
+                        inflation=r.inflation,
+                        cleanup=r.cleanup,
+                        inherit=r.inherit,
+                        rollout=r.rollout,
+                        prelude=r.prelude,
+                        stall=r.stall,
+                        probe_every=r.probe,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s
                     best = min(best, secs)
-                exp[(name, e)].append(int(m.stats["expanded"]))
-                wall[(name, e)].append(best)
-                worst[name] = max(worst[name], m.cost / c_star / e)
+                tot.exp[(r.name, e)].append(int(m.stats["expanded"]))
+                tot.wall[(r.name, e)].append(best)
+                tot.worst[r.name] = max(tot.worst[r.name], m.cost / c_star / e)
         sys.stderr.write(f"\r{q + 1}/{len(scen)} scenarios  {time.perf_counter() - t0:6.1f}s")
     sys.stderr.write("\n")
+    return tot
+
+
+def _print_totals(args: argparse.Namespace, n_scen: int, tot: Totals) -> None:
+    """Per row and epsilon: total expansions and wall time; the largest cost / (eps C*); with
+    --oracle each row's share of the oracle's reduction."""
+    names, exp = tot.names, tot.exp
     print(
-        f"anchor {args.anchor}, {len(scen)} scenarios from seed {args.seed_base}"
-        + (f", wall time the least of {n_rep} runs per plan" if n_rep > 1 else "")
+        f"anchor {args.anchor}, {n_scen} scenarios from seed {args.seed_base}"
+        + (f", wall time the least of {args.repeat} runs per plan" if args.repeat > 1 else "")
     )
     print(f"{'':24s}" + "".join(f"{f'eps {e:g}':>22s}" for e in EPSILONS))
     for n in names:
-        cells = "".join(f"{sum(exp[(n, e)]):>12d} {sum(wall[(n, e)]):8.3f}s" for e in EPSILONS)
+        cells = "".join(f"{sum(exp[(n, e)]):>12d} {sum(tot.wall[(n, e)]):8.3f}s" for e in EPSILONS)
         print(f"{n:24s}{cells}")
     print(
-        "largest cost / (eps C*), all epsilons: " + ", ".join(f"{n} {worst[n]:.4f}" for n in names)
+        "largest cost / (eps C*), all epsilons: "
+        + ", ".join(f"{n} {tot.worst[n]:.4f}" for n in names)
     )
     if args.oracle:
         print(
-            f"\nh_{args.anchor.upper()} alone {anchor_exp} expansions; clamped oracle "
-            + " / ".join(str(oracle_exp[e]) for e in EPSILONS)
+            f"\nh_{args.anchor.upper()} alone {tot.anchor_exp} expansions; clamped oracle "
+            + " / ".join(str(tot.oracle_exp[e]) for e in EPSILONS)
             + "; share of the oracle's reduction (>= 70 % wanted; nan: the oracle has none)"
         )
         for n in names[1:]:
             cells = ""
             for e in EPSILONS:
-                gain = anchor_exp - oracle_exp[e]
-                share = (anchor_exp - sum(exp[(n, e)])) / gain if gain > 0 else math.nan
+                gain = tot.anchor_exp - tot.oracle_exp[e]
+                share = (tot.anchor_exp - sum(exp[(n, e)])) / gain if gain > 0 else math.nan
                 cells += f"{share:>22.1%}"
             print(f"{n:24s}{cells}")
-    # totals over a few hundred scenarios are dominated by a handful of them: say how much,
-    # and on how many scenarios each checkpoint beats weighted A*
+
+
+def _print_concentration(tot: Totals) -> None:
+    """Totals over a few hundred scenarios are dominated by a handful of them: say how much,
+    and on how many scenarios each row beats weighted A*."""
     print("\nshare of the expansions in the 3 largest scenarios; scenarios with fewer / more")
     print("expansions than weighted A*")
-    for n in names:
+    for n in tot.names:
         cells = ""
         for e in EPSILONS:
-            x = np.asarray(exp[(n, e)])
+            x = np.asarray(tot.exp[(n, e)])
             share = np.sort(x)[-3:].sum() / max(x.sum(), 1)
             if n == "weighted":
                 cells += f"{share:>21.0%} "
                 continue
-            w_x = np.asarray(exp[("weighted", e)])
+            w_x = np.asarray(tot.exp[("weighted", e)])
             cells += f"{share:>9.0%} {int((x < w_x).sum()):>5d}/{int((x > w_x).sum()):<5d} "
         print(f"{n:24s}{cells}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
+    ckpts: list[str | None] = list(args.checkpoint or [None])
+    warnings.simplefilter("ignore")
+    hold_warm_memos()
+    rep = load_checkpoint(ckpts[0]).representation
+    warm = PlanningInstance(builtin_scenarios()[4])
+    prepare(warm, rep)
+    for ck in ckpts:
+        warm_up(warm, ck, (args.anchor,))
+    runs = _runs(args, ckpts)
+    scen = validation_scenarios(args.scenarios, args.seed_base)
+    tot = _measure(args, runs, scen, rep)
+    _print_totals(args, len(scen), tot)
+    _print_concentration(tot)
     return 0
 
 
