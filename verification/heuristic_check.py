@@ -66,7 +66,7 @@ from sbomp.lattice import Lattice
 from sbomp.planner import ANCHORS, PlanningInstance, SearchOptions
 from sbomp.scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from verification import strategies
-from verification.properties import ABS_TOL, REL_TOL, plan_problems, ratio
+from verification.properties import ABS_TOL, REL_TOL, bound_problems
 
 #: the properties of the battery, in the order they run
 PROPERTIES = ("admissibility", "consistency", "band", "search", "search_no_reopen")
@@ -458,11 +458,7 @@ def check_search(
     plan = inst.plan_order_table(
         np.ascontiguousarray(table), anchor=anchor or "dp", epsilon=epsilon, options=opts
     )
-    r = ratio(plan.cost, c_star)
-    problems = plan_problems(inst, plan, c_star)
-    within = math.isinf(c_star) or r <= epsilon * (1.0 + REL_TOL) + ABS_TOL / max(c_star, 1.0)
-    if not within:
-        problems.insert(0, f"cost {plan.cost:.9g} J = {r:.9g} C* exceeds {epsilon:g} C*")
+    r, within, problems = bound_problems(inst, plan, c_star, epsilon)
     d = {
         "cost": plan.cost,
         "c_star": c_star,

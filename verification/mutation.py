@@ -296,8 +296,9 @@ OUTSIDE_THE_SEARCH: tuple[Mutant, ...] = (
     ),
     Mutant(
         "heuristic-check-search-unbounded",
-        "check_heuristic's search properties do not compare the cost with eps C*",
-        "verification/heuristic_check.py",
+        "check_heuristic's search properties do not compare the cost with eps C* (the rule "
+        "of verification.properties.bound_problems, shared with the property suite)",
+        "verification/properties.py",
         "    within = math.isinf(c_star) or r <=",
         "    within = True or r <=",
         tests=HEURISTIC_CHECK_TESTS,

@@ -167,6 +167,20 @@ def plan_problems(inst: PlanningInstance, plan: Plan, c_star: float) -> list[str
     return out
 
 
+def bound_problems(
+    inst: PlanningInstance, plan: Plan, c_star: float, bound: float
+) -> tuple[float, bool, list[str]]:
+    """cost / C* of ``plan``, whether it is at most ``bound`` (REL_TOL relative, ABS_TOL [J]
+    absolute; always when C* = inf) and what is wrong with the plan (:func:`plan_problems`,
+    with the excess over the bound first)."""
+    r = ratio(plan.cost, c_star)
+    problems = plan_problems(inst, plan, c_star)
+    within = math.isinf(c_star) or r <= bound * (1.0 + REL_TOL) + ABS_TOL / max(c_star, 1.0)
+    if not within:
+        problems.insert(0, f"cost {plan.cost:.9g} J = {r:.9g} C* exceeds {bound:g} C*")
+    return r, within, problems
+
+
 def _search_result(
     name: str,
     params: dict[str, Any],
@@ -176,11 +190,7 @@ def _search_result(
     bound: float,
 ) -> PropertyResult:
     """A search property's result: ratio cost/C* <= bound, and the plan's problems."""
-    r = ratio(plan.cost, c_star)
-    problems = plan_problems(inst, plan, c_star)
-    within = math.isinf(c_star) or r <= bound * (1.0 + REL_TOL) + ABS_TOL / max(c_star, 1.0)
-    if not within:
-        problems.insert(0, f"cost {plan.cost:.9g} J = {r:.9g} C* exceeds {bound:g} C*")
+    r, _within, problems = bound_problems(inst, plan, c_star, bound)
     details = {
         "expanded": int(plan.stats.get("expanded", 0)),
         "reopened": int(plan.stats.get("reopened", 0)),
