@@ -20,13 +20,21 @@ choices of a seed plan. Modules, bottom up:
 """
 
 from ocp_reference.ocp import IPOPT_OPTIONS, LongitudinalOCP, OCPOptions
-from ocp_reference.reference import Reference, compute_reference, refinement_series
+from ocp_reference.reference import (
+    EnumerationBudget,
+    Reference,
+    WarmStart,
+    compute_reference,
+    refinement_series,
+)
 
 __all__ = [
+    "EnumerationBudget",
     "IPOPT_OPTIONS",
     "LongitudinalOCP",
     "OCPOptions",
     "Reference",
+    "WarmStart",
     "compute_reference",
     "refinement_series",
 ]
