@@ -19,6 +19,9 @@ All tables are computed once per planning instance by numba kernels over the lat
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numba
 import numpy as np
 
@@ -187,6 +190,22 @@ def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-
 
 
 @numba.njit(cache=True)
+def _start_value(L, vfree, h, first_ok):  # type: ignore[no-untyped-def]
+    """h_ST at the start [J]: the cheapest of its relaxed-feasible first steps
+    (``first_ok[n]``, one per first action) plus the terminal cost or h_ST of the step's end
+    state at layer 1 (inf when none is feasible). Shared by the cone and the box h_ST."""
+    h0 = INF
+    for n in range(L.first_k.shape[0]):
+        if first_ok[n]:
+            k1 = L.first_k[n]
+            tc = terminal_cost(L, 1, k1, k1, vfree)
+            val = L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1])
+            if val < h0:
+                h0 = val
+    return h0
+
+
+@numba.njit(cache=True)
 def spatiotemporal_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
     """h_ST over the whole box (the implementation before issue 32, kept as the reference of
     :func:`spatiotemporal_cost_to_go`: tests and benchmarks/scale.py): h_ST[i, j, k] for
@@ -256,15 +275,7 @@ def spatiotemporal_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.nda
                     if val < best:
                         best = val
                 h[i, j, k] = best
-    h0 = INF
-    for n in range(L.first_k.shape[0]):
-        if first_ok[n]:
-            k1 = L.first_k[n]
-            tc = terminal_cost(L, 1, k1, k1, vfree)
-            val = L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1])
-            if val < h0:
-                h0 = val
-    return h, h0
+    return h, _start_value(L, vfree, h, first_ok)
 
 
 @numba.njit(cache=True)
@@ -412,15 +423,7 @@ def spatiotemporal_cone(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, floa
                     if val < best:
                         best = val
                 h[i, j, k] = best
-    h0 = INF
-    for n in range(L.first_k.shape[0]):
-        if first_ok[n]:
-            k1 = L.first_k[n]
-            tc = terminal_cost(L, 1, k1, k1, vfree)
-            val = L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1])
-            if val < h0:
-                h0 = val
-    return h, h0, reach
+    return h, _start_value(L, vfree, h, first_ok), reach
 
 
 @numba.njit(cache=True)
@@ -446,8 +449,10 @@ def kinematic_reach(L: Lattice) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
-    """h_*[i, lane, c, j, k] for 1 <= i < i_horizon, j < j_goal, and C* (the start's value).
+def oracle_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
+    """h_*[i, lane, c, j, k] for 1 <= i < i_horizon, j < j_goal, and C* (the start's value),
+    over the whole box (the implementation before issue 32 item 5, kept as the reference of
+    :func:`oracle_cone`: tests and benchmarks/scale.py).
 
     Exact optimal cost-to-horizon with every rule; inf for dead ends and for states that are
     not kinematically reachable from the start.
@@ -516,3 +521,358 @@ def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]
                 if step_feasible(L, 0, L.lane0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
                     c_star = base + rest
     return h, c_star
+
+
+# ---------------------------------------------------------------- the oracle over the cone
+
+
+@numba.njit(cache=True, inline="always")
+def _cone_slot(klo, khi, off, i, j, k):  # type: ignore[no-untyped-def]
+    """Slot of (j, k) at layer i in the oracle cone's storage, -1 outside the cone.
+
+    Stored by diagonal: every lattice state has j - k even and >= 0 (the first step lands on
+    j = k; a step from (j, k) lands on j1 - k1 = j + k), so d = (j - k) / 2 and k index it.
+    Per layer and diagonal the stored speeds klo[i, d]..khi[i, d] are contiguous, and a
+    state's successors (diagonal (j + k) / 2, speeds k + m) are neighbours in memory."""
+    dj = j - k
+    if dj < 0 or dj & 1:
+        return -1
+    d = dj >> 1
+    if d >= klo.shape[1]:
+        return -1
+    lo = klo[i, d]
+    if k < lo or k > khi[i, d]:
+        return -1
+    return off[i, d] + (k - lo)
+
+
+@numba.njit(cache=True)
+def _transition_table(L):  # type: ignore[no-untyped-def]
+    """:func:`sbomp.kernels.lane_transitions` of every (lane, c): (count, [lane, c, q] ->
+    (next lane, next code, start direction))."""
+    n_tr = np.zeros((L.n_lanes, L.n_lc), dtype=np.int64)
+    tr = np.zeros((L.n_lanes, L.n_lc, 3, 3), dtype=np.int64)
+    out_lane = np.zeros(3, dtype=np.int64)
+    out_c = np.zeros(3, dtype=np.int64)
+    out_start = np.zeros(3, dtype=np.int64)
+    for lane in range(L.n_lanes):
+        for c in range(L.n_lc):
+            n = lane_transitions(L, lane, c, out_lane, out_c, out_start)
+            n_tr[lane, c] = n
+            for q in range(n):
+                tr[lane, c, q, 0] = out_lane[q]
+                tr[lane, c, q, 1] = out_c[q]
+                tr[lane, c, q, 2] = out_start[q]
+    return n_tr, tr
+
+
+@numba.njit(cache=True, inline="always")
+def _mark_next(nxt, dlo, dhi, klo, khi, i1, d1, k1, code):  # type: ignore[no-untyped-def]
+    """Mark lane code ``code`` of (diagonal d1, speed k1) reached at layer i1 and widen the
+    layer's band."""
+    nxt[d1, k1, code] = 1
+    dlo[i1] = min(dlo[i1], d1)
+    dhi[i1] = max(dhi[i1], d1)
+    klo[i1, d1] = min(klo[i1, d1], k1)
+    khi[i1, d1] = max(khi[i1, d1], k1)
+
+
+@numba.njit(cache=True)
+def _store_layer(i, nxt, dlo, dhi, klo, khi, off, reached, total):  # type: ignore[no-untyped-def]
+    """Give layer i's band (its marks in ``nxt`` [d, k, lane code]) its slots from ``total``
+    on, copy the marks into ``reached`` (grown when needed) and clear them in ``nxt``.
+    Returns (reached, new total)."""
+    n_codes = nxt.shape[2]
+    need = total
+    for d in range(dlo[i], dhi[i] + 1):
+        if khi[i, d] >= klo[i, d]:
+            off[i, d] = need
+            need += khi[i, d] - klo[i, d] + 1
+    if need * n_codes > reached.shape[0]:
+        grown = np.zeros(max(2 * reached.shape[0], need * n_codes), dtype=np.uint8)
+        grown[: total * n_codes] = reached[: total * n_codes]
+        reached = grown
+    for d in range(dlo[i], dhi[i] + 1):
+        for k in range(klo[i, d], khi[i, d] + 1):
+            base = (off[i, d] + k - klo[i, d]) * n_codes
+            for code in range(n_codes):
+                reached[base + code] = nxt[d, k, code]
+                nxt[d, k, code] = 0
+    return reached, need
+
+
+@numba.njit(cache=True)
+def _oracle_forward(L):  # type: ignore[no-untyped-def]
+    """The start's forward-reachable cone under every rule (lane-aware: the states a search
+    from the start can generate). Per layer i the diagonals dlo[i]..dhi[i], per diagonal d
+    the speeds klo[i, d]..khi[i, d] at slots off[i, d]..., and ``reached[slot * n_codes +
+    lane * n_lc + c]`` = 1 where that lane code is reached by feasible steps (n_codes =
+    n_lanes * n_lc). Returns (dlo, dhi, klo, khi, off, reached)."""
+    n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
+    n_codes, n_lc = L.n_lanes * L.n_lc, L.n_lc
+    n_d = (L.j_goal + 1) // 2 + 1
+    dlo = np.full(n_i, n_d, dtype=np.int64)
+    dhi = np.full(n_i, -1, dtype=np.int64)
+    klo = np.full((n_i, n_d), L.n_k, dtype=np.int64)
+    khi = np.full((n_i, n_d), -1, dtype=np.int64)
+    off = np.zeros((n_i, n_d), dtype=np.int64)
+    reached = np.zeros(1024 * n_codes, dtype=np.uint8)
+    if n_i < 2 or not start_safe(L):
+        return dlo, dhi, klo, khi, off, reached[:0].copy()
+    n_tr, tr = _transition_table(L)
+    nxt = np.zeros((n_d, L.n_k, n_codes), dtype=np.uint8)
+    l0 = L.lane0
+    for n in range(L.first_k.shape[0]):
+        k1 = L.first_k[n]
+        if k1 >= L.j_goal:
+            continue  # the first step ends at the goal: terminal
+        for q in range(n_tr[l0, 0]):
+            nl, nc, sd = tr[l0, 0, q, 0], tr[l0, 0, q, 1], tr[l0, 0, q, 2]
+            s1 = L.s_base + k1 * L.ds
+            if step_feasible(L, 0, l0, 0, L.s0, L.v0, L.first_a[n], s1, nl, nc, sd, k1, k1):
+                _mark_next(nxt, dlo, dhi, klo, khi, 1, 0, k1, nl * n_lc + nc)
+    reached, total = _store_layer(1, nxt, dlo, dhi, klo, khi, off, reached, 0)
+    for i in range(1, n_i - 1):  # successors at layer n_i are terminal: nothing to store
+        for d in range(dlo[i], dhi[i] + 1):
+            for k in range(klo[i, d], khi[i, d] + 1):
+                base = (off[i, d] + k - klo[i, d]) * n_codes
+                j = 2 * d + k
+                s, v, d1 = L.s_base + j * L.ds, k * L.dv, d + k
+                for code in range(n_codes):
+                    if not reached[base + code]:
+                        continue
+                    lane, c = code // n_lc, code % n_lc
+                    for col in range(n_m):
+                        j1, k1, ok = step_target(L, j, k, col)
+                        if not ok or j1 >= L.j_goal:
+                            continue
+                        a, s1 = (L.m_lo + col) * L.da, L.s_base + j1 * L.ds
+                        for q in range(n_tr[lane, c]):
+                            nl, nc, sd = tr[lane, c, q, 0], tr[lane, c, q, 1], tr[lane, c, q, 2]
+                            if nxt[d1, k1, nl * n_lc + nc]:
+                                continue
+                            if step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                                _mark_next(nxt, dlo, dhi, klo, khi, i + 1, d1, k1, nl * n_lc + nc)
+        reached, total = _store_layer(i + 1, nxt, dlo, dhi, klo, khi, off, reached, total)
+    return dlo, dhi, klo, khi, off, reached[: total * n_codes].copy()
+
+
+@numba.njit(cache=True)
+def _oracle_backward(L, vfree, dlo, dhi, klo, khi, off, reached):  # type: ignore[no-untyped-def]
+    """h_* on every reached state of the cone (backward induction over the layers; inf
+    elsewhere), ``val`` laid out as ``reached``.
+
+    Per state, the candidates (step cost + lane-change cost + the successor's h_* or
+    terminal cost) are tried cheapest first, and the first that passes
+    :func:`sbomp.kernels.step_feasible` is the minimum: the same float as the box oracle's
+    minimum over the feasible candidates, with the fewest feasibility tests. A (j, k)'s
+    targets, terminal costs and successor slots are found once for all its lane codes."""
+    n_i, n_m = L.i_horizon, L.m_hi - L.m_lo + 1
+    n_codes, n_lc = L.n_lanes * L.n_lc, L.n_lc
+    val = np.full(reached.shape[0], INF)
+    n_tr, tr = _transition_table(L)
+    cand = np.empty(3 * n_m)
+    cand_col = np.empty(3 * n_m, dtype=np.int64)
+    cand_q = np.empty(3 * n_m, dtype=np.int64)
+    # per action: the successor's slot, -1 where it is terminal (cost t_tc), -2 where there
+    # is none (off the speed grid, above the relaxed cap, or outside the cone: h_* = inf)
+    t_tc = np.empty(n_m)
+    t_slot = np.empty(n_m, dtype=np.int64)
+    for i in range(n_i - 1, 0, -1):
+        for d in range(dlo[i], dhi[i] + 1):
+            for k in range(klo[i, d], khi[i, d] + 1):
+                base = (off[i, d] + k - klo[i, d]) * n_codes
+                j = 2 * d + k
+                for col in range(n_m):
+                    j1, k1, ok = step_target(L, j, k, col)
+                    t_slot[col] = -2
+                    if ok:
+                        t_tc[col] = terminal_cost(L, i + 1, j1, k1, vfree)
+                        t_slot[col] = -1
+                        if t_tc[col] < 0.0:
+                            slot = _cone_slot(klo, khi, off, i + 1, j1, k1)
+                            t_slot[col] = slot if slot >= 0 else -2
+                for code in range(n_codes):
+                    if not reached[base + code]:
+                        continue
+                    lane, c = code // n_lc, code % n_lc
+                    n = 0
+                    for col in range(n_m):
+                        nxt = t_slot[col]
+                        if nxt == -2:
+                            continue
+                        for q in range(n_tr[lane, c]):
+                            nl, nc, sd = tr[lane, c, q, 0], tr[lane, c, q, 1], tr[lane, c, q, 2]
+                            if nxt < 0:
+                                rest = t_tc[col]
+                            else:
+                                rest = val[nxt * n_codes + nl * n_lc + nc]
+                            step = L.cost_table[k, col] + (L.lc_cost if sd != 0 else 0.0)
+                            if step + rest < INF:
+                                cand[n], cand_col[n], cand_q[n] = step + rest, col, q
+                                n += 1
+                    val[base + code] = _cheapest_feasible(
+                        L, i, lane, c, j, k, cand, cand_col, cand_q, n, tr
+                    )
+    return val
+
+
+@numba.njit(cache=True, inline="always")
+def _cheapest_feasible(L, i, lane, c, j, k, cand, cand_col, cand_q, n, tr):  # type: ignore[no-untyped-def]
+    """The smallest of the n candidates ``cand`` of state (i, lane, c, j, k) whose step is
+    feasible (inf: none); taken cheapest first (selection), each tested once."""
+    s, v = L.s_base + j * L.ds, k * L.dv
+    while n > 0:
+        at = 0
+        for q in range(1, n):
+            if cand[q] < cand[at]:
+                at = q
+        col, q = cand_col[at], cand_q[at]
+        nl, nc, sd = tr[lane, c, q, 0], tr[lane, c, q, 1], tr[lane, c, q, 2]
+        m = L.m_lo + col
+        j1, k1 = j + 2 * k + m, k + m
+        if step_feasible(L, i, lane, c, s, v, m * L.da, L.s_base + j1 * L.ds, nl, nc, sd, j1, k1):
+            return cand[at]
+        n -= 1  # drop it: the last candidate takes its place
+        cand[at], cand_col[at], cand_q[at] = cand[n], cand_col[n], cand_q[n]
+    return INF
+
+
+@numba.njit(cache=True)
+def _oracle_start_value(L, vfree, klo, khi, off, val):  # type: ignore[no-untyped-def]
+    """C*: the start's optimal cost-to-horizon from the cone's values (inf: no plan)."""
+    c_star = INF
+    if not start_safe(L):
+        return c_star
+    n_codes, n_lc, l0 = L.n_lanes * L.n_lc, L.n_lc, L.lane0
+    n_tr, tr = _transition_table(L)
+    for n in range(L.first_k.shape[0]):
+        k1 = L.first_k[n]
+        j1 = k1
+        a = L.first_a[n]
+        s1 = L.s_base + j1 * L.ds
+        tc = terminal_cost(L, 1, j1, k1, vfree)
+        slot = -1 if tc >= 0.0 else _cone_slot(klo, khi, off, 1, j1, k1)
+        for q in range(n_tr[l0, 0]):
+            nl, nc, sd = tr[l0, 0, q, 0], tr[l0, 0, q, 1], tr[l0, 0, q, 2]
+            if tc >= 0.0:
+                rest = tc
+            elif slot < 0:
+                continue
+            else:
+                rest = val[slot * n_codes + nl * n_lc + nc]
+            base = L.first_cost[n] + (L.lc_cost if sd != 0 else 0.0)
+            if base + rest >= c_star:
+                continue
+            if step_feasible(L, 0, l0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
+                c_star = base + rest
+    return c_star
+
+
+@numba.njit(cache=True, nogil=True)
+def oracle_cone_tables(L: Lattice, vfree: np.ndarray):  # type: ignore[no-untyped-def]
+    """The oracle over the start's forward-reachable cone: (dlo, dhi, klo, khi, off,
+    reached, values, C*); :func:`oracle_cone` wraps them in an :class:`OracleCone`."""
+    dlo, dhi, klo, khi, off, reached = _oracle_forward(L)
+    val = _oracle_backward(L, vfree, dlo, dhi, klo, khi, off, reached)
+    c_star = _oracle_start_value(L, vfree, klo, khi, off, val)
+    return dlo, dhi, klo, khi, off, reached, val, c_star
+
+
+@numba.njit(cache=True)
+def _cone_lookup(klo, khi, off, val, n_lanes, n_lc, i, lane, c, j, k):  # type: ignore[no-untyped-def]
+    """``val`` at each state (i, lane, c, j, k) of the index arrays (inf outside the cone)."""
+    out = np.full(i.shape[0], INF)
+    n_i = klo.shape[0]
+    for n in range(i.shape[0]):
+        if not (1 <= i[n] < n_i and 0 <= lane[n] < n_lanes and 0 <= c[n] < n_lc):
+            continue
+        slot = _cone_slot(klo, khi, off, i[n], j[n], k[n])
+        if slot >= 0:
+            out[n] = val[slot * n_lanes * n_lc + lane[n] * n_lc + c[n]]
+    return out
+
+
+@numba.njit(cache=True)
+def _cone_dense(dlo, dhi, klo, khi, off, val, out):  # type: ignore[no-untyped-def]
+    """Write the cone's ``val`` into the dense [i, lane, c, j, k] table ``out`` (inf
+    elsewhere)."""
+    out[:] = INF
+    n_lanes, n_lc = out.shape[1], out.shape[2]
+    for i in range(1, out.shape[0]):
+        for d in range(dlo[i], dhi[i] + 1):
+            for k in range(klo[i, d], khi[i, d] + 1):
+                base = (off[i, d] + k - klo[i, d]) * n_lanes * n_lc
+                for lane in range(n_lanes):
+                    for c in range(n_lc):
+                        out[i, lane, c, 2 * d + k, k] = val[base + lane * n_lc + c]
+
+
+@dataclass(frozen=True)
+class OracleCone:
+    """h_* on every state of the start's forward-reachable cone: the states reached from the
+    start by steps that meet every rule, i.e. every state a search from the start can
+    generate (CONVENTIONS, issue 32 item 5). Stored sparsely, by layer i, diagonal
+    d = (j - k) / 2 and speed k (:func:`_cone_slot`), n_lanes x n_lc lane codes per (j, k).
+
+    ``values`` [J] are exact: equal to the whole-box :func:`oracle_cost_to_go_box` on every
+    cone state (inf for dead ends); states outside the cone read inf (no search from this
+    start reaches them). ``c_star`` [J]: the start's value C* (inf: no plan exists)."""
+
+    dlo: np.ndarray
+    dhi: np.ndarray
+    klo: np.ndarray
+    khi: np.ndarray
+    off: np.ndarray
+    reached: np.ndarray
+    values: np.ndarray
+    c_star: float
+    #: the dense table's shape (i_horizon, n_lanes, n_lc, j_goal, n_k)
+    shape: tuple[int, int, int, int, int]
+
+    @property
+    def n_states(self) -> int:
+        """States of the cone (lane codes counted separately)."""
+        return int(np.count_nonzero(self.reached))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of its arrays."""
+        arrays = (self.dlo, self.dhi, self.klo, self.khi, self.off, self.reached, self.values)
+        return int(sum(a.nbytes for a in arrays))
+
+    def at(self, i: Any, lane: Any, c: Any, j: Any, k: Any) -> np.ndarray:
+        """h_* [J] at the states of index arrays (broadcast together; inf outside the cone)."""
+        idx = np.broadcast_arrays(*(np.asarray(x, dtype=np.int64) for x in (i, lane, c, j, k)))
+        flat = [np.ascontiguousarray(x).ravel() for x in idx]
+        n_lanes, n_lc = self.shape[1], self.shape[2]
+        out = _cone_lookup(self.klo, self.khi, self.off, self.values, n_lanes, n_lc, *flat)
+        return np.asarray(out).reshape(idx[0].shape)
+
+    def dense(self) -> np.ndarray:
+        """The dense h_*[i, lane, c, j, k] table (inf outside the cone; 8 bytes per cell of
+        the box)."""
+        out = np.empty(self.shape)
+        _cone_dense(self.dlo, self.dhi, self.klo, self.khi, self.off, self.values, out)
+        return out
+
+    def reached_dense(self) -> np.ndarray:
+        """The cone as a dense boolean [i, lane, c, j, k] mask (for tests)."""
+        out = np.empty(self.shape)
+        mask = np.where(self.reached > 0, 0.0, INF)
+        _cone_dense(self.dlo, self.dhi, self.klo, self.khi, self.off, mask, out)
+        return np.isfinite(out)
+
+
+def oracle_cone(L: Lattice, vfree: np.ndarray) -> OracleCone:
+    """h_* over the start's forward-reachable cone (:class:`OracleCone`)."""
+    dlo, dhi, klo, khi, off, reached, val, c_star = oracle_cone_tables(L, vfree)
+    shape = (L.i_horizon, L.n_lanes, L.n_lc, L.j_goal, L.n_k)
+    return OracleCone(dlo, dhi, klo, khi, off, reached, val, float(c_star), shape)
+
+
+def oracle_cost_to_go(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, float]:
+    """(h_*[i, lane, c, j, k], C*): the dense table of :func:`oracle_cone` (inf outside the
+    cone) and the start's value."""
+    cone = oracle_cone(L, vfree)
+    return cone.dense(), cone.c_star

@@ -120,21 +120,42 @@ def lattice_states(sc: Scenario) -> int:
     return (d["i_horizon"] + 1) * d["n_lanes"] * d["n_lc"] * d["n_j"] * d["n_k"]
 
 
-def estimate_memory(sc: Scenario, full_tables: bool = True, index_kind: str = "dense") -> int:
-    """Bytes of the dense tables of one planning instance (h_ST, and the oracle if asked)."""
-    return int(sum(_memory_terms(sc, full_tables, index_kind).values()))
+def estimate_memory(
+    sc: Scenario, full_tables: bool = True, index_kind: str = "dense", oracle_dense: bool = False
+) -> int:
+    """Bytes of the tables of one planning instance (h_ST, and the oracle over the cone if
+    ``full_tables``, and its dense table if ``oracle_dense``)."""
+    return int(sum(_memory_terms(sc, full_tables, index_kind, oracle_dense).values()))
 
 
-def _memory_terms(sc: Scenario, full_tables: bool, index_kind: str = "dense") -> dict[str, float]:
-    """The estimate's parts [bytes]: h_ST, the oracle, the search index (dense or hash:
-    :func:`sbomp.state_index.index_bytes`), the other vehicles' positions at every check
-    instant and the per-station tables."""
+def oracle_cone_slots(sc: Scenario) -> int:
+    """Upper estimate of the (t, s, v) slots of the oracle's cone storage
+    (:class:`sbomp.heuristics.OracleCone`): per layer i >= 1, the stations one can reach in i
+    steps (at most j_goal) times the speeds, halved (every lattice state has j - k even)."""
+    d = lattice_dimensions(sc)
+    reach_step = 2 * (d["n_k"] - 1) + max(d["m_hi"], 0) + 1  # stations one step can advance
+    stations = _sum_min(d["j_goal"], reach_step, d["n_k"], d["i_horizon"])
+    return (stations * d["n_k"]) // 2 + d["i_horizon"] * d["n_k"]
+
+
+def _memory_terms(
+    sc: Scenario, full_tables: bool, index_kind: str = "dense", oracle_dense: bool = False
+) -> dict[str, float]:
+    """The estimate's parts [bytes]: h_ST, the oracle over the cone (per slot and lane code
+    a reached flag, grown by doubling, and its value; the next layer's marks; the bands) and
+    its dense table, the search index (dense or hash: :func:`sbomp.state_index.index_bytes`),
+    the other vehicles' positions at every check instant and the per-station tables."""
     d = lattice_dimensions(sc)
     layer = d["j_goal"] * d["n_k"]
     n_inst = d["i_horizon"] * sc.planning.substeps + 1
+    codes = d["n_lanes"] * d["n_lc"]
+    n_diag = d["j_goal"] // 2 + 2
+    bands = n_diag * (d["n_k"] * codes + 24 * d["i_horizon"])  # next layer's marks, bands
+    cone = oracle_cone_slots(sc) * codes * (8 + 3) + bands
     return {
         "st": d["i_horizon"] * layer * (8 + 2 + 1),
-        "oracle": d["i_horizon"] * d["n_lanes"] * d["n_lc"] * layer * (8 + 1) if full_tables else 0,
+        "oracle": cone if full_tables else 0,
+        "oracle_dense": d["i_horizon"] * codes * layer * 8 if oracle_dense else 0,
         # the search's state index: dense, int32 per lattice state (lazily zeroed pages), or
         # the hash table's first capacity
         "index": index_bytes(index_kind, lattice_states(sc)),
@@ -146,7 +167,8 @@ def _memory_terms(sc: Scenario, full_tables: bool, index_kind: str = "dense") ->
 #: the tables of the memory estimate, as a refusal names them
 TABLE_NAMES = {
     "st": "the h_ST table",
-    "oracle": "the oracle's h_* table",
+    "oracle": "the oracle's h_* table over the reachable cone",
+    "oracle_dense": "the oracle's dense h_* table",
     "index": "the state index",
     "others": "the other vehicles' positions",
     "stations": "the per-station tables",
@@ -181,6 +203,7 @@ def _dominant(sc: Scenario, term: str) -> tuple[str, str, str]:
     dims = {
         "st": ("i_horizon", "j_goal", "n_k"),
         "oracle": ("i_horizon", "j_goal", "n_k", "n_lc", "n_lanes"),
+        "oracle_dense": ("i_horizon", "j_goal", "n_k", "n_lc", "n_lanes"),
         "index": ("i_horizon", "j_goal", "n_k", "n_lc", "n_lanes"),
         "others": ("instants", "others"),
         "stations": ("j_goal", "n_k"),
@@ -195,13 +218,16 @@ def check_size(
     memory_limit: int | None = None,
     oracle: bool = True,
     index_kind: str = "dense",
+    oracle_dense: bool = False,
 ) -> None:
     """Refuse a lattice whose tables would not fit in memory: a ScenarioError naming the
     dominant table, the field behind its dominant dimension (e.g.
     ``planning.lane_change_steps``) and how to shrink it. ``memory_limit`` [bytes]: None
-    for the configured one (:func:`sbomp.memory_limit.configured_memory_limit`)."""
+    for the configured one (:func:`sbomp.memory_limit.configured_memory_limit`).
+    ``oracle``: count the oracle over the reachable cone; ``oracle_dense``: its dense
+    [i, lane, c, j, k] table too."""
     memory_limit = resolve_memory_limit(memory_limit)
-    terms = _memory_terms(sc, oracle, index_kind)
+    terms = _memory_terms(sc, oracle, index_kind, oracle_dense)
     need = sum(terms.values())
     if need > memory_limit:
         d = lattice_dimensions(sc)

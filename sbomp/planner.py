@@ -20,9 +20,10 @@ import numpy as np
 
 from sbomp.astar import STATUS_BUDGET, STATUS_FOUND, astar, state_index_size
 from sbomp.heuristics import (
+    OracleCone,
     free_cost_to_go,
     model_based_bound,
-    oracle_cost_to_go,
+    oracle_cone,
     spatiotemporal_cost_to_go,
 )
 from sbomp.interrupt import run_interruptibly, table_seconds
@@ -179,11 +180,33 @@ class PlanningInstance:
         vfree = self.free_cost_to_go()
         return self.cached("st", lambda: spatiotemporal_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
 
-    def oracle(self) -> tuple[np.ndarray, float]:
-        """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules."""
+    def oracle_cone(self) -> OracleCone:
+        """h_* [J], exact, on every state of the start's forward-reachable cone (every state a
+        search from the start can generate), stored sparsely, and C*
+        (:class:`sbomp.heuristics.OracleCone`). Refused (ScenarioError) when its estimate
+        exceeds the memory limit."""
         check_size(self.scenario, self.memory_limit, oracle=True, index_kind=self.steady_index_kind)
         vfree = self.free_cost_to_go()
-        return self.cached("oracle", lambda: oracle_cost_to_go(self.lattice, vfree))  # type: ignore[no-any-return]
+        return self.cached("oracle", lambda: oracle_cone(self.lattice, vfree))  # type: ignore[no-any-return]
+
+    def c_star(self) -> float:
+        """C* [J]: the optimal cost-to-horizon of the start (inf: no plan exists), from
+        :meth:`oracle_cone` (no dense table)."""
+        return self.oracle_cone().c_star
+
+    def oracle(self) -> tuple[np.ndarray, float]:
+        """(h_*[i, lane, c, j, k], C*) [J]: exact optimal cost-to-horizon with all rules, as
+        the dense table of :meth:`oracle_cone` (inf outside the cone, 8 bytes per cell of
+        the box: refused when that does not fit in the memory limit)."""
+        check_size(
+            self.scenario,
+            self.memory_limit,
+            oracle=True,
+            index_kind=self.steady_index_kind,
+            oracle_dense=True,
+        )
+        cone = self.oracle_cone()
+        return self.cached("oracle_dense", lambda: (cone.dense(), cone.c_star))  # type: ignore[no-any-return]
 
     def table(self, name: str) -> np.ndarray:
         """The 5-D view [i, lane, c, j, k] of an admissible heuristic's table."""

@@ -344,6 +344,9 @@ class _Context:
     inst: Any
     h_star: Any = None
     c_star: float | None = None
+    #: C* is known (from the dense oracle, or from the cone oracle alone when the dense
+    #: table does not fit the memory limit: issue 32 item 5)
+    oracle_known: bool = False
     reach: Any = None
     notes: list[str] = field(default_factory=list)
 
@@ -624,7 +627,7 @@ def _row_violations(ctx: _Context, spec: RowSpec, row: dict[str, Any]) -> list[d
         add("status", f"search ran out of its budget after {row['expanded']} expansions")
     elif c_star is not None and cost is None and status == "infeasible":
         add("status", f"no plan found but the oracle has C* = {c_star / 1e3:.3f} kJ")
-    elif ctx.h_star is not None and c_star is None and cost is not None:
+    elif ctx.oracle_known and c_star is None and cost is not None:
         add("status", f"plan found ({cost / 1e3:.3f} kJ) where the oracle has no solution")
     if row["ratio"] is not None and row["ratio"] > eps * (1 + REL_TOL) + REL_TOL:
         add("suboptimality", f"cost/C* = {row['ratio']:.6f} > epsilon = {eps:g}")
@@ -860,7 +863,7 @@ def audit_scenario(task: dict[str, Any]) -> dict[str, Any]:
 
     from sbomp.graph import reachable_states
     from sbomp.planner import PlanningInstance
-    from sbomp.scenario import save_scenario, scenario_from_dict, write_json_atomic
+    from sbomp.scenario import ScenarioError, save_scenario, scenario_from_dict, write_json_atomic
 
     cfg_d = dict(task["config"])
     for k in ("heuristics", "epsilons", "anchors"):
@@ -898,7 +901,12 @@ def audit_scenario(task: dict[str, Any]) -> dict[str, Any]:
     }
     try:
         t = time.perf_counter()
-        ctx.h_star, c = inst.oracle()
+        try:
+            ctx.h_star, c = inst.oracle()
+        except ScenarioError as e:  # the dense h_* does not fit: C* from the cone alone
+            c = inst.c_star()
+            ctx.notes.append(f"C* from the oracle over the reachable cone; {e}")
+        ctx.oracle_known = True
         info["oracle_seconds"] = time.perf_counter() - t
         ctx.c_star = _num(c)
         info["c_star"] = ctx.c_star
