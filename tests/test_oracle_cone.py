@@ -148,3 +148,32 @@ def test_audit_certifies_with_the_cone_oracle_alone(
     assert rows["dp"]["ratio"] == pytest.approx(1.0, abs=1e-12)
     assert rows["st"]["cost"] == pytest.approx(c_box, rel=1e-12)
     assert any("reachable cone" in n for n in json.dumps(audit).split('"'))
+
+
+@pytest.mark.parametrize("sc", builtin_scenarios()[:6], ids=lambda sc: sc.name)
+def test_st_start_value_recomputed(sc: Scenario) -> None:
+    """h_ST(start) of both h_ST kernels (one shared ``_start_value``) equals the cheapest
+    relaxed-feasible first step plus its end state's value, recomputed here, and is <= C*."""
+    from sbomp.heuristics import (
+        _relaxed_step_ok,
+        spatiotemporal_cone,
+        spatiotemporal_cost_to_go_box,
+    )
+    from sbomp.kernels import start_safe, terminal_cost
+
+    inst = PlanningInstance(sc)
+    L = inst.lattice
+    vfree = inst.free_cost_to_go()
+    h, h0, _ = spatiotemporal_cone(L, vfree)
+    _, h0_box = spatiotemporal_cost_to_go_box(L, vfree)
+    want = math.inf
+    for n in range(L.first_k.shape[0]):
+        k1 = int(L.first_k[n])
+        s1 = L.s_base + k1 * L.ds
+        if start_safe(L) and _relaxed_step_ok(
+            L, 0, L.s0, L.v0, L.first_a[n], s1, k1 * L.dv, k1, k1
+        ):
+            tc = terminal_cost(L, 1, k1, k1, vfree)
+            want = min(want, L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1]))
+    assert _same(h0, want) and _same(h0_box, want)
+    assert h0 <= inst.c_star() * (1 + 1e-12) or math.isinf(inst.c_star())
