@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import resource
@@ -175,7 +176,14 @@ def _cells(res: dict[str, Any], check: str) -> list[str]:
     ]
 
 
+def _finite(x: float | None) -> float | None:
+    """A cost or C*, None when there is none (no plan: None or inf)."""
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
 def _close(a: float | None, b: float | None) -> bool:
+    """The same optimum (1e-9 relative), or no plan on both sides."""
+    a, b = _finite(a), _finite(b)
     if a is None or b is None:
         return a is None and b is None
     return abs(a - b) <= REL_TOL * max(abs(b), 1.0)
@@ -183,6 +191,7 @@ def _close(a: float | None, b: float | None) -> bool:
 
 def _within(cost: float | None, c_star: float | None) -> bool:
     """h_ML's guarantee: no plan exactly where none exists, else cost <= eps C*."""
+    cost, c_star = _finite(cost), _finite(c_star)
     if cost is None or c_star is None:
         return cost is None and c_star is None
     return cost <= ML_EPSILON * c_star * (1 + REL_TOL)
