@@ -30,7 +30,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ocp_reference.reference import compute_reference, refinement_series  # noqa: E402
-from sbomp.planner import PlanningInstance  # noqa: E402
+from sbomp.planner import PlanningInstance, SearchOptions  # noqa: E402
 from sbomp.suite import builtin_scenarios  # noqa: E402
 
 
@@ -47,7 +47,8 @@ def _main_table(
     totals: list[float] = []
     for sc in scenarios:
         inst = PlanningInstance(sc)
-        plan = inst.plan(seed)
+        # no wall-time budget for the seed (a fine lattice's tables take tens of seconds)
+        plan = inst.plan(seed, options=SearchOptions(max_seconds=float("inf")))
         best_t, ref = float("inf"), None
         for _ in range(max(repeat, 1)):
             t = time.perf_counter()
