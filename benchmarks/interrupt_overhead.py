@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from sbomp.heuristics import free_cost_to_go, oracle_cost_to_go, spatiotemporal_cost_to_go
+from sbomp.heuristics import free_cost_to_go, oracle_cone, spatiotemporal_cost_to_go
 from sbomp.interrupt import DIRECT_BELOW_S, run_interruptibly, table_seconds
 from sbomp.lattice import build_lattice
 from sbomp.suite import builtin_scenarios, random_scenarios
@@ -48,7 +48,7 @@ def main() -> None:
             "st": lambda L=L, vfree=vfree: spatiotemporal_cost_to_go(L, vfree),
         }
         if L.i_horizon * L.n_lanes * L.n_lc * L.j_goal * L.n_k < 30_000_000:
-            kinds["oracle"] = lambda L=L, vfree=vfree: oracle_cost_to_go(L, vfree)
+            kinds["oracle"] = lambda L=L, vfree=vfree: oracle_cone(L, vfree)
         for name, fn in kinds.items():
             fn()  # compiled and warm
             direct, wrapped = [], []
