@@ -277,11 +277,51 @@ def _cost_table(
     return out
 
 
+def start_free_arrays(sc: Scenario) -> dict[str, np.ndarray]:
+    """The lattice arrays that do not depend on the start (ego state, start time): the step
+    cost table (speeds x accelerations: vehicle, dt, da), the lights' stations, cycles and
+    closed intervals (absolute times) and the ban zones. A closed loop computes them once
+    (:mod:`sbomp.replan`) and passes them to :func:`build_lattice` as ``shared``."""
+    p, veh = sc.planning, sc.vehicle
+    d = lattice_dimensions(sc)
+    dv = p.da * p.dt
+    cost_table = _cost_table(d["n_k"], d["m_lo"], d["m_hi"], dv, p.da, p.dt, veh.energy_args())
+    lights = sc.traffic_lights
+    ptr = [0]
+    lo: list[float] = []
+    hi: list[float] = []
+    for tl in lights:
+        for a, b in tl.closed:
+            lo.append(a)
+            hi.append(b)
+        ptr.append(len(lo))
+    bans = sc.road.no_lane_change
+    f64 = np.float64
+    return {
+        "cost_table": cost_table,
+        "light_s": np.array([tl.s for tl in lights], dtype=f64),
+        "light_cycle": np.array([tl.cycle for tl in lights], dtype=f64),
+        "light_green": np.array([tl.green for tl in lights], dtype=f64),
+        "light_offset": np.array([tl.offset for tl in lights], dtype=f64),
+        "light_ptr": np.array(ptr, dtype=np.int64),
+        "closed_lo": np.array(lo, dtype=f64),
+        "closed_hi": np.array(hi, dtype=f64),
+        "ban_mask": np.array([sum(1 << lane for lane in z.lanes) for z in bans], dtype=np.int64),
+        "ban_lo": np.array([z.start for z in bans], dtype=f64),
+        "ban_hi": np.array([z.end for z in bans], dtype=f64),
+    }
+
+
 def build_lattice(
-    sc: Scenario, memory_limit: int | None = None, index_kind: str = "dense"
+    sc: Scenario,
+    memory_limit: int | None = None,
+    index_kind: str = "dense",
+    shared: dict[str, np.ndarray] | None = None,
 ) -> Lattice:
     """Compile a scenario into the arrays of its planning instance (``index_kind``: the state
-    index the searches will use, for the memory estimate)."""
+    index the searches will use, for the memory estimate). ``shared``: the start-free arrays
+    (:func:`start_free_arrays`) of a scenario that differs from ``sc`` at most in its ego state
+    and its other vehicles (None: computed here)."""
     check_size(sc, memory_limit, oracle=False, index_kind=index_kind)
     p, veh, ego = sc.planning, sc.vehicle, sc.ego
     d = lattice_dimensions(sc)
@@ -290,8 +330,8 @@ def build_lattice(
     n_k, n_j, m_lo, m_hi = d["n_k"], d["n_j"], d["m_lo"], d["m_hi"]
     s_base = ego.s + 0.5 * ego.v * p.dt
     s_goal = ego.s + p.horizon_s
-    params = veh.energy_args()
-    cost_table = _cost_table(n_k, m_lo, m_hi, dv, p.da, p.dt, params)
+    fixed = start_free_arrays(sc) if shared is None else shared
+    cost_table = fixed["cost_table"]
 
     # speed caps per lane and station (front bumper in [from, to))
     stations = s_base + ds * np.arange(n_j)
@@ -315,19 +355,6 @@ def build_lattice(
     for o_i, o in enumerate(sc.others):
         obs_s[:, o_i], obs_mask[:, o_i] = positions(o, times, ego.t)
     obs_len = np.array([o.length for o in sc.others], dtype=np.float64)
-
-    lights = sc.traffic_lights
-    ptr = [0]
-    lo: list[float] = []
-    hi: list[float] = []
-    for tl in lights:
-        for a, b in tl.closed:
-            lo.append(a)
-            hi.append(b)
-        ptr.append(len(lo))
-
-    bans = sc.road.no_lane_change
-    ban_mask = np.array([sum(1 << lane for lane in z.lanes) for z in bans], dtype=np.int64)
 
     # first step: exact start onto the speed grid
     ks = np.arange(n_k)
@@ -371,16 +398,16 @@ def build_lattice(
         obs_s=np.ascontiguousarray(obs_s),
         obs_mask=np.ascontiguousarray(obs_mask),
         obs_len=obs_len,
-        light_s=np.array([tl.s for tl in lights], dtype=f64),
-        light_cycle=np.array([tl.cycle for tl in lights], dtype=f64),
-        light_green=np.array([tl.green for tl in lights], dtype=f64),
-        light_offset=np.array([tl.offset for tl in lights], dtype=f64),
-        light_ptr=np.array(ptr, dtype=np.int64),
-        closed_lo=np.array(lo, dtype=f64),
-        closed_hi=np.array(hi, dtype=f64),
-        ban_mask=ban_mask,
-        ban_lo=np.array([z.start for z in bans], dtype=f64),
-        ban_hi=np.array([z.end for z in bans], dtype=f64),
+        light_s=fixed["light_s"],
+        light_cycle=fixed["light_cycle"],
+        light_green=fixed["light_green"],
+        light_offset=fixed["light_offset"],
+        light_ptr=fixed["light_ptr"],
+        closed_lo=fixed["closed_lo"],
+        closed_hi=fixed["closed_hi"],
+        ban_mask=fixed["ban_mask"],
+        ban_lo=fixed["ban_lo"],
+        ban_hi=fixed["ban_hi"],
         first_k=first_k,
         first_a=np.asarray(first_a, dtype=f64),
         first_cost=np.asarray(first_cost, dtype=f64),

@@ -77,7 +77,10 @@ class PlanningInstance:
         scenario: Scenario,
         memory_limit: int | None = None,
         state_index: str = "auto",
+        lattice: Lattice | None = None,
     ) -> None:
+        """``lattice``: the scenario's lattice, built already (a closed loop builds it from
+        its shared start-free arrays: :mod:`sbomp.replan`); None: built here."""
         t = time.perf_counter()
         self.scenario = scenario
         #: bytes the instance's tables may take (None: ``--memory-limit`` /
@@ -92,7 +95,9 @@ class PlanningInstance:
         )
         self._auto_index = state_index == "auto"
         self._searches = 0
-        self.lattice: Lattice = build_lattice(scenario, self.memory_limit, self.steady_index_kind)
+        if lattice is None:
+            lattice = build_lattice(scenario, self.memory_limit, self.steady_index_kind)
+        self.lattice: Lattice = lattice
         self.build_seconds: dict[str, float] = {"lattice": time.perf_counter() - t}
         self._tables: dict[str, Any] = {}
         self._index: Any = None
@@ -160,6 +165,12 @@ class PlanningInstance:
             self._tables[name] = fn() if expected is None else run_interruptibly(fn, expected)
             self.build_seconds[name] = time.perf_counter() - t
         return self._tables[name]
+
+    def seed_table(self, name: str, value: Any, seconds: float = 0.0) -> None:
+        """Give the instance table ``name`` computed elsewhere (a closed loop's V_free, equal
+        to the one this instance would build: :mod:`sbomp.replan`); ``seconds`` [s] its cost."""
+        self._tables[name] = value
+        self.build_seconds[name] = seconds
 
     @property
     def shape(self) -> tuple[int, int, int, int, int]:

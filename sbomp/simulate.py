@@ -19,11 +19,18 @@ Each cycle, at the current time ``t`` and ego state:
 
 2. **Plan** with the chosen heuristic over the window.
 
-3. **Execute** the first ``replan_every`` seconds of the plan (at least one step). Lane
-   changes are executed to completion before replanning (a replan never starts mid-change),
-   so the planner's start state is never mid-change. When a replan finds no plan, the rest
-   of the previous plan is executed (it is still safe against the predictions it was made
-   for); when none is left, the car brakes as hard as allowed (recorded as a fallback).
+3. **Execute** the first ``replan_every`` seconds of the plan: any period > 0, also below
+   ``dt`` (then the loop replans from the exact, off-lattice state it reached: the plan's
+   motion, constant acceleration within a step, cut at the period; :mod:`sbomp.replan`).
+   Lane changes are executed to completion before replanning (a replan never starts
+   mid-change), so the planner's start state is never mid-change; a cut that would end above
+   a speed limit runs to the end of its step. Before a segment is executed it is *admitted*:
+   safe by the prediction at every safety instant of the scenario (``t0 + n dt/substeps``)
+   it spans; a plan whose segment is not is replaced by one planned on the strict check grid
+   (``substeps`` refined so that those instants are the plan's own:
+   :func:`sbomp.replan.schedule`). When a replan finds no plan, the rest of the previous plan
+   is executed (it is still safe against the predictions it was made for); when none is
+   left, the car brakes as hard as allowed (recorded as a fallback).
 
 The loop stops when the ego reaches the original goal station ``s0 + horizon_s``
 (``goal``), when ``duration`` has elapsed (``duration``), or at once when there is no safe
@@ -40,11 +47,20 @@ executed end station (``horizon_s = s_end - s0``) and ``horizon_t = T + horizon_
 executed travel time: long enough that the hindsight plan reaches the goal station too); the
 checker's ``horizon`` rule is not applied (a closed loop may stand at its final station).
 
+With a period that is a whole number of steps the executed trajectory is a lattice plan
+(``sbomp.plan/1``, checked in lattice mode); otherwise it is off the lattice and is checked
+in the timed continuous mode (``check_timed``: ``verification.checker.check_timed_plan``) and
+saved as ``sbomp.trajectory/1``.
+
 The **hindsight optimum** is one plan over that whole frame with the true motion known in
-advance (A* with h_ST, exact). The closed-loop trajectory lies on the same lattice (replanned
-starts are lattice states) and is a feasible path of that frame, so
+advance (A* with h_ST, exact). With a whole-step period the closed-loop trajectory lies on the
+same lattice (replanned starts are lattice states) and is a feasible path of that frame, so
 ``hindsight cost <= closed-loop energy`` and ``energy / hindsight`` >= 1 is the price of
-replanning with a receding horizon (and of noisy predictions).
+replanning with a receding horizon (and of noisy predictions). Off the lattice (a shorter
+period) the ratio may fall below 1: the continuous motion can beat the lattice's optimum.
+
+Each cycle's planning wall time (tables and search, a strict replan included) is recorded;
+:meth:`SimulationResult.cycle_ms` gives its p50 / p95 / max.
 """
 
 from __future__ import annotations
@@ -81,11 +97,19 @@ class SimulationOptions:
     reopen: bool = True
     max_seconds: float = 30.0
     hindsight: bool = True
+    #: reuse the start-free tables across cycles (False: rebuild everything, the baseline)
+    reuse: bool = True
 
     def validate(self) -> None:
         """Raise ValueError naming the option for bad values."""
-        if not (self.replan_every > 0 and math.isfinite(self.replan_every)):
-            raise ValueError(f"--replan-every: must be > 0, got {self.replan_every}")
+        if not (
+            isinstance(self.replan_every, int | float)
+            and math.isfinite(self.replan_every)
+            and self.replan_every > 0
+        ):
+            raise ValueError(
+                f"--replan-every: must be a finite number of seconds > 0, got {self.replan_every}"
+            )
         if not (self.duration > 0 and math.isfinite(self.duration)):
             raise ValueError(f"--duration: must be > 0, got {self.duration}")
         if not (self.prediction_noise >= 0 and math.isfinite(self.prediction_noise)):
@@ -114,6 +138,12 @@ class Cycle:
     executed_energy: float
     fallback: str = ""
     plan_states: tuple[PlanState, ...] = ()
+    #: the cycle's planning wall time [s]: instance, tables, search, a strict replan
+    plan_seconds: float = 0.0
+    #: seconds of motion executed
+    duration: float = 0.0
+    #: the plan was made on the strict check grid (its first segment was not admitted)
+    strict: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -140,6 +170,10 @@ class SimulationResult:
     hindsight: Plan | None = None
     notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    #: the tables' reuse counts (:class:`sbomp.replan.ReuseCounts`, as a dict)
+    reuse: dict[str, Any] = field(default_factory=dict)
+    #: the executed trajectory is off the lattice (a period that is not a whole step)
+    timed: bool = False
 
     @property
     def hindsight_cost(self) -> float | None:
@@ -155,6 +189,19 @@ class SimulationResult:
     @property
     def safe(self) -> bool:
         return not self.violations
+
+    def cycle_ms(self) -> dict[str, float | int | None]:
+        """Per-cycle planning wall time [ms]: p50, p95, max (None without cycles), and the
+        number of cycles and of strict replans."""
+        ms = np.array([1e3 * c.plan_seconds for c in self.cycles])
+        pct = (lambda q: float(np.percentile(ms, q))) if ms.size else (lambda q: None)
+        return {
+            "p50": pct(50),
+            "p95": pct(95),
+            "max": float(ms.max()) if ms.size else None,
+            "cycles": int(ms.size),
+            "strict": sum(c.strict for c in self.cycles),
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe log: options, per-cycle records, the result and the hindsight comparison."""
@@ -184,6 +231,8 @@ class SimulationResult:
                 "travel_time": num(h.states[-1].t - h.states[0].t) if h.states else None,
             },
             "ratio": num(self.ratio),
+            "cycle_ms": self.cycle_ms(),
+            "reuse": dict(self.reuse),
             "cycles": [c.to_dict() for c in self.cycles],
             "executed": self.executed.to_dict(),
             "notes": list(self.notes),
@@ -243,12 +292,15 @@ def situation(
 # ----------------------------------------------------------------------------- the loop
 
 
-def _plan(sc: Scenario, opt: SimulationOptions) -> tuple[Plan, float]:
-    """(plan, table/lattice build seconds) of one cycle."""
-    from sbomp.planner import PlanningInstance, SearchOptions
+def _plan(
+    sc: Scenario, opt: SimulationOptions, tables: Any, diagnose: bool = False
+) -> tuple[Plan, float]:
+    """(plan, table/lattice build seconds) of one cycle (``tables``: the loop's
+    :class:`sbomp.replan.CycleTables`)."""
+    from sbomp.planner import SearchOptions
 
     t = time.perf_counter()
-    inst = PlanningInstance(sc)
+    inst = tables.instance(sc)
     options = SearchOptions(reopen=opt.reopen, max_seconds=opt.max_seconds)
     plan = inst.plan(
         opt.heuristic,
@@ -256,16 +308,19 @@ def _plan(sc: Scenario, opt: SimulationOptions) -> tuple[Plan, float]:
         anchor=opt.anchor,
         options=options,
         checkpoint=opt.checkpoint,
+        diagnose=diagnose,
     )
     build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
     return plan, build
 
 
-def step_energy(sc: Scenario, v: float, action: PlanAction) -> float:
-    """Dissipated energy [J] of one executed step (the model's), lane-change cost included."""
+def step_energy(sc: Scenario, v: float, action: PlanAction, duration: float | None = None) -> float:
+    """Dissipated energy [J] of one executed step or piece of ``duration`` [s] (default dt)
+    with the model's, lane-change cost included."""
     from sbomp.model import dissipated_energy_np
 
-    e = float(dissipated_energy_np(v, action.a, sc.planning.dt, sc.vehicle))
+    h = sc.planning.dt if duration is None else duration
+    e = float(dissipated_energy_np(v, action.a, h, sc.vehicle))
     return e + (sc.planning.lane_change_cost if action.lane_change else 0.0)
 
 
@@ -286,20 +341,31 @@ def simulate(
     *,
     on_cycle: Callable[[Cycle], None] | None = None,
     check: Callable[[dict[str, Any], dict[str, Any]], Any] | None = None,
+    check_timed: Callable[[dict[str, Any], dict[str, Any]], Any] | None = None,
 ) -> SimulationResult:
     """Run the receding-horizon loop on ``scenario`` (the truth); see the module doc.
 
     ``on_cycle(cycle)`` is called after every cycle (progress output). ``check(scenario,
     plan)`` is the independent checker (``verification.checker.check_plan``: ``sbomp`` does
-    not import ``verification``, so the command line and the tests pass it in); its
-    violations of the executed trajectory are the result's ``violations``, with this module's
-    own re-check of the safety margins to the true motion, which always runs.
+    not import ``verification``, so the command line and the tests pass it in), and
+    ``check_timed`` its timed continuous mode (``verification.checker.check_timed_plan``)
+    for a period that is not a whole number of steps (required then when ``check`` is
+    given); their violations of the executed trajectory are the result's ``violations``,
+    with this module's own re-check of the safety margins to the true motion, which always
+    runs.
     """
+    from sbomp.replan import CycleTables, schedule
+
     opt = options or SimulationOptions()
     opt.validate()
     t_start = time.perf_counter()
     truth = scenario
-    loop = _closed_loop(truth, opt, _steps_per_cycle(opt, truth.planning.dt), on_cycle)
+    sched = schedule(opt.replan_every, truth.planning.dt, truth.planning.substeps)
+    timed = sched.whole_steps == 0
+    if timed and check is not None and check_timed is None:
+        raise ValueError("check_timed: required with check for a period that is not whole steps")
+    tables = CycleTables(reuse=opt.reuse)
+    loop = _closed_loop(truth, opt, sched, tables, on_cycle)
     states, actions, cycles = loop.states, loop.actions, loop.cycles
     executed_plan = Plan(
         # a feasible trajectory without an optimality claim: status budget, trivial bound 0
@@ -327,23 +393,13 @@ def simulate(
         min_gap=None,
         min_margin=None,
         notes=loop.notes,
+        reuse=tables.counts.to_dict(),
+        timed=timed,
     )
     if actions:
-        _judge(result, truth, check)
+        _judge(result, truth, check_timed if timed else check)
     result.seconds = time.perf_counter() - t_start
     return result
-
-
-def _steps_per_cycle(opt: SimulationOptions, dt: float) -> int:
-    """The planning steps executed per cycle: ``--replan-every`` must be a whole number of
-    steps ``dt`` [s]."""
-    n_exec = round(opt.replan_every / dt)
-    if n_exec < 1 or abs(opt.replan_every - n_exec * dt) > 1e-9 * max(1.0, opt.replan_every):
-        raise ValueError(
-            f"--replan-every: {opt.replan_every:g} s is not a whole number of planning steps "
-            f"(planning.dt = {dt:g} s)"
-        )
-    return n_exec
 
 
 @dataclass
@@ -361,12 +417,15 @@ class _Loop:
 def _closed_loop(
     truth: Scenario,
     opt: SimulationOptions,
-    n_exec: int,
+    sched: Any,
+    tables: Any,
     on_cycle: Callable[[Cycle], None] | None,
 ) -> _Loop:
-    """Plan, execute ``n_exec`` steps (lane changes to completion), replan; until the goal
-    station or the duration (a cycle without a plan falls back on the previous plan's tail,
-    else on braking)."""
+    """Plan, execute ``sched.period`` seconds of it (lane changes to completion), replan;
+    until the goal station or the duration (a cycle without a plan falls back on the previous
+    plan's tail, else on braking)."""
+    from sbomp.replan import Move
+
     pl = truth.planning
     s_goal = truth.ego.s + pl.horizon_s
     t_end = truth.ego.t + opt.duration
@@ -374,7 +433,7 @@ def _closed_loop(
     state = PlanState(truth.ego.t, truth.ego.s, truth.ego.v, truth.ego.lane, truth.ego.lane)
     loop = _Loop([state])
     states, actions, cycles, notes = loop.states, loop.actions, loop.cycles, loop.notes
-    tail: list[tuple[PlanAction, PlanState]] = []
+    tail: list[Move] = []
     while True:
         if state.s >= s_goal - 1e-9:
             loop.status = "goal"
@@ -383,46 +442,123 @@ def _closed_loop(
             loop.status = "duration"
             break
         sc = situation(truth, state, rng, opt.prediction_noise)
-        plan, build = _plan(sc, opt)
+        t_plan = time.perf_counter()
+        plan, build = _plan(sc, opt, tables, diagnose=not cycles)
+        segment_end = _segment_end(sched, state.t, t_end)
+        seg, rest, strict, plan, build = _segment(
+            truth, sc, opt, sched, tables, state, plan, build, segment_end, s_goal
+        )
+        plan_seconds = time.perf_counter() - t_plan
         fallback = ""
-        if plan.states and plan.actions:
-            tail = list(zip(plan.actions, plan.states[1:], strict=True))
+        if seg:
+            tail = rest
         elif not cycles:
             loop.status = "infeasible"
-            notes.append(f"no safe plan from the start (status {plan.status}): nothing executed")
-            cycles.append(_cycle(0, state, plan, build, 0, 0.0, "none"))
+            why = str(plan.reason.get("message", "")) if plan.reason is not None else ""
+            notes.append(
+                f"no safe plan from the start (status {plan.status}): nothing executed"
+                + (f" ({why})" if why else "")
+            )
+            cycles.append(_cycle(0, state, plan, build, 0, 0.0, "none", plan_seconds))
             break
-        elif tail:
-            fallback = "previous plan"
         else:
-            fallback = "braking"
-        executed = 0
+            seg, tail, fallback = _fallback(truth, sc, sched, state, tail, segment_end, s_goal)
         e_cycle = 0.0
-        while True:
-            if tail:
-                action, nxt = tail.pop(0)
-            else:
-                action, nxt = _brake(truth, state)
-                fallback = fallback or "braking"
-            e = step_energy(truth, state.v, action)
-            e_cycle += e
-            actions.append(action)
-            states.append(nxt)
-            state = nxt
-            executed += 1
-            mid_change = state.to_lane != state.lane
-            if mid_change:
-                continue  # complete lane changes before replanning
-            if state.s >= s_goal - 1e-9 or state.t >= t_end - 1e-9 or executed >= n_exec:
-                break
+        start = state
+        for mv in seg:
+            e_cycle += step_energy(truth, state.v, mv.action, mv.duration)
+            actions.append(mv.action)
+            states.append(mv.end)
+            state = mv.end
         loop.energy += e_cycle
-        cyc = _cycle(len(cycles), states[-1 - executed], plan, build, executed, e_cycle, fallback)
+        cyc = _cycle(len(cycles), start, plan, build, len(seg), e_cycle, fallback, plan_seconds)
+        cyc.duration = state.t - start.t
+        cyc.strict = strict
         cycles.append(cyc)
         if fallback:
             notes.append(f"cycle {cyc.index} (t={cyc.t:g} s): no plan, fallback: {fallback}")
         if on_cycle is not None:
             on_cycle(cyc)
     return loop
+
+
+def _segment_end(sched: Any, t: float, t_end: float) -> float:
+    """The time [s] a cycle starting at ``t`` executes to: ``t`` + the period, not past
+    ``t_end`` (the duration); with a whole-step period a whole number of steps (the last one
+    may pass ``t_end``, as a step is not cut)."""
+    if sched.whole_steps:
+        n = min(sched.whole_steps, max(1, math.ceil((t_end - t) / sched.dt - 1e-9)))
+        return t + n * sched.dt
+    return min(t + sched.period, t_end)
+
+
+def _segment(
+    truth: Scenario,
+    sc: Scenario,
+    opt: SimulationOptions,
+    sched: Any,
+    tables: Any,
+    state: PlanState,
+    plan: Plan,
+    build: float,
+    segment_end: float,
+    s_goal: float,
+) -> tuple[list[Any], list[Any], bool, Plan, float]:
+    """(segment, rest of the plan, strict, plan, build seconds) of a cycle: with a whole-step
+    period its first ``whole_steps`` steps (lane changes completed), else the cut of
+    :func:`sbomp.replan.cut_segment`, admitted or replanned on the strict check grid."""
+    from sbomp.replan import admitted, cut_segment, plan_moves
+
+    if not (plan.states and plan.actions):
+        return [], [], False, plan, build
+    moves = plan_moves(plan.states, plan.actions)
+    if sched.whole_steps:  # n whole steps (fewer before the duration), changes completed
+        seg, rest = cut_segment(truth, state, moves, segment_end, s_goal)
+        return seg, rest, False, plan, build
+    seg, rest = cut_segment(truth, state, moves, segment_end, s_goal)
+    if admitted(sc, state, seg, truth.ego.t, sched.check_interval):
+        return seg, rest, False, plan, build
+    strict_sc = sc.with_planning(substeps=sched.strict_substeps)
+    plan2, build2 = _plan(strict_sc, opt, tables)
+    build += build2 + float(plan.stats.get("seconds", 0.0))
+    if not (plan2.states and plan2.actions):
+        return [], [], True, plan2, build
+    moves = plan_moves(plan2.states, plan2.actions)
+    seg, rest = cut_segment(truth, state, moves, segment_end, s_goal)
+    if not admitted(sc, state, seg, truth.ego.t, sched.check_interval):
+        return [], [], True, plan2, build
+    return seg, rest, True, plan2, build
+
+
+def _fallback(
+    truth: Scenario,
+    sc: Scenario,
+    sched: Any,
+    state: PlanState,
+    tail: list[Any],
+    segment_end: float,
+    s_goal: float,
+) -> tuple[list[Any], list[Any], str]:
+    """(segment, rest, fallback) without a plan: the previous plan's tail when it is
+    admitted, else braking (one lattice step, or the period off the lattice)."""
+    from sbomp.replan import Move, admitted, brake_move, cut_segment
+
+    if tail:
+        if sched.whole_steps:
+            seg, rest = cut_segment(truth, state, tail, segment_end, s_goal)
+            return seg, rest, "previous plan"
+        seg, rest = cut_segment(truth, state, tail, segment_end, s_goal)
+        if seg and admitted(sc, state, seg, truth.ego.t, sched.check_interval):
+            return seg, rest, "previous plan"
+    if sched.whole_steps:
+        out, cur = [], state
+        while True:  # to the segment's end, then out of any lane change
+            act, nxt = _brake(truth, cur)
+            out.append(Move(act, nxt.t - cur.t, nxt))
+            cur = nxt
+            if cur.t >= segment_end - 1e-9 or cur.s >= s_goal - 1e-9:
+                return out, [], "braking"
+    return [brake_move(truth, state, max(segment_end - state.t, 1e-3))], [], "braking"
 
 
 def _judge(
@@ -460,7 +596,14 @@ def _judge(
 
 
 def _cycle(
-    index: int, st: PlanState, plan: Plan, build: float, steps: int, energy: float, fb: str
+    index: int,
+    st: PlanState,
+    plan: Plan,
+    build: float,
+    steps: int,
+    energy: float,
+    fb: str,
+    plan_seconds: float = 0.0,
 ) -> Cycle:
     found = bool(plan.states)
     return Cycle(
@@ -480,6 +623,7 @@ def _cycle(
         executed_energy=energy,
         fallback=fb,
         plan_states=plan.states,
+        plan_seconds=plan_seconds,
     )
 
 
@@ -506,37 +650,18 @@ def gaps(
     truth: Scenario, states: list[PlanState], actions: list[PlanAction]
 ) -> tuple[float | None, float | None]:
     """(minimum bumper-to-bumper gap [m], minimum safety margin [m]) to the true motion of the
-    other vehicles sharing a lane with the ego, over every check instant (CONVENTIONS 8). The
-    margin is the gap minus the required one (gap_min, plus time_headway * v behind a vehicle);
-    a negative margin is unsafe. None when no vehicle ever shares a lane."""
-    from sbomp.prediction import positions
+    other vehicles sharing a lane with the ego, over every check instant (CONVENTIONS 8): the
+    scenario's ``t0 + n dt/substeps`` inside each executed step or piece, and every executed
+    state. The margin is the gap minus the required one (gap_min, plus time_headway * v
+    behind a vehicle); a negative margin is unsafe. None when no vehicle ever shares a lane."""
+    from sbomp.replan import check_instants, min_margin, plan_moves
 
+    if not actions:
+        return None, None
     pl = truth.planning
-    q = np.arange(pl.substeps + 1)
-    best_gap, best_margin = math.inf, math.inf
-    L_e = truth.vehicle.length
-    one = np.int64(1)
-    for i, act in enumerate(actions):
-        a, b = states[i], states[i + 1]
-        tau = q * pl.dt / pl.substeps
-        t = a.t + tau
-        s_e = a.s + a.v * tau + 0.5 * act.a * tau**2
-        v_e = a.v + act.a * tau
-        m_a = (one << a.lane) | (one << a.to_lane)
-        m_b = (one << b.lane) | (one << b.to_lane)
-        mask_e = np.full(q.shape, m_a | m_b, dtype=np.int64)
-        mask_e[0], mask_e[-1] = m_a, m_b
-        for o in truth.others:
-            s_o, mask_o = positions(o, t, truth.ego.t)
-            shared = (mask_o & mask_e) != 0
-            if not shared.any():
-                continue
-            ahead = (s_o - o.length) - s_e
-            behind = (s_e - L_e) - s_o
-            gap = np.maximum(ahead, behind)
-            margin = np.maximum(ahead - (pl.gap_min + pl.time_headway * v_e), behind - pl.gap_min)
-            best_gap = min(best_gap, float(gap[shared].min()))
-            best_margin = min(best_margin, float(margin[shared].min()))
+    moves = plan_moves(tuple(states), tuple(actions))
+    inst = check_instants(states, moves, truth.ego.t, pl.dt / pl.substeps)
+    best_gap, best_margin = min_margin(truth, truth.ego.t, inst)
     if not math.isfinite(best_gap):
         return None, None
     return best_gap, best_margin
@@ -731,6 +856,38 @@ def animate_closed_loop(result: SimulationResult, path: str | Path, fps: int = 6
     return True
 
 
+def cycle_ms_line(r: SimulationResult) -> str:
+    """Per-cycle planning time: ``cycles N  plan ms p50 X  p95 Y  max Z`` (strict replans)."""
+    c = r.cycle_ms()
+    if not c["cycles"]:
+        return "no planning cycles"
+
+    def f(x: Any) -> str:
+        return f"{x:.1f}"
+
+    return (
+        f"{c['cycles']} cycles every {r.options.replan_every:g} s, planning ms: "
+        f"p50 {f(c['p50'])}  p95 {f(c['p95'])}  max {f(c['max'])}"
+        + (f"  ({c['strict']} strict replans)" if c["strict"] else "")
+    )
+
+
+def executed_trajectory(r: SimulationResult) -> dict[str, Any]:
+    """The executed trajectory as ``sbomp.trajectory/1`` (samples form: t, s, v, lane,
+    to_lane; constant acceleration between samples), checkable against ``r.truth``."""
+    ex = r.executed
+    return {
+        "schema": "sbomp.trajectory/1",
+        "name": f"{r.scenario} closed loop",
+        "planner": f"sbomp simulate (replan every {r.options.replan_every:g} s)",
+        "cost": float(r.energy),
+        "samples": [
+            {"t": st.t, "s": st.s, "v": st.v, "lane": st.lane, "to_lane": st.to_lane}
+            for st in ex.states
+        ],
+    }
+
+
 def summary_line(r: SimulationResult) -> str:
     """One line per scenario: status, energy, hindsight, ratio, time, min gap, violations."""
     hc = r.hindsight_cost
@@ -752,6 +909,8 @@ __all__ = [
     "SimulationResult",
     "animate_closed_loop",
     "check_closed_loop",
+    "cycle_ms_line",
+    "executed_trajectory",
     "gaps",
     "plot_closed_loop",
     "plot_cycles",

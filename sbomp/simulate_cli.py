@@ -3,10 +3,11 @@
 SCENARIO is a scenario file, ``builtin:NAME``, a CommonRoad XML, or ``builtin`` (the whole
 built-in suite). Per scenario, OUT/NAME/ receives ``simulation.json`` (per-cycle log and
 result), ``executed_plan.json`` (the closed-loop trajectory, sbomp.plan/1, checkable against
-``truth.json``), ``hindsight_plan.json``, ``closed_loop.png`` (s-t diagrams with the hindsight
-optimum overlaid), ``cycles.png`` and ``closed_loop.gif``. Exit codes: 0 safe, 1 a violation
-(checker failure or negative safety margin) or, for one scenario, no plan from the start
-(as ``sbomp plan``), 2 bad input.
+``truth.json``; ``executed_trajectory.json``, sbomp.trajectory/1, when the period is not a
+whole number of steps), ``hindsight_plan.json``, ``closed_loop.png`` (s-t diagrams with the
+hindsight optimum overlaid), ``cycles.png`` and ``closed_loop.gif``. Exit codes: 0 safe, 1 a
+violation (checker failure or negative safety margin) or, for one scenario, no plan from the
+start (as ``sbomp plan``), 2 bad input.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ def register(subparsers: Any) -> None:
             "Plan, execute the first --replan-every seconds, move the other vehicles along "
             "their true motion, rebuild the situation, replan; until the original goal "
             "station or --duration. Lane changes are executed to completion before a replan. "
+            "Per-cycle planning time (p50, p95, max) is reported. "
             "--prediction-noise SIGMA: the planner sees constant-velocity predictions from "
             "noisy current states (station sd SIGMA*1 s, speed sd SIGMA m/s) while the truth "
             "follows the scenario."
@@ -47,7 +49,10 @@ def register(subparsers: Any) -> None:
         "--replan-every",
         type=float_at_least(0.0, open_lo=True),
         default=1.0,
-        help="time between replans [s], a whole number of planning steps dt (default: 1)",
+        help=(
+            "time between replans [s], any period > 0 (e.g. 0.1 for 10 Hz; below dt the loop "
+            "replans from the exact, off-lattice state) (default: 1)"
+        ),
     )
     p.add_argument(
         "--duration",
@@ -106,12 +111,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from sbomp.simulate import (
         SimulationOptions,
         animate_closed_loop,
+        cycle_ms_line,
+        executed_trajectory,
         plot_closed_loop,
         plot_cycles,
         simulate,
         summary_line,
     )
-    from verification.checker import check_plan
+    from verification.checker import check_plan, check_timed_plan
 
     opt = SimulationOptions(
         replan_every=args.replan_every,
@@ -124,7 +131,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         seed=args.seed,
         max_seconds=args.max_seconds,
     )
-    opt.validate()
+    try:
+        opt.validate()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if args.heuristic == "ml":
         try:
             import sbomp.learning.heuristic  # noqa: F401
@@ -142,19 +153,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             print(
                 f"  cycle {c.index:3d} t={c.t:6.1f} s  s={c.s:7.1f} m  v={c.v:5.2f} m/s  "
                 f"lane {c.lane}  {c.status:10s} plan {cost}  exp {c.expanded:7d}  "
-                f"{1e3 * (c.search_seconds + c.build_seconds):7.1f} ms  "
-                f"executed {c.steps_executed} steps {c.executed_energy / 1e3:6.2f} kJ"
+                f"{1e3 * c.plan_seconds:7.1f} ms{' strict' if c.strict else ''}  "
+                f"executed {c.duration:g} s {c.executed_energy / 1e3:6.2f} kJ"
                 + (f"  fallback: {c.fallback}" if c.fallback else "")
             )
 
         if single and not args.quiet:
             print(f"{sc.name}: receding horizon, replan every {opt.replan_every:g} s")
-        r = simulate(sc, opt, on_cycle=log if single and not args.quiet else None, check=check_plan)
+        try:
+            r = simulate(
+                sc,
+                opt,
+                on_cycle=log if single and not args.quiet else None,
+                check=check_plan,
+                check_timed=check_timed_plan,
+            )
+        except ValueError as e:  # a period the scenario's lattice cannot replan at
+            if not str(e).startswith("--replan-every"):
+                raise
+            print(f"error: {sc.name}: {e}", file=sys.stderr)
+            return 2
         results.append(r)
         out = Path(args.out) / sc.name
         write_json_atomic(out / "simulation.json", r.to_dict())
         save_scenario(r.truth, out / "truth.json")
-        if r.executed.states:
+        if r.executed.states and r.timed:  # off the lattice: a continuous trajectory
+            write_json_atomic(out / "executed_trajectory.json", executed_trajectory(r))
+        elif r.executed.states:
             save_plan(r.executed, out / "executed_plan.json")
         if r.hindsight is not None:
             save_plan(r.hindsight, out / "hindsight_plan.json")
@@ -164,6 +189,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             if not args.no_animation and not animate_closed_loop(r, out / "closed_loop.gif"):
                 print("  note: Pillow is not installed: no animation", file=sys.stderr)
         print(summary_line(r))
+        print(f"  {cycle_ms_line(r)}")
         for v in r.violations[:5]:
             print(f"  violation [{v['kind']}]: {v['message']}")
         for n in r.notes:
