@@ -272,6 +272,8 @@ class CycleTables:
         self._shared: dict[tuple[Any, ...], dict[str, np.ndarray]] = {}
         #: F tables by (start-free key, relaxed speed cap): (rows D, F)
         self._free: dict[tuple[Any, ...], np.ndarray] = {}
+        #: cycles left that plan with the full h_ST at once (the h_ST window missed lately)
+        self.full_st_cycles = 0
 
     def _add(self, name: str, seconds: float) -> None:
         self.counts.seconds[name] = self.counts.seconds.get(name, 0.0) + seconds
@@ -341,6 +343,38 @@ class CycleTables:
         return np.ascontiguousarray(table[lo : lo + L.n_j])
 
 
+# ----------------------------------------------------------------------------- h_ST window
+
+#: expansions the search may take with the windowed h_ST before the loop falls back on the
+#: full h_ST (about 10 ms of search; the built-in suite's plans take at most 2 222 with h_ST)
+WINDOW_EXPANSIONS = 5000
+#: after a cycle that needed the full h_ST, the next cycles use it at once, this many of them
+#: (consecutive situations are alike: the obstacle the window missed is still there)
+WINDOW_RETRY = 10
+
+
+def windowed_st(L: Any, vfree: np.ndarray, layers: int) -> tuple[np.ndarray, float]:
+    """(h_W[i, j, k], h_W(start)): h_ST over the first ``layers`` time layers with V_free as
+    the terminal cost at layer ``layers``, and V_free on the later layers (the full h_ST when
+    ``layers`` >= i_horizon).
+
+    Admissible: the relaxed DP of h_ST with V_free standing in for the cost-to-go at layer
+    ``layers`` (V_free is a lower bound there: the obstacle-free optimum to the goal, no time
+    limit, speed caps relaxed), and V_free beyond. Consistent: within the window as h_ST, at
+    its edge h_W(i) <= c + V_free(next) by the DP, beyond it as h_DP. So A* with h_W returns
+    the optimum; it only expands more where obstacles beyond the window matter. It costs the
+    window's share of h_ST's reachable cone (about a quarter at half the horizon)."""
+    from sbomp.heuristics import spatiotemporal_cost_to_go
+
+    if layers >= L.i_horizon:
+        return spatiotemporal_cost_to_go(L, vfree)  # type: ignore[no-any-return]
+    h, h0 = spatiotemporal_cost_to_go(L._replace(i_horizon=max(int(layers), 1)), vfree)
+    out = np.empty((L.i_horizon, L.j_goal, L.n_k))
+    out[: h.shape[0]] = h
+    out[h.shape[0] :] = vfree[None, : L.j_goal]
+    return out, float(h0)
+
+
 __all__ = [
     "CycleTables",
     "MAX_REFINE",
@@ -355,4 +389,7 @@ __all__ = [
     "plan_moves",
     "schedule",
     "speed_ok",
+    "windowed_st",
+    "WINDOW_EXPANSIONS",
+    "WINDOW_RETRY",
 ]

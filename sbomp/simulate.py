@@ -99,6 +99,9 @@ class SimulationOptions:
     hindsight: bool = True
     #: reuse the start-free tables across cycles (False: rebuild everything, the baseline)
     reuse: bool = True
+    #: h_ST over the first ST_WINDOW seconds only, V_free after (``--heuristic st``; exact
+    #: plans, :func:`sbomp.replan.windowed_st`); None: the full h_ST
+    st_window: float | None = None
 
     def validate(self) -> None:
         """Raise ValueError naming the option for bad values."""
@@ -116,6 +119,13 @@ class SimulationOptions:
             raise ValueError(f"--prediction-noise: must be >= 0, got {self.prediction_noise}")
         if self.epsilon < 1:
             raise ValueError(f"--epsilon: must be >= 1, got {self.epsilon}")
+        if self.st_window is not None:
+            if not (math.isfinite(self.st_window) and self.st_window > 0):
+                raise ValueError(f"--st-window: must be > 0 seconds, got {self.st_window}")
+            if self.heuristic != "st":
+                raise ValueError(
+                    f"--st-window: applies to --heuristic st only, got {self.heuristic!r}"
+                )
 
 
 @dataclass
@@ -302,6 +312,10 @@ def _plan(
     t = time.perf_counter()
     inst = tables.instance(sc)
     options = SearchOptions(reopen=opt.reopen, max_seconds=opt.max_seconds)
+    if opt.st_window is not None:
+        plan = _plan_windowed(inst, opt, options, diagnose, tables)
+        build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
+        return plan, build
     plan = inst.plan(
         opt.heuristic,
         epsilon=opt.epsilon,
@@ -312,6 +326,40 @@ def _plan(
     )
     build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
     return plan, build
+
+
+def _plan_windowed(
+    inst: Any, opt: SimulationOptions, options: Any, diagnose: bool, tables: Any
+) -> Plan:
+    """A* with the windowed h_ST (:func:`sbomp.replan.windowed_st`) and at most
+    :data:`~sbomp.replan.WINDOW_EXPANSIONS` expansions; past them, A* with the full h_ST (both
+    exact: the first search's work is the price of the window where it is blind), which the
+    next :data:`~sbomp.replan.WINDOW_RETRY` cycles then use at once."""
+    from sbomp.heuristics import spatiotemporal_cost_to_go
+    from sbomp.replan import WINDOW_EXPANSIONS, WINDOW_RETRY, windowed_st
+
+    L = inst.lattice
+    assert opt.st_window is not None
+    layers = max(1, int(math.floor(opt.st_window / L.dt + 1e-9)))
+    if tables.full_st_cycles > 0:
+        tables.full_st_cycles -= 1
+        return inst.plan("st", options=options, diagnose=diagnose)  # type: ignore[no-any-return]
+    vfree = inst.free_cost_to_go()
+    t = time.perf_counter()
+    inst.seed_table("st", windowed_st(L, vfree, layers), time.perf_counter() - t)
+    capped = replace(options, max_expansions=min(WINDOW_EXPANSIONS, options.max_expansions))
+    plan = inst.plan("st", options=capped, diagnose=diagnose)
+    if layers >= L.i_horizon or plan.status != "budget":
+        return plan  # type: ignore[no-any-return]
+    if int(plan.stats.get("expanded", 0)) < capped.max_expansions:
+        return plan  # type: ignore[no-any-return]  # the time budget, not the window's
+    tables.full_st_cycles = WINDOW_RETRY
+    t = time.perf_counter()
+    inst.seed_table("st", spatiotemporal_cost_to_go(L, vfree), time.perf_counter() - t)
+    full = inst.plan("st", options=options, diagnose=diagnose)
+    stats = dict(full.stats)
+    stats["window_expanded"] = plan.stats.get("expanded", 0)
+    return replace(full, stats=stats)
 
 
 def step_energy(sc: Scenario, v: float, action: PlanAction, duration: float | None = None) -> float:

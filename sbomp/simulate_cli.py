@@ -80,6 +80,17 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
     p.add_argument(
+        "--st-window",
+        type=float_at_least(0.0, open_lo=True),
+        default=None,
+        metavar="SECONDS",
+        help=(
+            "h_ST over the first SECONDS of each plan only, V_free after (--heuristic st; "
+            "plans stay optimal; past 5000 expansions a cycle replans with the full h_ST) "
+            "(default: the full h_ST)"
+        ),
+    )
+    p.add_argument(
         "--prediction-noise",
         type=float_at_least(0.0),
         default=0.0,
@@ -130,6 +141,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         prediction_noise=args.prediction_noise,
         seed=args.seed,
         max_seconds=args.max_seconds,
+        st_window=args.st_window,
     )
     try:
         opt.validate()
