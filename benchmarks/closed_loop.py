@@ -54,6 +54,7 @@ def _run(sc: Any, variant: str, args: argparse.Namespace) -> dict[str, Any]:
     r = simulate(sc, opt, check=check_plan, check_timed=check_timed_plan)
     ms = [1e3 * c.plan_seconds for c in r.cycles]
     return {
+        "base": [1e3 * c.base_seconds for c in r.cycles],
         "status": r.status,
         "ms": ms,
         "strict": sum(c.strict for c in r.cycles),
@@ -68,6 +69,10 @@ def _pct(ms: list[float]) -> str:
         return "– / – / –"
     a = np.array(ms)
     return f"{np.percentile(a, 50):.1f} / {np.percentile(a, 95):.1f} / {a.max():.1f}"
+
+
+def _p50(ms: list[float]) -> str:
+    return f"{np.percentile(np.array(ms), 50):.2f}" if ms else "–"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,27 +105,30 @@ def main(argv: list[str] | None = None) -> int:
     print(f"$ python benchmarks/closed_loop.py {' '.join(argv or sys.argv[1:])}".rstrip())
     print()
     print(
-        "| scenario | variant | status | cycles | plan ms p50 / p95 / max | strict | fallbacks "
-        "| violations | energy kJ |"
+        "| scenario | variant | status | cycles | plan ms p50 / p95 / max | lattice + V_free ms "
+        "p50 | strict | fallbacks | violations | energy kJ |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     pooled: dict[str, list[float]] = {v: [] for v in args.variants}
+    base: dict[str, list[float]] = {v: [] for v in args.variants}
     bad: dict[str, int] = {v: 0 for v in args.variants}
     for name in names:
         sc = builtin_scenario(name)
         for v in args.variants:
             row = _run(sc, v, args)
             pooled[v] += row["ms"]
+            base[v] += row["base"]
             bad[v] += row["violations"]
             print(
                 f"| {name} | {v} | {row['status']} | {len(row['ms'])} | {_pct(row['ms'])} | "
-                f"{row['strict']} | {row['fallbacks']} | {row['violations']} | "
-                f"{row['energy']:.2f} |",
+                f"{_p50(row['base'])} | {row['strict']} | {row['fallbacks']} | "
+                f"{row['violations']} | {row['energy']:.2f} |",
                 flush=True,
             )
     for v in args.variants:
         print(
-            f"| **suite, pooled** | {v} | | {len(pooled[v])} | {_pct(pooled[v])} | | | {bad[v]} | |"
+            f"| **suite, pooled** | {v} | | {len(pooled[v])} | {_pct(pooled[v])} | "
+            f"{_p50(base[v])} | | | {bad[v]} | |"
         )
     return 0
 

@@ -274,6 +274,8 @@ class CycleTables:
         self._free: dict[tuple[Any, ...], np.ndarray] = {}
         #: cycles left that plan with the full h_ST at once (the h_ST window missed lately)
         self.full_st_cycles = 0
+        #: the lattice and V_free build time [s] of the current cycle (set by the loop)
+        self.base_seconds = 0.0
 
     def _add(self, name: str, seconds: float) -> None:
         self.counts.seconds[name] = self.counts.seconds.get(name, 0.0) + seconds

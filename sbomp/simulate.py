@@ -154,6 +154,8 @@ class Cycle:
     duration: float = 0.0
     #: the plan was made on the strict check grid (its first segment was not admitted)
     strict: bool = False
+    #: of ``plan_seconds``, the lattice and V_free [s] (what the reused tables shorten)
+    base_seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -315,6 +317,7 @@ def _plan(
     if opt.st_window is not None:
         plan = _plan_windowed(inst, opt, options, diagnose, tables)
         build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
+        tables.base_seconds += inst.build_seconds["lattice"] + inst.build_seconds.get("dp", 0.0)
         return plan, build
     plan = inst.plan(
         opt.heuristic,
@@ -325,6 +328,7 @@ def _plan(
         diagnose=diagnose,
     )
     build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
+    tables.base_seconds += inst.build_seconds["lattice"] + inst.build_seconds.get("dp", 0.0)
     return plan, build
 
 
@@ -491,6 +495,7 @@ def _closed_loop(
             break
         sc = situation(truth, state, rng, opt.prediction_noise)
         t_plan = time.perf_counter()
+        tables.base_seconds = 0.0
         plan, build = _plan(sc, opt, tables, diagnose=not cycles)
         segment_end = _segment_end(sched, state.t, t_end)
         seg, rest, strict, plan, build = _segment(
@@ -522,6 +527,7 @@ def _closed_loop(
         cyc = _cycle(len(cycles), start, plan, build, len(seg), e_cycle, fallback, plan_seconds)
         cyc.duration = state.t - start.t
         cyc.strict = strict
+        cyc.base_seconds = tables.base_seconds
         cycles.append(cyc)
         if fallback:
             notes.append(f"cycle {cyc.index} (t={cyc.t:g} s): no plan, fallback: {fallback}")
