@@ -99,9 +99,17 @@ class SimulationOptions:
     hindsight: bool = True
     #: reuse the start-free tables across cycles (False: rebuild everything, the baseline)
     reuse: bool = True
-    #: h_ST over the first ST_WINDOW seconds only, V_free after (``--heuristic st``; exact
-    #: plans, :func:`sbomp.replan.windowed_st`); None: the full h_ST
-    st_window: float | None = None
+    #: h_ST over the first ``st_window`` seconds only, V_free after (``--heuristic st``;
+    #: exact plans, :func:`sbomp.replan.windowed_st`); None: the full h_ST; ``"auto"``: half
+    #: the time horizon when the period is below dt and the heuristic is st, else None
+    st_window: float | str | None = "auto"
+
+    def window(self, planning: Any) -> float | None:
+        """The h_ST window [s] of a loop on ``planning`` (``st_window`` resolved)."""
+        if self.st_window == "auto":
+            below = self.heuristic == "st" and self.replan_every < planning.dt - 1e-9
+            return 0.5 * planning.horizon_t if below else None
+        return None if self.st_window is None else float(self.st_window)
 
     def validate(self) -> None:
         """Raise ValueError naming the option for bad values."""
@@ -119,8 +127,9 @@ class SimulationOptions:
             raise ValueError(f"--prediction-noise: must be >= 0, got {self.prediction_noise}")
         if self.epsilon < 1:
             raise ValueError(f"--epsilon: must be >= 1, got {self.epsilon}")
-        if self.st_window is not None:
-            if not (math.isfinite(self.st_window) and self.st_window > 0):
+        if self.st_window not in (None, "auto"):
+            w = self.st_window
+            if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
                 raise ValueError(f"--st-window: must be > 0 seconds, got {self.st_window}")
             if self.heuristic != "st":
                 raise ValueError(
@@ -314,8 +323,9 @@ def _plan(
     t = time.perf_counter()
     inst = tables.instance(sc)
     options = SearchOptions(reopen=opt.reopen, max_seconds=opt.max_seconds)
-    if opt.st_window is not None:
-        plan = _plan_windowed(inst, opt, options, diagnose, tables)
+    window = opt.window(sc.planning)
+    if window is not None:
+        plan = _plan_windowed(inst, opt, window, options, diagnose, tables)
         build = time.perf_counter() - t - float(plan.stats.get("seconds", 0.0))
         tables.base_seconds += inst.build_seconds["lattice"] + inst.build_seconds.get("dp", 0.0)
         return plan, build
@@ -333,7 +343,7 @@ def _plan(
 
 
 def _plan_windowed(
-    inst: Any, opt: SimulationOptions, options: Any, diagnose: bool, tables: Any
+    inst: Any, opt: SimulationOptions, window: float, options: Any, diagnose: bool, tables: Any
 ) -> Plan:
     """A* with the windowed h_ST (:func:`sbomp.replan.windowed_st`) and at most
     :data:`~sbomp.replan.WINDOW_EXPANSIONS` expansions; past them, A* with the full h_ST (both
@@ -343,8 +353,7 @@ def _plan_windowed(
     from sbomp.replan import WINDOW_EXPANSIONS, WINDOW_RETRY, windowed_st
 
     L = inst.lattice
-    assert opt.st_window is not None
-    layers = max(1, int(math.floor(opt.st_window / L.dt + 1e-9)))
+    layers = max(1, int(math.floor(window / L.dt + 1e-9)))
     if tables.full_st_cycles > 0:
         tables.full_st_cycles -= 1
         return inst.plan("st", options=options, diagnose=diagnose)  # type: ignore[no-any-return]

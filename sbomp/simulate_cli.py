@@ -81,13 +81,14 @@ def register(subparsers: Any) -> None:
     p.add_argument("--checkpoint", default=None, help="h_ML checkpoint (default: shipped)")
     p.add_argument(
         "--st-window",
-        type=float_at_least(0.0, open_lo=True),
-        default=None,
-        metavar="SECONDS",
+        type=_window,
+        default="auto",
+        metavar="SECONDS|auto|off",
         help=(
             "h_ST over the first SECONDS of each plan only, V_free after (--heuristic st; "
-            "plans stay optimal; past 5000 expansions a cycle replans with the full h_ST) "
-            "(default: the full h_ST)"
+            "plans stay optimal; past 5000 expansions a cycle replans with the full h_ST); "
+            "auto: half the time horizon when --replan-every is below the planning step, "
+            "else off (the full h_ST) (default: auto)"
         ),
     )
     p.add_argument(
@@ -113,6 +114,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no per-cycle log (default: logged)")
     p.set_defaults(func=cmd_simulate)
+
+
+def _window(text: str) -> float | str | None:
+    """``--st-window``: ``auto``, ``off`` or a number of seconds > 0."""
+    if text in ("auto", "off"):
+        return None if text == "off" else text
+    return float_at_least(0.0, open_lo=True)(text)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

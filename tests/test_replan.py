@@ -239,3 +239,17 @@ def test_cli_ten_hz_writes_a_checkable_trajectory_and_cycle_times(
     assert log["cycle_ms"]["p50"] <= log["cycle_ms"]["p95"] <= log["cycle_ms"]["max"]
     assert (d / "executed_trajectory.json").exists() and not (d / "executed_plan.json").exists()
     assert main(["check", str(d / "truth.json"), str(d / "executed_trajectory.json")]) == 0
+
+
+def test_st_window_auto_and_bad_values() -> None:
+    pl = builtin_scenario("free_road").planning
+    assert SimulationOptions(replan_every=0.1).window(pl) == pytest.approx(pl.horizon_t / 2)
+    assert SimulationOptions(replan_every=1.0).window(pl) is None
+    assert SimulationOptions(replan_every=0.1, heuristic="dp").window(pl) is None
+    assert SimulationOptions(replan_every=0.1, st_window=None).window(pl) is None
+    assert SimulationOptions(replan_every=0.1, st_window=4.0).window(pl) == 4.0
+    for bad in (0.0, -1.0, math.nan, "wide"):
+        with pytest.raises(ValueError, match="--st-window"):
+            SimulationOptions(st_window=bad).validate()
+    with pytest.raises(ValueError, match="--st-window"):
+        SimulationOptions(st_window=5.0, heuristic="dp").validate()
