@@ -58,7 +58,7 @@ def _run(sc: Any, variant: str, args: argparse.Namespace) -> dict[str, Any]:
         "status": r.status,
         "ms": ms,
         "strict": sum(c.strict for c in r.cycles),
-        "fallbacks": sum(bool(c.fallback) for c in r.cycles),
+        "fallbacks": sum(c.fallback not in ("", "none") for c in r.cycles),
         "violations": len(r.violations),
         "energy": r.energy / 1e3,
     }
@@ -78,6 +78,7 @@ def _p50(ms: list[float]) -> str:
 def main(argv: list[str] | None = None) -> int:
     from sbomp.simulate import SimulationOptions, simulate
     from sbomp.suite import builtin_names, builtin_scenario
+    from verification.checker import check_plan, check_timed_plan
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--period", type=float, default=0.1, help="replan period [s] (default 0.1)")
@@ -88,12 +89,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     names = args.scenarios or builtin_names()
 
-    warm = builtin_scenario("receding_vehicle")  # compile the kernels before timing anything
-    simulate(warm, SimulationOptions(replan_every=args.period, duration=1.0, hindsight=False))
-    simulate(
-        warm,
-        SimulationOptions(replan_every=args.period, duration=1.0, hindsight=False, st_window=5),
-    )
+    # compile the kernels (planner, windowed h_ST, the strict grid, an infeasible start's
+    # diagnosis, the checker's) before timing anything
+    for warm in ("receding_vehicle", "no_collision_free_plan"):
+        for window in (None, 5.0):
+            opt = SimulationOptions(
+                replan_every=args.period, duration=1.0, hindsight=False, st_window=window
+            )
+            sc = builtin_scenario(warm)
+            simulate(sc, opt, check=check_plan, check_timed=check_timed_plan)
+            simulate(sc.with_planning(substeps=5 * sc.planning.substeps), opt)
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -130,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
             f"| **suite, pooled** | {v} | | {len(pooled[v])} | {_pct(pooled[v])} | "
             f"{_p50(base[v])} | | | {bad[v]} | |"
         )
+    end = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"\nload average at the end {end:.2f}")
     return 0
 
 

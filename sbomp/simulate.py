@@ -840,7 +840,9 @@ def animate_closed_loop(result: SimulationResult, path: str | Path, fps: int = 6
     sc = result.truth
     pl = sc.planning
     y_state = _lane_position(ex.states, ex.actions, pl.lane_change_steps)
-    sub = 2
+    sub = 1 if result.timed else 2  # short pieces: one frame each, at about real time
+    if result.timed:
+        fps = int(min(20, max(2, round(1.0 / result.options.replan_every))))
     frames = [(i, f / sub) for i in range(len(ex.actions)) for f in range(sub)]
     frames.append((len(ex.actions), 0.0))
     cycle_of_step = []
@@ -855,7 +857,7 @@ def animate_closed_loop(result: SimulationResult, path: str | Path, fps: int = 6
             st = ex.states[-1]
             return st.t, st.s, float(y_state[-1])
         st, a = ex.states[i], ex.actions[i].a
-        tau = frac * pl.dt
+        tau = frac * (ex.states[i + 1].t - st.t)  # the step's or the piece's length
         y = y_state[i] + frac * (y_state[i + 1] - y_state[i])
         return st.t + tau, st.s + st.v * tau + 0.5 * a * tau * tau, float(y)
 
