@@ -253,3 +253,48 @@ def test_st_window_auto_and_bad_values() -> None:
             SimulationOptions(st_window=bad).validate()
     with pytest.raises(ValueError, match="--st-window"):
         SimulationOptions(st_window=5.0, heuristic="dp").validate()
+
+
+def test_without_a_plan_the_previous_plan_is_followed_off_the_lattice(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Cycles whose replan finds nothing execute the previous plan's rest (cut at the period,
+    admitted), then brake; the executed trajectory stays valid."""
+    import sbomp.simulate as simulate_module
+    from sbomp.plan import Plan
+
+    real = simulate_module._plan
+    calls = {"n": 0}
+
+    def fail_after_three(*args: object, **kw: object) -> object:
+        calls["n"] += 1
+        plan, build = real(*args, **kw)  # type: ignore[arg-type]
+        if calls["n"] <= 3:
+            return plan, build
+        return Plan("infeasible", math.inf, math.inf, "st", 1.0, (), (), plan.stats), build
+
+    monkeypatch.setattr(simulate_module, "_plan", fail_after_three)
+    opt = SimulationOptions(replan_every=0.1, duration=3.0, hindsight=False, st_window=10.0)
+    r = _run("receding_vehicle", opt)
+    kinds = [c.fallback for c in r.cycles]
+    assert kinds[:3] == ["", "", ""] and set(kinds[3:]) == {"previous plan"}
+    assert r.violations == [] and r.status == "duration"
+    assert r.travel_time == pytest.approx(3.0)
+
+
+def test_noisy_predictions_at_ten_hz_run() -> None:
+    opt = SimulationOptions(
+        replan_every=0.1, duration=2.0, hindsight=False, prediction_noise=0.5, seed=1
+    )
+    a = _run("dense_3_lane", opt)
+    b = _run("dense_3_lane", opt)
+    assert a.energy == b.energy and len(a.cycles) == len(b.cycles) == 20
+
+
+@pytest.mark.parametrize("period", [0.25, 1.5])
+def test_other_periods(period: float) -> None:
+    opt = SimulationOptions(replan_every=period, duration=6.0, hindsight=False)
+    r = _run("overtake_2_lanes", opt)
+    assert r.timed and r.violations == [] and r.status == "duration"
+    assert all(c.t == pytest.approx(round(c.t / 0.25) * 0.25) for c in r.cycles)
+    assert r.travel_time == pytest.approx(6.0)
