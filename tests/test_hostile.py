@@ -484,10 +484,12 @@ def test_outputs_follow_the_umask(tmp_path: Path) -> None:
     assert (tmp_path / "p.json").stat().st_mode & 0o777 == 0o644
 
 
-def test_replan_every_must_be_whole_steps(tmp_path: Path) -> None:
+def test_replan_every_must_fit_the_check_grid(tmp_path: Path) -> None:
+    # any period > 0 replans (issue 32 item 3), but one that no refinement r <= 25 of the
+    # check interval dt/substeps divides cannot check the scenario's safety instants
     argv = ["simulate", "builtin:free_road", "--out", str(tmp_path), "--no-plots", "--quiet"]
-    code, _o, err = run_main([*argv, "--replan-every", "0.3"])
-    assert code == 2 and "--replan-every: 0.3 s is not a whole number of planning steps" in err
+    code, _o, err = run_main([*argv, "--replan-every", "0.123"])
+    assert code == 2 and "--replan-every: 0.123 s is not a multiple of dt / (substeps r)" in err
 
 
 def test_simulate_exits_1_on_an_infeasible_start(tmp_path: Path) -> None:

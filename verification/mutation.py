@@ -258,8 +258,8 @@ OUTSIDE_THE_SEARCH: tuple[Mutant, ...] = (
         "lattice-yellow-crossable",
         "the planner's lights may be crossed in their yellow phase",
         "sbomp/lattice.py",
-        "light_green=np.array([tl.green for tl in lights], dtype=f64)",
-        "light_green=np.array([tl.green + tl.yellow for tl in lights], dtype=f64)",
+        '"light_green": np.array([tl.green for tl in lights], dtype=f64)',
+        '"light_green": np.array([tl.green + tl.yellow for tl in lights], dtype=f64)',
         tests=PLANNER_TESTS,
     ),
     Mutant(
