@@ -361,8 +361,8 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "reopening-dropped",
         "closed nodes are never reopened (the reopen option is ignored)",
-        "sbomp/astar.py",
-        "if not reopen:",
+        "sbomp/expansion.py",
+        "if not settings.reopen:",
         "if True:",
     ),
     Mutant(
@@ -396,9 +396,9 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "lane-change-cost-dropped",
         "A* does not add the lane-change cost to the step that starts a change",
-        "sbomp/astar.py",
-        "g1 = g[node] + step_cost + (L.lc_cost if sd != 0 else 0.0)",
-        "g1 = g[node] + step_cost",
+        "sbomp/expansion.py",
+        "g1 = N.g[node] + S.cost[q] + (L.lc_cost if sd != 0 else 0.0)",
+        "g1 = N.g[node] + S.cost[q]",
     ),
     Mutant(
         "ban-zone-boundary",
@@ -439,15 +439,15 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "budget-pop-dropped",
         "the node popped when the expansion budget runs out is dropped from OPEN (lower bound)",
-        "sbomp/astar.py",
-        "size = heap_push(hf, hg, hn, size, f0, g0, node)",
-        "size = size",
+        "sbomp/expansion.py",
+        "ints[SIZE] = heap_push(O.f, O.g, O.node, ints[SIZE], f0, g0, node)",
+        "ints[SIZE] = ints[SIZE]",
     ),
     Mutant(
         "incons-dropped",
         "certified lower bound ignores nodes closed before their g improved (INCONS)",
         "sbomp/astar.py",
-        "if incons[n0]:",
+        "if N.incons[n0]:",
         "if False:",
     ),
     *OUTSIDE_THE_SEARCH,
