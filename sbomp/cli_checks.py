@@ -24,7 +24,7 @@ EXIT_INTERRUPTED = 130
 
 #: the heuristics a command line can name: ``sbomp.planner.HEURISTICS`` but ``table`` (a table
 #: given in Python); a test compares the two
-HEURISTIC_CHOICES = ("zero", "dp", "mb", "st", "oracle", "weighted", "clamped-oracle", "ml")
+HEURISTIC_CHOICES = ("zero", "dp", "mb", "st", "oracle", "weighted", "dps", "clamped-oracle", "ml")
 #: the anchors of the bounded heuristics' band (``sbomp.planner.ANCHORS``)
 ANCHOR_CHOICES = ("dp", "st")
 

@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
-from sbomp.kernels import start_safe
+from sbomp.kernels import NO_REFCOUNT, start_safe
 from sbomp.learning.features import CERT_TOL, anchor_value, walk_steps
 from sbomp.learning.unmanaged import unmanaged
 from sbomp.successors import successor_buffer, successor_room, successors
@@ -67,6 +67,32 @@ def _certificate_unmanaged(L, A, eps):  # type: ignore[no-untyped-def]
     return _start_certificate(unmanaged(L), unmanaged(A), eps)
 
 
+@numba.njit(**NO_REFCOUNT)
+def _first_steps(L, A, S, lb, cand, cand_g, cand_tc):  # type: ignore[no-untyped-def]
+    """The search's expansion of the start (:mod:`sbomp.astar`), its bound the anchor's
+    value: per feasible first step q < n (returned) ``lb`` = g + h_A [J], ``cand`` (column,
+    lane, code, started change, j1, k1), ``cand_g`` its cost [J] and ``cand_tc`` its terminal
+    cost [J] (-1: none)."""
+    n = 0
+    for q in range(successors(L, A.vfree, None, True, (0, L.lane0, 0, 0, 0), S)):
+        j1, k1, sd, tc = S.j[q], S.k[q], S.starts[q], S.term[q]
+        hbv = tc if tc >= 0.0 else anchor_value(A, 1, j1, k1)
+        if hbv == INF:
+            continue
+        g1 = S.cost[q] + (L.lc_cost if sd != 0 else 0.0)
+        lb[n] = g1 + hbv
+        cand[n, 0] = S.col[q]
+        cand[n, 1] = S.lane[q]
+        cand[n, 2] = S.code[q]
+        cand[n, 3] = sd
+        cand[n, 4] = j1
+        cand[n, 5] = k1
+        cand_g[n] = g1
+        cand_tc[n] = tc
+        n += 1
+    return n
+
+
 @numba.njit(cache=True)
 def _start_certificate(L, A, eps):  # type: ignore[no-untyped-def]
     """The start certificate: (certified, LB [J], U [J], first step, walk).
@@ -90,30 +116,12 @@ def _start_certificate(L, A, eps):  # type: ignore[no-untyped-def]
     first = np.zeros(4, dtype=np.int64)
     if not start_safe(L):
         return False, INF, INF, first, best_states[:0], best_acc[:0], best_cost[:0], INF
-    S = successor_buffer(L)
     n_max = successor_room(L)
     lb = np.empty(n_max)
     cand = np.empty((n_max, 6), dtype=np.int64)  # col, lane, code, start dir, j1, k1
     cand_g = np.empty(n_max)
     cand_tc = np.empty(n_max)
-    n = 0
-    # the search's expansion of the start (sbomp.astar.astar), its bound the anchor's value
-    for q in range(successors(L, A.vfree, None, True, (0, L.lane0, 0, 0, 0), S)):
-        j1, k1, sd, tc = S.j[q], S.k[q], S.starts[q], S.term[q]
-        hbv = tc if tc >= 0.0 else anchor_value(A, 1, j1, k1)
-        if hbv == INF:
-            continue
-        g1 = S.cost[q] + (L.lc_cost if sd != 0 else 0.0)
-        lb[n] = g1 + hbv
-        cand[n, 0] = S.col[q]
-        cand[n, 1] = S.lane[q]
-        cand[n, 2] = S.code[q]
-        cand[n, 3] = sd
-        cand[n, 4] = j1
-        cand[n, 5] = k1
-        cand_g[n] = g1
-        cand_tc[n] = tc
-        n += 1
+    n = _first_steps(L, A, successor_buffer(L), lb, cand, cand_g, cand_tc)
     if n == 0:
         return False, INF, INF, first, best_states[:0], best_acc[:0], best_cost[:0], INF
     lb_min = INF

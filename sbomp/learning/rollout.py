@@ -83,6 +83,46 @@ def learned_rollout(F: Any, vfree: np.ndarray, budget: int) -> RolloutResult:
     return RolloutResult(float(cost), int(n), states, acc, lcs, int(n_exp), int(n_eval))
 
 
+class _Candidates(NamedTuple):
+    """Per depth d of the rollout, its state's successors sorted by step cost + estimate:
+    ``val`` [J], whether the estimate is the walk's (``walk``), terminal cost ``term`` [J]
+    (-1: none), step cost ``step`` [J], acceleration ``acc`` [m/s^2] and ``state`` (lane,
+    code, j, k, started change)."""
+
+    val: np.ndarray
+    walk: np.ndarray
+    term: np.ndarray
+    step: np.ndarray
+    acc: np.ndarray
+    state: np.ndarray
+
+
+@numba.njit(**NO_REFCOUNT)
+def _sort_in(C, d, n, S, q, val, is_walk, step):  # type: ignore[no-untyped-def]
+    """Insert successor q of buffer S (value ``val``, step cost ``step``) into depth d's n
+    sorted candidates (ties keep the iterator's order)."""
+    p = n
+    while p > 0 and C.val[d, p - 1] > val:
+        C.val[d, p] = C.val[d, p - 1]
+        C.walk[d, p] = C.walk[d, p - 1]
+        C.term[d, p] = C.term[d, p - 1]
+        C.step[d, p] = C.step[d, p - 1]
+        C.acc[d, p] = C.acc[d, p - 1]
+        for m in range(5):
+            C.state[d, p, m] = C.state[d, p - 1, m]
+        p -= 1
+    C.val[d, p] = val
+    C.walk[d, p] = is_walk
+    C.term[d, p] = S.term[q]
+    C.step[d, p] = step
+    C.acc[d, p] = S.acc[q]
+    C.state[d, p, 0] = S.lane[q]
+    C.state[d, p, 1] = S.code[q]
+    C.state[d, p, 2] = S.j[q]
+    C.state[d, p, 3] = S.k[q]
+    C.state[d, p, 4] = S.starts[q]
+
+
 @numba.njit(cache=True)
 def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
     """:func:`learned_rollout`'s kernel: its fields as a tuple."""
@@ -94,12 +134,14 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
         return INF, 0, np.zeros((0, 5), dtype=np.int64), np.zeros(0), np.zeros(0, np.int64), 0, 0
     n_cand = successor_room(L)
     # per depth d (the state at layer d): its successors sorted by estimate, the next to try
-    c_val = np.empty((n_i, n_cand))
-    c_walk = np.zeros((n_i, n_cand), dtype=np.bool_)
-    c_term = np.empty((n_i, n_cand))
-    c_step = np.empty((n_i, n_cand))
-    c_acc = np.empty((n_i, n_cand))
-    c_st = np.empty((n_i, n_cand, 5), dtype=np.int64)  # lane, code, j, k, started change
+    C = _Candidates(
+        np.empty((n_i, n_cand)),
+        np.zeros((n_i, n_cand), dtype=np.bool_),
+        np.empty((n_i, n_cand)),
+        np.empty((n_i, n_cand)),
+        np.empty((n_i, n_cand)),
+        np.empty((n_i, n_cand, 5), dtype=np.int64),
+    )
     n_c = np.zeros(n_i, dtype=np.int64)
     nxt = np.zeros(n_i, dtype=np.int64)
     states = np.zeros((n_i, 5), dtype=np.int64)
@@ -122,7 +164,7 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
             n = 0
             for q in range(successors(L, vfree, None, d == 0, (d, lane, c, j, k), S)):
                 nl, nc, j1, k1, sd = S.lane[q], S.code[q], S.j[q], S.k[q], S.starts[q]
-                tc, a = S.term[q], S.acc[q]
+                tc = S.term[q]
                 if tc < 0.0 and state_key(L, d + 1, nl, nc, j1, k1) in dead:
                     continue
                 sc = S.cost[q] + (L.lc_cost if sd != 0 else 0.0)
@@ -134,27 +176,7 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
                     h, is_walk = rollout_estimate(V, d + 1, nl, nc, j1, k1)
                     if not h < INF:
                         continue
-                val = sc + h
-                # insertion into the sorted candidates of depth d
-                p = n
-                while p > 0 and c_val[d, p - 1] > val:
-                    c_val[d, p] = c_val[d, p - 1]
-                    c_walk[d, p] = c_walk[d, p - 1]
-                    c_term[d, p] = c_term[d, p - 1]
-                    c_step[d, p] = c_step[d, p - 1]
-                    c_acc[d, p] = c_acc[d, p - 1]
-                    c_st[d, p, :] = c_st[d, p - 1, :]
-                    p -= 1
-                c_val[d, p] = val
-                c_walk[d, p] = is_walk
-                c_term[d, p] = tc
-                c_step[d, p] = sc
-                c_acc[d, p] = a
-                c_st[d, p, 0] = nl
-                c_st[d, p, 1] = nc
-                c_st[d, p, 2] = j1
-                c_st[d, p, 3] = k1
-                c_st[d, p, 4] = sd
+                _sort_in(C, d, n, S, q, sc + h, is_walk, sc)
                 n += 1
             n_c[d] = n
             nxt[d] = 0
@@ -178,23 +200,23 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
         q = nxt[d]
         nxt[d] += 1
         nl, nc, j1, k1, sd = (
-            c_st[d, q, 0],
-            c_st[d, q, 1],
-            c_st[d, q, 2],
-            c_st[d, q, 3],
-            c_st[d, q, 4],
+            C.state[d, q, 0],
+            C.state[d, q, 1],
+            C.state[d, q, 2],
+            C.state[d, q, 3],
+            C.state[d, q, 4],
         )
         states[d, 0] = d + 1
         states[d, 1] = nl
         states[d, 2] = nc
         states[d, 3] = j1
         states[d, 4] = k1
-        acc[d] = c_acc[d, q]
+        acc[d] = C.acc[d, q]
         lcs[d] = sd
-        step_cost[d] = c_step[d, q]
-        if c_term[d, q] >= 0.0:  # a terminal state: the plan is complete
+        step_cost[d] = C.step[d, q]
+        if C.term[d, q] >= 0.0:  # a terminal state: the plan is complete
             return (
-                step_cost[: d + 1].sum() + c_term[d, q],
+                step_cost[: d + 1].sum() + C.term[d, q],
                 d + 1,
                 states[: d + 1],
                 acc[: d + 1],
@@ -202,7 +224,7 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
                 n_exp,
                 n_eval,
             )
-        if c_walk[d, q]:  # the estimate is the walk's: finish with the walk
+        if C.walk[d, q]:  # the estimate is the walk's: finish with the walk
             m, u, first_lc = cheapest_walk(
                 L, A, d + 1, nl, nc, j1, k1, states[d + 1 :], walk_acc, walk_cost
             )
