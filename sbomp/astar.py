@@ -47,7 +47,7 @@ from sbomp.search_types import IncumbentRule
 from sbomp.selection import BestFirst, Focal, run_policy
 from sbomp.state_index import index_with_room
 from sbomp.successors import successor_room
-from sbomp.table_access import lookup, probe  # noqa: F401  (the table protocol, re-exported)
+from sbomp.table_access import lookup
 
 INF = np.inf
 

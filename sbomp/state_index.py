@@ -1,7 +1,7 @@
 """The search's state index: state key -> node id, dense or sparse, in numba.
 
 Two implementations share one interface, :func:`index_get` and :func:`index_put`, specialised
-at compile time on the index's type (numba ``@overload``, as :func:`sbomp.astar.lookup`):
+at compile time on the index's type (numba ``@overload``, as :func:`sbomp.table_access.lookup`):
 
 * the **dense** index: an int32 array with one cell per lattice state holding ``node id + 1``
   (0: not stored), allocated zeroed so that only the pages the search touches are mapped. Its

@@ -2,7 +2,7 @@
 
 The value of a state is computed on demand, inside the planner's numba A* kernel, the first
 time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c, j, k]`` of
-:class:`LazyField` (a numba StructRef) through :func:`sbomp.astar.lookup`, which gives a
+:class:`LazyField` (a numba StructRef) through :func:`sbomp.table_access.lookup`, which gives a
 :class:`FieldView` of its parts with an ``operator.getitem`` overload, and that answers with
 
     h = h_A                                        where a walk certifies h_* = h_A,
@@ -390,7 +390,7 @@ FIELD_NAMES = (
 )
 
 
-#: the parts of a LazyField as the kernels read them (:func:`sbomp.astar.lookup` gives it):
+#: the parts of a LazyField as the kernels read them (:func:`sbomp.table_access.lookup` gives it):
 #: the struct's fields are read once per search, and the functions that take the view are
 #: compiled without reference counting (``_nrt=False``: each read of an array held in a
 #: struct or tuple would otherwise call the runtime, even for the unmanaged views)
@@ -577,7 +577,7 @@ def _view_getitem(obj, idx):  # type: ignore[no-untyped-def]
 @numba.njit(cache=True, inline="always")
 def _probe_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """Record the anchor walks' U_min of one state as a plan (no model, no value: the
-    search's walk probe, :func:`sbomp.astar.probe`); ``V`` the field's :class:`FieldView`."""
+    search's walk probe, :func:`sbomp.table_access.probe`); ``V`` the field's :class:`FieldView`."""
     if V.plan_memo[i, lane, c, j, k] != 0.0:
         return  # evaluated or probed before
     if anchor_value(V.ctx, i, j, k) < np.inf and state_ok(V.lat, i, lane, c, j, k):
