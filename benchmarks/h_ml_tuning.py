@@ -13,11 +13,7 @@ chooses its own (traffic and a finite C*); the realized cost is checked by the b
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --repeat 3   # steadier wall times
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --no-incumbent-too  # rule's effect
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --toggle-rollout  # rollout's effect
-    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inflation 0 --inflation 0.5
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --cleanup 0 --cleanup 0.5
-    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --inherit 0 --inherit 1 --oracle
-    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --prelude 0 --prelude 32
-    .venv/bin/python benchmarks/h_ml_tuning.py --anchor st --stall 0:0 --stall 16:1.15
     .venv/bin/python benchmarks/h_ml_tuning.py --anchor dp --probe 0 --probe 64
 
 Besides the totals it prints, per epsilon, the share of the expansions spent in the three
@@ -52,18 +48,6 @@ from sbomp.planner import PlanningInstance  # noqa: E402
 from sbomp.suite import builtin_scenarios, random_scenario  # noqa: E402
 
 VALIDATION_SEED_BASE = 700_000_000
-
-
-def _stall(text: str) -> tuple[int, float]:
-    """``--stall N:R``: (N >= 0 expansions, ratio R >= 1; N = 0: none)."""
-    try:
-        n_text, r_text = text.split(":")
-        n, r = int(n_text), float(r_text)
-        if n < 0 or (n > 0 and not r >= 1.0):
-            raise ValueError(text)
-        return n, r
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"expected N:R, N >= 0, R >= 1, got {text!r}") from e
 
 
 def validation_scenarios(n: int, seed_base: int) -> list[Any]:
@@ -103,44 +87,12 @@ def _parser() -> argparse.ArgumentParser:
         "(-roll) where the anchor's preset runs it, on (+roll) where it does not",
     )
     p.add_argument(
-        "--inflation",
-        type=float,
-        action="append",
-        default=None,
-        help="lambda of the model's inflation (repeatable: rows side by side; default the "
-        "anchor's preset)",
-    )
-    p.add_argument(
         "--cleanup",
         type=float,
         action="append",
         default=None,
         help="share of cleanup expansions in the incumbent rule's search, in [0, 1] "
         "(repeatable: rows side by side; default the anchor's preset; 0 none)",
-    )
-    p.add_argument(
-        "--inherit",
-        type=float,
-        action="append",
-        default=None,
-        help="beta in [0, 1] of the deferred nodes' key inheritance (repeatable: rows side "
-        "by side; default the anchor's preset inherit_from; 0 none)",
-    )
-    p.add_argument(
-        "--prelude",
-        type=int,
-        action="append",
-        default=None,
-        help="expansion budget of the model-free prelude, >= 0 (repeatable: rows side by "
-        "side; default the anchor's preset; 0 none)",
-    )
-    p.add_argument(
-        "--stall",
-        type=_stall,
-        action="append",
-        default=None,
-        help="the prelude's early hand-over N:R, after N expansions with an incumbent above "
-        "R eps LB (repeatable: rows side by side; default the preset prelude_stall; 0:0 none)",
     )
     p.add_argument(
         "--probe",
@@ -166,10 +118,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         p.error(f"--repeat: must be >= 1, got {args.repeat}")
     if any(not 0.0 <= c <= 1.0 for c in args.cleanup or []):
         p.error("--cleanup: must lie in [0, 1]")
-    if any(not 0.0 <= b <= 1.0 for b in args.inherit or []):
-        p.error("--inherit: must lie in [0, 1]")
-    if any(k < 0 for k in args.prelude or []):
-        p.error("--prelude: must be >= 0")
     if any(m < 0 for m in args.probe or []):
         p.error("--probe: must be >= 0")
     return args
@@ -182,12 +130,8 @@ class Run(NamedTuple):
     name: str
     checkpoint: str | None
     incumbent: bool
-    inflation: float | None
     cleanup: float | None
-    inherit: float | None
     rollout: bool | None
-    prelude: int | None
-    stall: tuple[int, float] | None
     probe: int | None
 
 
@@ -197,37 +141,21 @@ def _runs(args: argparse.Namespace, ckpts: list[str | None]) -> list[Run]:
     short = [Path(c).name if c else "shipped" for c in ckpts]
     if len(set(short)) < len(short):  # the same file name twice: say which is which
         short = [f"{q + 1}:{s}" for q, s in enumerate(short)]
-    lams: list[float | None] = list(args.inflation or [None])
     cls: list[float | None] = list(args.cleanup or [None])
-    ihs: list[float | None] = list(args.inherit or [None])
-    pres: list[int | None] = list(args.prelude or [None])
-    stalls: list[tuple[int, float] | None] = list(args.stall or [None])
     probes: list[int | None] = list(args.probe or [None])
     runs = [
         Run(
             f"h_ML {s}"
-            + (f" lam {lam:g}" if lam is not None else "")
             + (f" cl {cl:g}" if cl is not None else "")
-            + (f" in {ih:g}" if ih is not None else "")
-            + (f" pre {pr}" if pr is not None else "")
-            + (f" stall {st[0]}:{st[1]:g}" if st is not None else "")
             + (f" probe {pb}" if pb is not None else ""),
             ck,
             True,
-            lam,
             cl,
-            ih,
             None,
-            pr,
-            st,
             pb,
         )
         for s, ck in zip(short, ckpts, strict=True)
-        for lam in lams
         for cl in cls
-        for ih in ihs
-        for pr in pres
-        for st in stalls
         for pb in probes
     ]
     if args.toggle_rollout:
@@ -301,12 +229,8 @@ def _measure(args: argparse.Namespace, runs: list[Run], scen: list[Any], rep: An
                         epsilon=e,
                         anchor=args.anchor,
                         incumbent=r.incumbent,
-                        inflation=r.inflation,
                         cleanup=r.cleanup,
-                        inherit=r.inherit,
                         rollout=r.rollout,
-                        prelude=r.prelude,
-                        stall=r.stall,
                         probe_every=r.probe,
                     )
                     secs = m.stats["wall_seconds"] + m.stats["table_seconds"] - anchor_s

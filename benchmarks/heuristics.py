@@ -153,7 +153,6 @@ def _run_one(
         "certified": float(plan.stats.get("certified_start", 0)),
         "incumbent": float(plan.stats.get("incumbent", 0)),
         "rollout": float(plan.stats.get("rollout", 0)),
-        "prelude": float(plan.stats.get("prelude", 0)),
     }
 
 
@@ -296,20 +295,17 @@ def situation_line(sit: dict[str, list[float]]) -> str:
 def certificate_line(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
     """Per anchor and epsilon, how many h_ML plans the start certificate settled (no field, no
     search; CONVENTIONS 19 and, where U <= eps LB, 20), how many searches ended with the
-    incumbent rule (CONVENTIONS 20), how many plans the model-free prelude ended (CONVENTIONS
-    24: no situation tables, no model; most of them by the incumbent rule) and how many plans
-    are the learned rollout's (settled at the start or proven by the search; CONVENTIONS
-    23)."""
+    incumbent rule (CONVENTIONS 20) and how many plans are the learned rollout's (settled at
+    the start or proven by the search; CONVENTIONS 23)."""
     parts = []
     for a in ("ST", "DP"):
         cert = [int(sum(res[f"h_ML[{a}] {e:g}"]["certified"])) for e in epsilons]
         inc = [int(sum(res[f"h_ML[{a}] {e:g}"]["incumbent"])) for e in epsilons]
         roll = [int(sum(res[f"h_ML[{a}] {e:g}"]["rollout"])) for e in epsilons]
-        pre = [int(sum(res[f"h_ML[{a}] {e:g}"]["prelude"])) for e in epsilons]
         n = len(res[f"h_ML[{a}] {epsilons[0]:g}"]["certified"])
         parts.append(
             f"{a}: start certificate {'/'.join(map(str, cert))}, incumbent rule "
-            f"{'/'.join(map(str, inc))} (prelude {'/'.join(map(str, pre))}), rollout "
+            f"{'/'.join(map(str, inc))}, rollout "
             f"{'/'.join(map(str, roll))} of {n}"
         )
     eps = "/".join(f"{e:g}" for e in epsilons)
@@ -319,22 +315,19 @@ def certificate_line(res: dict[str, dict[str, list[float]]], epsilons: tuple[flo
 def difference_table(res: dict[str, dict[str, list[float]]], epsilons: tuple[float, ...]) -> str:
     """Where h_ML's total wall time differs from weighted A*'s (same anchor and epsilon): the
     sum over instances of h_ML's total minus weighted A*'s [ms], split by how the h_ML plan
-    ended (the start certificate, the model-free prelude, or a search: the learned search or
-    the rollout), with the number of instances of each kind."""
+    ended (the start certificate, or a search: the learned search or the rollout), with the
+    number of instances of each kind."""
     lines = [
         "h_ML minus weighted A*, total wall time [ms] (instances), by how the h_ML plan ended:",
-        f"{'anchor':6s} {'eps':>5s} {'certificate':>17s} {'prelude':>15s} {'search':>17s}",
+        f"{'anchor':6s} {'eps':>5s} {'certificate':>17s} {'search':>17s}",
     ]
     for a in ("dp", "st"):
         for e in epsilons:
             ml, w = res[f"h_ML[{a.upper()}] {e:g}"], res[f"w{e:g}*h_{a.upper()}"]
             diff = (np.asarray(ml["total"]) - np.asarray(w["total"])) * 1e3
             cert = np.asarray(ml["certified"]) == 1
-            pre = np.asarray(ml["prelude"]) == 1
-            cells = [
-                f"{diff[g].sum():+10.2f} ({int(g.sum()):3d})" for g in (cert, pre, ~(cert | pre))
-            ]
-            lines.append(f"{a:6s} {e:5g} {cells[0]:>17s} {cells[1]:>15s} {cells[2]:>17s}")
+            cells = [f"{diff[g].sum():+10.2f} ({int(g.sum()):3d})" for g in (cert, ~cert)]
+            lines.append(f"{a:6s} {e:5g} {cells[0]:>17s} {cells[1]:>17s}")
     return "\n".join(lines)
 
 

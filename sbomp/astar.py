@@ -8,8 +8,8 @@
 * a **selection policy** (:mod:`sbomp.selection`): a named tuple whose type specialises the
   kernel at compile time (A*, weighted A*, the focal/EES cleanup policy, ...);
 * the **termination rule**: the goal (a terminal node on top of OPEN), the incumbent proven
-  within eps times the lower bound (CONVENTIONS 20), or a budget (expansions, seconds, the
-  stall rule of CONVENTIONS 24; :func:`_budget_spent`).
+  within eps times the lower bound (CONVENTIONS 20), or a budget (expansions, seconds;
+  :func:`sbomp.expansion.budget_spent`).
 
 Tables are read through :func:`sbomp.table_access.lookup`: ``h_order`` (the heuristic that
 orders OPEN) and ``h_bound`` (admissible: it prunes dead ends, where it is inf, and yields the
@@ -32,6 +32,7 @@ from sbomp.node_store import (
     GOAL,
     INC_COST,
     LB_SIZE,
+    N_COUNTS,
     N_NODES,
     NEXT,
     SIZE,
@@ -77,15 +78,11 @@ class SearchTables(NamedTuple):
 class KernelRule(NamedTuple):
     """The incumbent rule as the kernel reads it (:class:`sbomp.search_types.IncumbentRule`
     without the focal policy's fields): ``plan_memo`` (U + 1 per state; 0: none), ``epsilon``
-    (0: no rule), beta ``inherit`` of the deferred keys, the ``initial`` incumbent [J] and the
-    stall rule (``stall_after``, ``stall_ratio``)."""
+    (0: no rule) and the ``initial`` incumbent [J]."""
 
     plan_memo: np.ndarray
     epsilon: float
-    inherit: float
     initial: float
-    stall_after: int
-    stall_ratio: float
 
 
 class SearchSettings(NamedTuple):
@@ -157,7 +154,7 @@ def _open_exhausted(W):  # type: ignore[no-untyped-def]
 @numba.njit(cache=True)
 def _result(W, lb):  # type: ignore[no-untyped-def]
     N, n = W.nodes, W.ints[N_NODES]
-    stats = W.ints[:6].copy()
+    stats = W.ints[:N_COUNTS].copy()
     return (
         W.ints[STATUS],
         W.ints[GOAL],
@@ -198,12 +195,10 @@ def search_spec(
         float(options.max_seconds),
     )
     if rule is None:
-        kernel_rule = KernelRule(_NO_MEMO, 0.0, 0.0, np.inf, 0, 0.0)
+        kernel_rule = KernelRule(_NO_MEMO, 0.0, np.inf)
         return SearchSpec(policy or BestFirst(float(weight)), kernel_rule, settings)
     r = rule.checked()
-    kernel_rule = KernelRule(
-        r.plan_memo, r.epsilon, r.inherit, r.initial, r.stall_after, r.stall_ratio
-    )
+    kernel_rule = KernelRule(r.plan_memo, r.epsilon, r.initial)
     if policy is None:
         policy = Focal(r.cleanup, r.probe_every) if r.cleanup > 0.0 else BestFirst(float(weight))
     return SearchSpec(policy, kernel_rule, settings)

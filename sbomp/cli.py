@@ -111,7 +111,6 @@ def _learned_config(args: argparse.Namespace) -> Any:
         certify_start=not args.no_certificate,
         incumbent=not args.no_incumbent,
         rollout={"default": None, "on": True, "off": False}[args.rollout],
-        prelude=args.prelude,
         probe_every=args.probe,
     )
 
@@ -347,14 +346,6 @@ def _add_plan_parser(sub: Any) -> None:
         default="default",
         help="ml: the learned rollout before the search (CONVENTIONS 23; default: the "
         "anchor's choice: on)",
-    )
-    pp.add_argument(
-        "--prelude",
-        type=int,
-        default=None,
-        metavar="N",
-        help="ml: expansion budget of the model-free search before the learned one "
-        "(CONVENTIONS 24; default: the anchor's choice, 128 for st, 0 = none for dp)",
     )
     pp.add_argument(
         "--probe",

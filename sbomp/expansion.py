@@ -4,8 +4,8 @@
 (:func:`sbomp.successors.successors`), stores each new state as a node (the state index,
 :mod:`sbomp.state_index`, finds duplicates), improves a known one (reopening a closed node, or
 ARA*'s INCONS without reopening) and queues it. :func:`budget_spent` and
-:func:`stop_on_budget` are the budgets of the termination rule (expansions, seconds, the stall
-rule of CONVENTIONS 24); :func:`close` closes the node a policy selected.
+:func:`stop_on_budget` are the budgets of the termination rule (expansions, seconds);
+:func:`close` closes the node a policy selected.
 
 numba note (docs/numba.md): these helpers are inlined into the policies' search loops
 (:mod:`sbomp.selection`), which take the workspace as an argument and call no
@@ -36,7 +36,6 @@ from sbomp.node_store import (
     N_NODES,
     REOPENED,
     SIZE,
-    STALLED,
     STATUS,
     STATUS_BUDGET,
     WALK,
@@ -87,18 +86,6 @@ def open_key(W, rule, g, h, potential):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def inherited_ratio(N, node, rule, use_inc):  # type: ignore[no-untyped-def]
-    """The key ratio a node's deferred children inherit (CONVENTIONS 22): its own h_order /
-    h_bound when it was read, else the ratio it inherited (kept in [1, eps])."""
-    if not (use_inc and rule.inherit > 0.0):
-        return 1.0
-    if N.ho[node] == N.ho[node] and N.hb[node] > 0.0:
-        r = min(max(N.ho[node] / N.hb[node], 1.0), rule.epsilon)
-        return 1.0 + rule.inherit * (r - 1.0)
-    return N.rho[node]
-
-
-@numba.njit(cache=True, inline="always")
 def new_node(nodes, nid, key, tc, hbv):  # type: ignore[no-untyped-def]
     nodes.keys[nid] = key
     nodes.closed[nid] = False
@@ -112,14 +99,13 @@ def new_node(nodes, nid, key, tc, hbv):  # type: ignore[no-untyped-def]
 def expand(L, T, W, index, node, spec, weight, potential):  # type: ignore[no-untyped-def]
     """Expand ``node``: store or improve each feasible successor and queue it in the f-heap
     with its :func:`open_key` (h = ``weight`` h_order read at generation; deferred nodes:
-    h_bound times their inherited ratio; ``potential``: the potential key) and, with the
+    h_bound; ``potential``: the potential key) and, with the
     incumbent rule, in the LB-heap with g + h_bound. The state ``index`` must have room for
     the successors (:func:`sbomp.state_index.index_has_room`)."""
     N, O, S, ints, fl = W.nodes, W.open, W.succ, W.ints, W.floats
     settings = spec.settings
     use_inc = uses_incumbent(spec.rule, settings)
     state = (0, L.lane0, 0, 0, 0) if node == 0 else decode_key(L, N.keys[node])
-    rho_parent = inherited_ratio(N, node, spec.rule, use_inc)
     i1 = state[0] + 1
     for q in range(successors(L, T.vfree, T.h_bound, node == 0, state, S)):
         nl, nc, j1, k1, sd = S.lane[q], S.code[q], S.j[q], S.k[q], S.starts[q]
@@ -163,11 +149,7 @@ def expand(L, T, W, index, node, spec, weight, potential):  # type: ignore[no-un
         if use_inc and tc >= 0.0 and g1 + tc < fl[INC_COST]:
             fl[INC_COST] = g1 + tc
             ints[INC_NODE] = nid
-        if N.ho[nid] == N.ho[nid]:
-            hval = N.ho[nid]
-        else:  # NaN: deferred, h_bound times the inherited ratio for now
-            N.rho[nid] = rho_parent
-            hval = hbv * rho_parent
+        hval = N.ho[nid] if N.ho[nid] == N.ho[nid] else hbv  # NaN: deferred, h_bound for now
         if ints[LB_ONLY] == 0:
             key1 = open_key(W, spec.rule, g1, hval, potential)
             ints[SIZE] = heap_push(O.f, O.g, O.node, ints[SIZE], key1, g1, nid)
@@ -177,22 +159,11 @@ def expand(L, T, W, index, node, spec, weight, potential):  # type: ignore[no-un
 
 @numba.njit(cache=True, inline="always")
 def budget_spent(W, spec, t_start):  # type: ignore[no-untyped-def]
-    """The termination rule's budgets: expansions, seconds, and the stall rule (the
-    incumbent still costs more than stall_ratio eps LB after stall_after expansions)."""
-    ints, fl, rule, settings = W.ints, W.floats, spec.rule, spec.settings
-    stalled = (
-        uses_incumbent(rule, settings)
-        and 0 < rule.stall_after <= ints[EXPANDED]
-        and fl[INC_COST] < INF
-        and ints[LB_SIZE] > 0
-        and fl[INC_COST] > rule.stall_ratio * rule.epsilon * W.open.lb_f[0]
-    )
-    if stalled:
-        ints[STALLED] = 1
-    return (
-        stalled
-        or ints[EXPANDED] >= settings.max_expansions
-        or ((ints[EXPANDED] & 4095) == 0 and now() - t_start > settings.max_seconds)
+    """The termination rule's budgets: expansions and seconds (checked every 4096
+    expansions)."""
+    ints, settings = W.ints, spec.settings
+    return ints[EXPANDED] >= settings.max_expansions or (
+        (ints[EXPANDED] & 4095) == 0 and now() - t_start > settings.max_seconds
     )
 
 

@@ -5,8 +5,8 @@ per node (node 0 is the exact start); :class:`Workspace` bundles the nodes, OPEN
 (:class:`sbomp.open_list.OpenList`), the successor buffer
 (:class:`sbomp.successors.Successors`) and the search's counters, so that the parts of the
 search (:mod:`sbomp.astar`, :mod:`sbomp.selection`) share one argument. The counters are two
-small arrays indexed by the slot constants below: the first six integer slots are the counts
-the search returns (:class:`sbomp.search_types.SearchCounts`).
+small arrays indexed by the slot constants below: the first ``N_COUNTS`` integer slots are the
+counts the search returns (:class:`sbomp.search_types.SearchCounts`).
 
 The arrays grow (doubling) between expansions, never inside one: the kernel checks that one
 expansion's successors fit first (an array variable that the inner loop may reassign would
@@ -34,18 +34,18 @@ GENERATED = 1  # feasible successors generated
 REOPENED = 2  # closed nodes reopened
 N_NODES = 3  # nodes stored
 WALK = 4  # 1: the goal's plan continues with a known walk (the incumbent rule)
-STALLED = 5  # 1: the stall rule ended the search
-SIZE = 6  # entries in the f-heap
-LB_SIZE = 7  # entries in the LB-heap
-INC_NODE = 8  # the incumbent's node (-1: none)
-BEST_TERM = 9  # the cheapest terminal node found (-1: none)
-POPS = 10  # selections since the first incumbent (the focal policy)
-CLEANUPS = 11  # cleanup expansions among them
-LB_ONLY = 12  # 1: every selection is a cleanup, the f-heap is no longer filled
-STATUS = 13  # the search's status (STATUS_* above)
-GOAL = 14  # the node returned (-1: none)
-NEXT = 15  # the node to expand next (-1: the search stopped)
-N_INT_SLOTS = 16
+N_COUNTS = 5  # the slots above are the returned counts
+SIZE = 5  # entries in the f-heap
+LB_SIZE = 6  # entries in the LB-heap
+INC_NODE = 7  # the incumbent's node (-1: none)
+BEST_TERM = 8  # the cheapest terminal node found (-1: none)
+POPS = 9  # selections since the first incumbent (the focal policy)
+CLEANUPS = 10  # cleanup expansions among them
+LB_ONLY = 11  # 1: every selection is a cleanup, the f-heap is no longer filled
+STATUS = 12  # the search's status (STATUS_* above)
+GOAL = 13  # the node returned (-1: none)
+NEXT = 14  # the node to expand next (-1: the search stopped)
+N_INT_SLOTS = 15
 # ---- float slots
 INC_COST = 0  # the incumbent's cost [J] (inf: none)
 BEST_TERM_COST = 1  # the cheapest terminal node's g + terminal cost [J]
@@ -58,8 +58,7 @@ class Nodes(NamedTuple):
     best g seen, also for INCONS), ``hb`` its h_bound [J], ``parent``, the first step's
     ``acc`` [m/s^2], the lane change ``lcs`` its step starts, ``term`` its terminal cost [J]
     (-1: not terminal), ``closed``, ``incons`` (in ARA*'s INCONS), expansion ``order`` (-1:
-    never), ``ho`` the ordering h (NaN: not read yet) and ``rho`` a deferred node's key
-    ratio h_key / h_bound."""
+    never) and ``ho`` the ordering h (NaN: not read yet)."""
 
     keys: np.ndarray
     g: np.ndarray
@@ -73,7 +72,6 @@ class Nodes(NamedTuple):
     incons: np.ndarray
     order: np.ndarray
     ho: np.ndarray
-    rho: np.ndarray
 
 
 class Workspace(NamedTuple):
@@ -102,7 +100,6 @@ def _new_nodes(cap):  # type: ignore[no-untyped-def]
         np.zeros(cap, dtype=np.bool_),
         np.empty(cap, dtype=np.int64),
         np.empty(cap, dtype=np.float64),
-        np.ones(cap, dtype=np.float64),
     )
 
 
@@ -152,7 +149,6 @@ def _grown_nodes(N):  # type: ignore[no-untyped-def]
         grow_array(N.incons),
         grow_array(N.order),
         grow_array(N.ho),
-        grow_array(N.rho),
     )
 
 

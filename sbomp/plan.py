@@ -31,8 +31,6 @@ STATS_COUNTS = (
     "certified_start",
     "incumbent",
     "rollout",
-    "prelude",
-    "prelude_expanded",
     "fallback",
 )
 
@@ -44,7 +42,7 @@ class SearchStats(TypedDict):
     The flags and h_ML's own figures are 0 where they do not apply.
     """
 
-    expanded: int  # nodes expanded (h_ML: its prelude's and its search's; a walk: its steps)
+    expanded: int  # nodes expanded (a walk: its steps)
     generated: int  # successors generated
     reopened: int  # closed nodes reopened with a better g
     nodes: int  # search nodes stored (the largest search's)
@@ -61,8 +59,6 @@ class SearchStats(TypedDict):
     incumbent: int  # 1: the plan ends with an incumbent's walk (CONVENTIONS 20)
     rollout: int  # 1: the plan is the learned rollout's (CONVENTIONS 23)
     rollout_seconds: float  # h_ML: the learned rollout (counted in inference_seconds)
-    prelude: int  # 1: the model-free prelude gave the plan (CONVENTIONS 24)
-    prelude_expanded: int  # the prelude's expansions (counted in expanded)
     fallback: int  # 1: outside the model's support, the anchor's A* was run
 
 

@@ -15,15 +15,13 @@ import numpy as np
 class SearchCounts(NamedTuple):
     """The kernel's counters: nodes expanded, successors generated, closed nodes reopened,
     nodes stored; ``incumbent_walk`` 1 when the goal node's plan continues with a known walk
-    (the incumbent rule, CONVENTIONS 20: the caller rebuilds it), ``stalled`` 1 when the stall
-    rule ended the search (CONVENTIONS 24)."""
+    (the incumbent rule, CONVENTIONS 20: the caller rebuilds it)."""
 
     expanded: int
     generated: int
     reopened: int
     nodes: int
     incumbent_walk: int
-    stalled: int
 
 
 class SearchResult(NamedTuple):
@@ -71,30 +69,20 @@ class IncumbentRule(NamedTuple):
     """The incumbent rule of a search (CONVENTIONS 20; :func:`sbomp.astar.astar`): the known
     plans ``plan_memo`` (U + 1 per state, written by the ordering heuristic as it evaluates),
     the bound ``epsilon``, the ``cleanup`` share in [0, 1] (the focal policy: that share of the
-    expansions after the first incumbent take the node of least g + h_bound), beta ``inherit``
-    in [0, 1] of the deferred keys, the ``initial`` incumbent's cost [J] (a plan from the start
-    known before the search; inf: none), the stall rule (``stall_after`` expansions, 0: never;
-    ``stall_ratio`` r: stop once the incumbent costs more than r eps LB) and the walk probes'
-    ``probe_every`` (0: never)."""
+    expansions after the first incumbent take the node of least g + h_bound), the
+    ``initial`` incumbent's cost [J] (a plan from the start known before the search; inf:
+    none) and the walk probes' ``probe_every`` (0: never)."""
 
     plan_memo: np.ndarray
     epsilon: float
     cleanup: float = 0.0
-    inherit: float = 0.0
     initial: float = np.inf
-    stall_after: int = 0
-    stall_ratio: float = 0.0
     probe_every: int = 0
 
     def checked(self) -> IncumbentRule:
         """The rule, its numbers checked (a ValueError naming the field) and typed."""
-        for name in ("cleanup", "inherit"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name}: must lie in [0, 1], got {value}")
-        n, r = int(self.stall_after), float(self.stall_ratio)
-        if n < 0 or (n > 0 and not r >= 1.0):
-            raise ValueError(f"stall: (n >= 0, ratio >= 1) required, got {(n, r)}")
+        if not 0.0 <= self.cleanup <= 1.0:
+            raise ValueError(f"cleanup: must lie in [0, 1], got {self.cleanup}")
         if self.probe_every < 0:
             raise ValueError(f"probe_every: must be >= 0, got {self.probe_every}")
         if not self.epsilon >= 1.0:
@@ -103,9 +91,6 @@ class IncumbentRule(NamedTuple):
             self.plan_memo,
             float(self.epsilon),
             float(self.cleanup),
-            float(self.inherit),
             float(self.initial),
-            n,
-            r,
             int(self.probe_every),
         )

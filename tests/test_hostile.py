@@ -438,7 +438,7 @@ def _cmdline(pid: int) -> str:
         (["--max-expansions", "-5"], "--max-expansions: must be an integer >= 1"),
         (["--epsilon", "inf"], "--epsilon: must be finite"),
         (["--epsilon", "0.5"], "--epsilon: must be >= 1"),
-        (["--prelude", "x"], "--prelude: invalid int value"),
+        (["--probe", "x"], "--probe: invalid int value"),
     ],
 )
 def test_bad_plan_options_are_refused(argv: list[str], needle: str) -> None:

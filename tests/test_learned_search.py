@@ -39,12 +39,8 @@ from sbomp.suite import builtin_scenario
         ("epsilon", 0.9, "epsilon: must be >= 1"),
         ("epsilon", math.nan, "epsilon: must be >= 1"),
         ("policy", "greedy", "policy: unknown"),
-        ("inflation", 1.5, "inflation: must lie in"),
         ("cleanup", -0.1, "cleanup: must lie in"),
-        ("inherit", math.nan, "inherit: must lie in"),
-        ("prelude", -1, "prelude: must be an integer"),
         ("probe_every", 2.5, "probe_every: must be an integer"),
-        ("prelude_stall", (8, 0.5), "stall: "),
         ("rollout", 1, "rollout: must be true or false"),
     ],
 )
@@ -60,20 +56,18 @@ def test_presets_are_data_next_to_the_checkpoint(tmp_path: Path) -> None:
     replaces them, and a bad one is refused naming the file and the field."""
     shipped = presets_for(None)
     cfg = preset("dp", 1.25)
-    assert (cfg.cleanup, cfg.probe_every, cfg.inherit) == (
-        shipped["dp"].cleanup,
-        shipped["dp"].probe_every,
-        0.0 if 1.25 < shipped["dp"].inherit_from else 1.0,
-    )
+    assert (cfg.cleanup, cfg.probe_every) == (shipped["dp"].cleanup, shipped["dp"].probe_every)
     assert preset("dp", 1.25, incumbent=False).policy == "astar"
-    with pytest.raises(ValueError, match="cleanups: unknown option"):
-        preset("dp", 1.25, cleanups=0.5)
+    # (inherit, inflation, prelude and its stall rule: deleted by the knob ablation, issue 33)
+    for gone in ("cleanups", "inherit", "inflation", "prelude", "stall"):
+        with pytest.raises(ValueError, match=f"{gone}: unknown option"):
+            preset("dp", 1.25, **{gone: 0.5})
     ck = tmp_path / "mine.json"
     shutil.copy(DEFAULT_CHECKPOINT, ck)
     raw = json.loads((DEFAULT_CHECKPOINT.parent / "h_ml_search.json").read_text())
-    raw["anchors"]["st"]["prelude"] = 7
+    raw["anchors"]["st"]["probe_every"] = 7
     (tmp_path / "mine_search.json").write_text(json.dumps(raw))
-    assert preset("st", 1.1, str(ck)).prelude == 7
+    assert preset("st", 1.1, str(ck)).probe_every == 7
     raw["anchors"]["st"]["cleanup"] = 2.0
     bad = tmp_path / "bad_search.json"
     bad.write_text(json.dumps(raw))
@@ -166,7 +160,7 @@ def test_a_deadline_spent_between_stages_ends_the_run_with_the_incumbent() -> No
 def test_the_cli_refuses_a_bad_learned_setting_naming_it(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    argv = ["plan", "builtin:free_road", "--heuristic", "ml", "--prelude", "-1"]
+    argv = ["plan", "builtin:free_road", "--heuristic", "ml", "--probe", "-1"]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "error: prelude: must be an integer >= 0, got -1" in err and "Traceback" not in err
+    assert "error: probe_every: must be an integer >= 0, got -1" in err and "Traceback" not in err

@@ -32,6 +32,7 @@ from sbomp.learning.features import anchor_context, batch_features, feature_name
 from sbomp.learning.heuristic import (
     DEFAULT_CHECKPOINT,
     CheckpointError,
+    MlpWeights,
     anchor_walks,
     load_checkpoint,
     mlp_forward,
@@ -356,7 +357,7 @@ def test_numba_inference_matches_torch(tiny_checkpoint: Path) -> None:
         W = ck.weights[a]
         h1, h2 = np.zeros(W[0].shape[0]), np.zeros(W[2].shape[0])
         for r in range(len(X)):
-            zz, ll = mlp_forward(*W, X[r].astype(np.float64), h1, h2)
+            zz, ll = mlp_forward(MlpWeights(*W), X[r].astype(np.float64), h1, h2)
             assert zz == pytest.approx(float(z[r]), abs=1e-4)
             assert ll == pytest.approx(float(logit[r]), abs=1e-4)
 
@@ -534,45 +535,6 @@ def test_cleanup_expansions_raise_the_lower_bound_the_incumbent_rule_needs() -> 
     for bad in (-0.5, 1.5, math.nan):
         with pytest.raises(ValueError, match="cleanup: must lie in"):
             plan_with_learned_heuristic(inst, epsilon=1.1, cleanup=bad)
-
-
-def test_inherited_keys_save_evaluations_and_keep_the_bound() -> None:
-    """With deferred nodes queued at their parent's key ratio (beta = 1, CONVENTIONS 22) the
-    cleanup expansions take nodes the model has not evaluated, so the search evaluates fewer
-    nodes than with lower-bound keys (beta = 0); every beta keeps cost <= eps C* and the
-    lower bound <= C*, and the plans pass the checker. The default is beta = 1 for h_ST, and
-    for h_DP from eps 1.5 on."""
-    from sbomp.learning.heuristic import inherit_beta
-
-    for name, anchor, eps in (
-        ("lane_change_ban", "st", 1.05),
-        ("lane_change_ban", "st", 1.1),
-        ("lane_change_ban", "dp", 1.1),
-        ("stop_and_go", "dp", 1.25),
-    ):
-        inst = PlanningInstance(builtin_scenario(name))
-        c_star = inst.oracle()[1]
-        # (share 0.75 and no rollout: with h_DP's defaults, rollout and share 1, deferred
-        # nodes are seldom read, CONVENTIONS 23)
-        kw = {"cleanup": 0.75, "rollout": False}
-        plans = {
-            b: plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, inherit=b, **kw)
-            for b in (0.0, 0.5, 1.0)
-        }
-        for b, plan in plans.items():
-            assert plan.cost <= eps * c_star * (1 + 1e-9), (name, anchor, eps, b)
-            assert plan.lower_bound <= c_star * (1 + 1e-9), (name, anchor, eps, b)
-            assert not _problems(inst, plan, c_star), (name, anchor, eps, b)
-        ev = {b: p.stats["evaluations"] for b, p in plans.items()}
-        assert ev[1.0] < ev[0.0], (name, anchor, eps, ev)
-        default = plan_with_learned_heuristic(inst, epsilon=eps, anchor=anchor, **kw)
-        beta = inherit_beta(anchor, eps)
-        assert beta == (1.0 if anchor == "st" or eps >= 1.5 else 0.0)
-        assert default.stats["expanded"] == plans[beta].stats["expanded"], (name, anchor, eps)
-        assert default.stats["evaluations"] == ev[beta], (name, anchor, eps)
-    for bad in (-0.5, 1.5, math.nan):
-        with pytest.raises(ValueError, match="inherit: must lie in"):
-            plan_with_learned_heuristic(inst, epsilon=1.1, inherit=bad)
 
 
 def test_lazy_field_equals_dense_field() -> None:
@@ -963,104 +925,6 @@ def test_a_search_stopped_by_its_budget_returns_the_cheapest_known_plan() -> Non
     assert plan.cost == pytest.approx(roll.cost, rel=1e-12)
     assert plan.lower_bound <= c_star * (1 + 1e-9)
     assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
-
-
-def test_the_prelude_settles_a_short_search_without_the_model() -> None:
-    """Random scenario 17, h_ST, eps 1.05: the start certificate does not settle it, the
-    model-free prelude (CONVENTIONS 24) does within its budget: no situation tables built, no
-    model evaluation, a plan within eps C* that the independent checker accepts."""
-    from sbomp.scenario import scenario_to_dict
-    from verification.checker import check_plan
-
-    inst = PlanningInstance(random_scenario(17, small=False))
-    c_star = inst.oracle()[1]
-    plan = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st")
-    assert plan.stats["certified_start"] == 0 and plan.stats["prelude"] == 1
-    assert plan.stats["evaluations"] == 0
-    assert plan.stats["expanded"] == plan.stats["prelude_expanded"] <= preset("st", 1.05).prelude
-    assert not any(k.startswith("situation") for k in inst.build_seconds)
-    assert plan.status == "bounded" and plan.cost <= 1.05 * c_star * (1 + 1e-9)
-    assert check_plan(scenario_to_dict(inst.scenario), plan.to_dict()).ok
-
-
-def test_the_prelude_proves_an_infeasible_instance_without_the_model() -> None:
-    """Random scenario 7 (C* = inf with a safe start and a first step): the prelude empties
-    OPEN within its budget, and the plan is ``infeasible`` as the anchor's own A* says."""
-    inst = PlanningInstance(random_scenario(7, small=False))
-    assert inst.oracle()[1] == math.inf
-    plan = plan_with_learned_heuristic(inst, epsilon=1.5, anchor="st")
-    assert plan.status == "infeasible" and plan.stats["prelude"] == 1
-    assert plan.stats["evaluations"] == 0 and plan.stats["certified_start"] == 0
-    assert inst.plan("st").status == "infeasible"
-
-
-def test_a_prelude_that_does_not_settle_hands_over_to_the_same_learned_search() -> None:
-    """Random scenario 14, h_ST, eps 1.05: 128 prelude expansions do not end it; the learned
-    search that follows is the search without a prelude (the same plan, its expansions counted
-    with the prelude's), and the two share the caller's expansion budget."""
-    inst = PlanningInstance(random_scenario(14, small=False))
-    with_pre = plan_with_learned_heuristic(
-        inst, epsilon=1.05, anchor="st", prelude=128, stall=(0, 0.0)
-    )
-    without = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=0)
-    assert with_pre.stats["prelude"] == 0 and with_pre.stats["prelude_expanded"] == 128
-    assert with_pre.stats["expanded"] == without.stats["expanded"] + 128
-    assert with_pre.stats["evaluations"] == without.stats["evaluations"] > 0
-    assert with_pre.states == without.states and with_pre.cost == without.cost
-    for budget in (10, 140):  # below the prelude's own budget, and above it
-        opts = SearchOptions(max_expansions=budget)
-        capped = plan_with_learned_heuristic(
-            inst, epsilon=1.05, anchor="st", prelude=128, options=opts, stall=(0, 0.0)
-        )
-        assert capped.stats["expanded"] <= budget
-        assert capped.stats["prelude"] == (1 if budget <= 128 else 0)
-
-
-def test_a_stalled_prelude_hands_over_early_to_the_same_learned_search() -> None:
-    """Random scenario 20, h_ST, eps 1.05, the stall rule (16, 1): the prelude hands over as
-    soon as it has expanded 16 nodes and holds an incumbent it has not proven (the kernel's
-    stall flag set, status budget); the learned search that follows is the one without a
-    prelude, and a stall ratio no incumbent reaches never hands over early."""
-    from sbomp.learning.heuristic import _give_back, anchor_walks
-    from sbomp.learning.stages import Deadline, LearnedRun, prelude_stage
-
-    inst = PlanningInstance(random_scenario(20, small=False))
-    early = plan_with_learned_heuristic(
-        inst, epsilon=1.05, anchor="st", prelude=128, stall=(16, 1.0)
-    )
-    without = plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", prelude=0)
-    n_pre = early.stats["prelude_expanded"]
-    assert early.stats["prelude"] == 0 and 16 <= n_pre < 128
-    assert early.stats["expanded"] == without.stats["expanded"] + n_pre
-    assert early.states == without.states and early.cost == without.cost
-    assert inst.last_search is not None
-    ck = load_checkpoint(None)
-    walks = anchor_walks(inst, "st")
-    cfg = preset("st", 1.05, prelude=128, stall=(16, 1.0))
-    run = LearnedRun(inst, cfg, ck, SearchOptions(), Deadline(60.0), walks, 0.0, 0.0)
-    got = prelude_stage(run)
-    _give_back(walks.memo)
-    assert got is None and run.prelude is not None and run.prelude["expanded"] == n_pre
-    pre_res = inst.last_search
-    assert pre_res.status == 2 and pre_res.counts.stalled == 1  # STATUS_BUDGET, stalled
-    never = plan_with_learned_heuristic(
-        inst, epsilon=1.05, anchor="st", prelude=128, stall=(16, 1e9)
-    )
-    assert never.stats["prelude_expanded"] == 128
-    with pytest.raises(ValueError, match="stall"):
-        plan_with_learned_heuristic(inst, epsilon=1.05, anchor="st", stall=(16, 0.5))
-
-
-def test_the_prelude_field_holds_a_situation_of_the_built_type() -> None:
-    """The prelude's placeholder situation has the numba type of a built one (so the field
-    type, and the A* kernel's compiled specialisation, are the learned search's own)."""
-    import numba
-
-    from sbomp.learning.heuristic import no_situation, situation_of
-
-    inst = PlanningInstance(builtin_scenario("dense_3_lane"))
-    sit = situation_of(inst, load_checkpoint(None).representation)
-    assert numba.typeof(no_situation()) == numba.typeof(sit)
 
 
 _WARM_UP_CHECK = """

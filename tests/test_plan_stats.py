@@ -65,27 +65,24 @@ def test_every_heuristic_and_exit_has_the_same_stats(name: str) -> None:
 
 
 def test_h_ml_exits_have_the_same_stats() -> None:
-    """The start certificate, the prelude, the rollout and the learned search: each exit seen
+    """The start certificate, the rollout and the learned search: each exit seen
     on the built-in suite gives the same keys (and the flags say which exit it was)."""
     seen = set()
     runs = (
         ("free_road", "dp", 1.05, {}),  # the start certificate
         ("red_light_arrival", "dp", 1.05, {}),  # the learned search
-        ("lane_change_ban", "st", 1.1, {}),  # the prelude hands over; the rollout's plan
-        ("receding_vehicle", "dp", 1.05, {"prelude": 10**5}),  # the prelude's plan
+        ("lane_change_ban", "st", 1.1, {}),  # the rollout's plan
         ("no_collision_free_plan", "dp", 1.05, {}),  # infeasible
     )
     for name, anchor, eps, kw in runs:
         inst = PlanningInstance(builtin_scenario(name))
         plan = inst.plan("ml", epsilon=eps, anchor=anchor, learned=kw)
         stats = _valid(plan)
-        flags = ("certified_start", "prelude", "rollout")
+        flags = ("certified_start", "rollout")
         seen.add(next((f for f in flags if stats[f]), "search"))
-        if stats["prelude_expanded"] and not stats["prelude"]:
-            seen.add("prelude handed over")
         assert stats["table_seconds"] > 0.0
         assert stats["lattice_seconds"] == inst.build_seconds["lattice"]
-    assert seen == {"certified_start", "search", "prelude handed over", "rollout", "prelude"}
+    assert seen == {"certified_start", "search", "rollout"}
 
 
 @pytest.mark.parametrize("heuristic", ["st", "ml"])

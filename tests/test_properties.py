@@ -240,7 +240,6 @@ def test_property_start_certificate(sc: Scenario, anchor: str, epsilon: float) -
     epsilon=st.sampled_from((1.05, 1.1, 1.25, 1.5, 2.0)),
     certify_start=st.booleans(),
     cleanup=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
-    inherit=st.sampled_from((None, 0.0, 1.0)) | st.floats(0.0, 1.0),
     rollout=st.sampled_from((None, True, False)),
 )
 def test_property_learned(
@@ -249,20 +248,18 @@ def test_property_learned(
     epsilon: float,
     certify_start: bool,
     cleanup: float | None,
-    inherit: float | None,
     rollout: bool | None,
 ) -> None:
     """The h_ML planner with the incumbent rule (CONVENTIONS 20) returns cost <= eps C*, with
-    any share of cleanup expansions, any beta of the deferred keys' inheritance
-    (CONVENTIONS 22), with or without the learned rollout (CONVENTIONS 23), and its plans,
-    which may end with a walk or be the rollout's, pass the independent checker."""
+    any share of cleanup expansions, with or without the learned rollout (CONVENTIONS 23),
+    and its plans, which may end with a walk or be the rollout's, pass the independent
+    checker."""
     res = P.learned(
         sc,
         anchor,
         epsilon,
         certify_start=certify_start,
         cleanup=cleanup,
-        inherit=inherit,
         rollout=rollout,
     )
     _check("test_property_learned", sc, res)

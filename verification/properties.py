@@ -23,7 +23,7 @@ Properties:
                         its plan has cost C* and passes the checker; with eps > 1 a walk of
                         U <= eps LB (CONVENTIONS 20) costs <= eps C*
 ``learned``             the h_ML planner (shipped checkpoint; start certificate, incumbent
-                        rule, share of cleanup expansions and key inheritance as chosen)
+                        rule and share of cleanup expansions as chosen)
                         returns cost <= eps C*
 ``learned_rollout``     h_ML's learned rollout (CONVENTIONS 23) is a real plan: accepted by
                         the checker, cost >= C*; none where C* is inf
@@ -656,15 +656,13 @@ def learned(
     certify_start: bool = True,
     incumbent: bool = True,
     cleanup: float | None = None,
-    inherit: float | None = None,
     rollout: bool | None = None,
 ) -> PropertyResult:
     """The h_ML planner (the shipped checkpoint, the lazy field, reopening) returns cost
     <= eps C*, with the start certificate (CONVENTIONS 19), the incumbent rule
     (CONVENTIONS 20) and the learned rollout (CONVENTIONS 23; None: the anchor's choice) on
-    or off, with any share of cleanup expansions and any beta of the deferred keys'
-    inheritance (None: the defaults; CONVENTIONS 22); its plan passes the checker, its lower
-    bound is <= C*."""
+    or off, with any share of cleanup expansions (None: the default); its plan passes the
+    checker, its lower bound is <= C*."""
     from sbomp.learning.heuristic import plan_with_learned_heuristic
 
     inst = instance(source)
@@ -678,7 +676,6 @@ def learned(
             certify_start=certify_start,
             incumbent=incumbent,
             cleanup=cleanup,
-            inherit=inherit,
             rollout=rollout,
         )
     params = {
@@ -687,7 +684,6 @@ def learned(
         "certify_start": certify_start,
         "incumbent": incumbent,
         "cleanup": cleanup,
-        "inherit": inherit,
         "rollout": rollout,
     }
     return _search_result("learned", params, inst, plan, c_star, epsilon)

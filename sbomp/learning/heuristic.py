@@ -6,11 +6,9 @@ time the search asks for it, and memoised: the kernel reads ``h_order[i, lane, c
 :class:`FieldView` of its parts with an ``operator.getitem`` overload, and that answers with
 
     h = h_A                                        where a walk certifies h_* = h_A,
-    h = clamp(min(w (h_A + e_scale * max(z, 0)), U_min), h_A, eps * h_A)   otherwise,
+    h = clamp(min(h_A + e_scale * max(z, 0), U_min), h_A, eps * h_A)   otherwise,
     h = eps * h_A                                  where the dead-end logit fires (U_min = inf),
 
-(w = 1 + lambda (eps - 1), the inflation lambda of the learned search's config: its presets,
-sbomp/data/h_ml_search.json, give 0 for h_DP and 0.5 for h_ST)
 from the node's features (:func:`sbomp.learning.features.node_features`: the situation grid
 seen from the node's virtual obstacle, and the anchor's own-lane walks with their upper
 bounds U) and the exported MLP weights, evaluated in numba. It is a value field over the whole
@@ -45,7 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache, wraps
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -72,12 +70,8 @@ from sbomp.learning.features import (
 )
 from sbomp.learning.representation import (
     FEATURE_VERSION,
-    N_CHANNELS,
-    SCALAR_FIELDS,
     RepresentationConfig,
     Situation,
-    SituationGrid,
-    build_situation,
     config_difference,
     grid_shape,
     instance_scalars,
@@ -379,9 +373,7 @@ FIELD_NAMES = (
     "plan_log",
     "plan_count",
     "eps",
-    "weight",
     "dead_threshold",
-    "model",
     "buf",
     "h1",
     "h2",
@@ -430,9 +422,29 @@ def _new_field(values: tuple[Any, ...]) -> LazyField:
     return field  # type: ignore[no-any-return]
 
 
+class MlpWeights(NamedTuple):
+    """The exported MLP of one anchor (:func:`_weights`' shapes): W1 (h1, n_f), b1 (h1),
+    W2 (h2, h1), b2 (h2), W3 (2, h2), b3 (2)."""
+
+    W1: np.ndarray
+    b1: np.ndarray
+    W2: np.ndarray
+    b2: np.ndarray
+    W3: np.ndarray
+    b3: np.ndarray
+
+
+@numba.njit(cache=True, inline="always")
+def field_mlp(V):  # type: ignore[no-untyped-def]
+    """The MLP weights of a field's :class:`FieldView` (views, no copy)."""
+    return MlpWeights(V.W1, V.b1, V.W2, V.b2, V.W3, V.b3)
+
+
 @numba.njit(fastmath=True, **NO_REFCOUNT)
-def mlp_forward(W1, b1, W2, b2, W3, b3, x, h1, h2):  # type: ignore[no-untyped-def]
-    """The exported MLP on one feature vector: (excess z, dead logit)."""
+def mlp_forward(mlp, x, h1, h2):  # type: ignore[no-untyped-def]
+    """The exported MLP (:class:`MlpWeights`) on one feature vector ``x``, ``h1`` and ``h2``
+    the hidden layers' buffers: (excess z, dead logit)."""
+    W1, b1, W2, b2, W3, b3 = mlp
     for u in range(W1.shape[0]):
         acc = b1[u]
         for f in range(W1.shape[1]):
@@ -461,8 +473,8 @@ def record_plan(V, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
 
 @numba.njit(cache=True, inline="always")
 def record_walks(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """Record the anchor walks' U_min of a non-terminal state as its plan (no model: the
-    prelude's evaluations and the search's walk probes)."""
+    """Record the anchor walks' U_min of a non-terminal state as its plan (the search's walk
+    probes)."""
     u_own, u_left, u_right = walk_bounds(V.lat, V.ctx, i, lane, c, j, k)
     record_plan(V, i, lane, c, j, k, min(u_own, min(u_left, u_right)))
 
@@ -484,9 +496,6 @@ def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         return np.inf, False
     if not state_ok(L, i, lane, c, j, k):  # never entered: any value in the band will do
         return h_a, False
-    if not V.model:  # the prelude (CONVENTIONS 24): the anchor's value, the walks' plans recorded
-        record_walks(V, i, lane, c, j, k)
-        return h_a, False
     # the own-lane walk certifying h_* = h_A ends it early (same value; the walk is memoised,
     # so node_features reads it back for free when it does not)
     if S.walks:
@@ -499,11 +508,11 @@ def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         record_plan(V, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
         return h_a, False
-    z, logit = mlp_forward(V.W1, V.b1, V.W2, V.b2, V.W3, V.b3, V.buf, V.h1, V.h2)
+    z, logit = mlp_forward(field_mlp(V), V.buf, V.h1, V.h2)
     if logit > V.dead_threshold and not u_min < np.inf:
         h = V.eps * h_a
     else:
-        h = min(V.weight * (h_a + A.e_scale * max(z, 0.0)), u_min)
+        h = min(h_a + A.e_scale * max(z, 0.0), u_min)
     return min(max(h, h_a), V.eps * h_a), True
 
 
@@ -667,33 +676,31 @@ def anchor_walks(inst: Any, anchor: str) -> AnchorWalks:
     )
 
 
+#: states whose evaluation a field logs (the re-timing of the inference, :func:`inference_seconds`)
+FIELD_LOG_SIZE = 2048
+
+
 def make_field(
     inst: Any,
     ck: Checkpoint,
     anchor: str,
     epsilon: float,
     sit: Situation | None = None,
-    log_size: int = 2048,
     walks: AnchorWalks | None = None,
-    inflation: float = 0.0,
-    model: bool = True,
-    owns_walks: bool = True,
 ) -> FieldHandle:
-    """The lazy clamped field of an instance (anchor tables are built if needed). ``walks``:
-    the anchor context to use, with the walks already memoised in it (with ``owns_walks`` it
-    then belongs to the field: its memo goes back to the pool with the field's); default a
-    fresh one. ``inflation`` lambda: the model's estimate is multiplied by 1 + lambda (eps - 1)
-    before the cap and the clamp (CONVENTIONS 21). ``model=False``: the prelude's field
-    (CONVENTIONS 24): every value is h_A, the walks' plans are recorded, the model and the
-    situation are never read (``sit`` default :func:`no_situation`)."""
+    """The lazy clamped field of an instance (anchor tables are built if needed) with the
+    situation ``sit`` (default: the instance's, :func:`situation_of`). ``walks``: the anchor
+    context to use, with the walks already memoised in it; it then belongs to the field (its
+    memo goes back to the pool with the field's); default a fresh one. The field logs the
+    first :data:`FIELD_LOG_SIZE` states it evaluates (the re-timing of the inference)."""
     walks = walks if walks is not None else anchor_walks(inst, anchor)
     field_memo = MEMO_POOL.take(inst.shape)
     plan_memo = MEMO_POOL.take(inst.shape)
     if sit is None:
-        sit = situation_of(inst, ck.representation) if model else no_situation()
+        sit = situation_of(inst, ck.representation)
     W1, b1, W2, b2, W3, b3 = ck.weights[anchor]
     counter = np.zeros(1, dtype=np.int64)
-    log = np.zeros((log_size, 5), dtype=np.int64)
+    log = np.zeros((FIELD_LOG_SIZE, 5), dtype=np.int64)
     values = (
         sit,
         inst.lattice,
@@ -711,9 +718,7 @@ def make_field(
         plan_memo.log,
         plan_memo.count,
         float(epsilon),
-        1.0 + float(inflation) * (float(epsilon) - 1.0),
         float(ck.dead_threshold),
-        bool(model),
         np.zeros(W1.shape[1]),
         np.zeros(W1.shape[0]),
         np.zeros(W2.shape[0]),
@@ -722,18 +727,8 @@ def make_field(
     )
     field = _new_field(values)
     # the memos go back to the pool (zeroed) once the field is gone
-    owned = (walks.memo, field_memo, plan_memo) if owns_walks else (field_memo, plan_memo)
-    weakref.finalize(field, _give_back, *owned)
+    weakref.finalize(field, _give_back, walks.memo, field_memo, plan_memo)
     return FieldHandle(field, walks.ctx, counter, log, field_memo.array, plan_memo.array, values)
-
-
-@lru_cache(maxsize=1)
-def no_situation() -> Situation:
-    """A situation of no cells, of the numba type of every built one (built by the same
-    :func:`build_situation` from an empty grid, so the prelude's field shares the kernel's
-    compiled specialisation); only the prelude's field holds it, and it never reads it."""
-    empty = SituationGrid(np.zeros((N_CHANNELS, 0, 0, 0), np.uint8), 0.0, 0.0, 1.0, 1.0)
-    return build_situation(empty, dict.fromkeys(SCALAR_FIELDS, 0.0), RepresentationConfig())
 
 
 def _give_back(*memos: Memo) -> None:
@@ -790,17 +785,17 @@ def plan_with_learned_heuristic(
     its fields (None: the checkpoint's presets); ``settings``: ``anchor`` (dp, the paper, or
     st), ``epsilon``, ``checkpoint`` (None: the shipped one) and any other field of the config
     (:func:`sbomp.learning.search_config.preset`: ``incumbent``, ``cleanup``, ``rollout``,
-    ``prelude``, ``stall``, ``probe_every``...; None: the preset). ``options``: the search
+    ``probe_every``...; None: the preset). ``options``: the search
     budgets; ``options.max_seconds`` is one deadline for the whole pipeline, tables included
     (issue 28). ``expect``: the representation the checkpoint must have been trained on.
 
-    The plan runs the stages of :mod:`sbomp.learning.stages` (start certificate, prelude,
+    The plan runs the stages of :mod:`sbomp.learning.stages` (start certificate,
     situation tables, learned rollout, learned search) until one gives the plan; its
     heuristic is ``ml-<anchor>``. Its stats add ``table_seconds`` (the anchor tables and the
     situation tables this plan used, charged in full when cached), ``inference_seconds``
     (the model's evaluations, measured by re-timing the evaluated states, the field's set-up
     and the rollout), ``search_seconds`` (the rest of ``seconds``), ``evaluations``, the exit
-    flags (``certified_start``, ``prelude``, ``rollout``, ``incumbent``) and ``wall_seconds``
+    flags (``certified_start``, ``rollout``, ``incumbent``) and ``wall_seconds``
     (the whole call without table building and re-timing).
 
     ``dense=True`` computes the field on every reachable state first and plans through
@@ -874,14 +869,6 @@ def inference_seconds(fld: FieldHandle) -> tuple[float, float]:
     return spent * n_eval / n_log, spent
 
 
-def inherit_beta(anchor: str, epsilon: float) -> float:
-    """beta of the search's key inheritance for an anchor and eps (the presets'
-    ``inherit_from``: 1 from it on, else 0)."""
-    from sbomp.learning.search_config import preset
-
-    return preset(anchor, epsilon).inherit
-
-
 def walk_tail(
     L: Any, ctx: AnchorContext, res: Any
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
@@ -891,13 +878,24 @@ def walk_tail(
     from sbomp.planner import decode_state
 
     i, lane, c, j, k = decode_state(L, int(res.keys[res.goal]))
+    states, acc, total, lcs = _cheapest_walk_from(L, ctx, (i, lane, c, j, k))
+    if not total < math.inf:  # the kernel only takes walks of finite cost
+        raise RuntimeError("incumbent: every walk from the goal state meets a dead end")
+    return states, acc, total, lcs
+
+
+def _cheapest_walk_from(
+    L: Any, ctx: AnchorContext, state: tuple[int, int, int, int, int]
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The cheapest anchor walk from a non-terminal lattice ``state`` (i, lane, c, j, k):
+    (states [n, 5], accelerations [m/s^2], cost [J], inf: none; the lane change each step
+    starts)."""
+    i, lane, c, j, k = (int(x) for x in state)
     n_rows = L.i_horizon - i
     states = np.zeros((n_rows, 5), dtype=np.int64)
     acc = np.zeros(n_rows)
     cost = np.zeros(n_rows)
     n, total, first_lc = cheapest_walk(L, ctx, i, lane, c, j, k, states, acc, cost)
-    if not total < math.inf:  # the kernel only takes walks of finite cost
-        raise RuntimeError("incumbent: every walk from the goal state meets a dead end")
     lcs = np.zeros(n, dtype=np.int64)
     lcs[:1] = first_lc
     return states[:n], acc[:n], float(total), lcs
@@ -966,7 +964,8 @@ def warm_up(
     so the search path would otherwise first load inside a timed plan), and the kernels that
     only some plans call from Python: the start's safety check of an infeasible start
     certificate (:func:`infeasible_plan`) and, per anchor, the re-timing of the model's
-    evaluations (:func:`_retime`, typed by the field). No-op when the default checkpoint is
+    evaluations (:func:`_retime`, typed by the field) and the walk that ends an incumbent's
+    plan (:func:`walk_tail`, on a state of the first layer). No-op when the default checkpoint is
     asked for and not there."""
     if checkpoint is None and not DEFAULT_CHECKPOINT.exists():
         return
@@ -982,6 +981,7 @@ def warm_up(
             )
         field = make_field(inst, load_checkpoint(checkpoint), anchor, 1.1)
         _retime(field.field, field.log, 0)
+        _cheapest_walk_from(inst.lattice, field.ctx, (0, inst.lattice.lane0, 0, 0, 0))
     inst.start_is_safe()
 
 

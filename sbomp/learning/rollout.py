@@ -26,7 +26,7 @@ from numba.typed import Dict
 
 from sbomp.kernels import NO_REFCOUNT, start_safe, state_key
 from sbomp.learning.features import anchor_value, certified, cheapest_walk, node_features
-from sbomp.learning.heuristic import mlp_forward, record_plan
+from sbomp.learning.heuristic import field_mlp, mlp_forward, record_plan
 from sbomp.plan import Plan, PlanAction, PlanState
 from sbomp.successors import successor_buffer, successor_room, successors
 from sbomp.table_access import lookup
@@ -52,7 +52,7 @@ def rollout_estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         record_plan(V, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
         return u_min, True
-    z, logit = mlp_forward(V.W1, V.b1, V.W2, V.b2, V.W3, V.b3, V.buf, V.h1, V.h2)
+    z, logit = mlp_forward(field_mlp(V), V.buf, V.h1, V.h2)
     if logit > V.dead_threshold and not u_min < INF:
         return DEAD_FACTOR * h_a, False
     h = h_a + V.ctx.e_scale * max(z, 0.0)

@@ -37,18 +37,13 @@ class PresetError(ValueError):
 
 @dataclass(frozen=True)
 class AnchorPreset:
-    """The tuned stages of one anchor (CONVENTIONS 20-26): ``inflation`` lambda, the
-    ``cleanup`` share, the eps from which keys inherit (``inherit_from``), the learned
-    ``rollout`` and its budget (expanded states per step of the horizon), the ``prelude``'s
-    expansion budget with its stall rule (n, r) and the walk probes' ``probe_every``."""
+    """The tuned stages of one anchor (CONVENTIONS 20-26): the ``cleanup`` share, the learned
+    ``rollout`` and its budget (expanded states per step of the horizon) and the walk
+    probes' ``probe_every``."""
 
-    inflation: float
     cleanup: float
-    inherit_from: float
     rollout: bool
     rollout_budget_per_step: int
-    prelude: int
-    prelude_stall: tuple[int, float]
     probe_every: int
 
 
@@ -57,11 +52,9 @@ class LearnedSearchConfig:
     """Every setting of one h_ML plan (see :func:`preset` for the tuned defaults).
 
     ``policy``: ``focal`` (default: the incumbent rule) or ``astar``; ``certify_start``: try
-    the start certificate first (CONVENTIONS 19); ``inflation`` lambda in [-1, 1] of the
-    model's estimate (CONVENTIONS 21); ``cleanup`` share in [0, 1] and ``inherit`` beta in
-    [0, 1] of the focal policy (CONVENTIONS 20, 22); ``rollout`` and its budget
-    ``rollout_budget`` [expanded states] (CONVENTIONS 23); ``prelude`` expansions of the
-    model-free search first (0: none) and its ``prelude_stall`` (n, r) (CONVENTIONS 24);
+    the start certificate first (CONVENTIONS 19); ``cleanup`` share in [0, 1] of the focal policy
+    (CONVENTIONS 20); ``rollout`` and its budget
+    ``rollout_budget`` [expanded states] (CONVENTIONS 23);
     ``probe_every`` m of the walk probes (0: none; CONVENTIONS 26); ``dense``: evaluate the
     field on every reachable state first (tests and benchmarks)."""
 
@@ -70,13 +63,9 @@ class LearnedSearchConfig:
     checkpoint: str | None = None
     policy: str = "focal"
     certify_start: bool = True
-    inflation: float = 0.0
     cleanup: float = 0.0
-    inherit: float = 0.0
     rollout: bool = False
     rollout_budget: int = 0
-    prelude: int = 0
-    prelude_stall: tuple[int, float] = (0, 0.0)
     probe_every: int = 0
     dense: bool = False
 
@@ -84,15 +73,10 @@ class LearnedSearchConfig:
         _check(self.anchor in ANCHORS, "anchor", f"unknown {self.anchor!r} (one of dp, st)")
         _check(_number(self.epsilon) and self.epsilon >= 1.0, "epsilon", "must be >= 1", self)
         _check(self.policy in POLICIES, "policy", f"unknown {self.policy!r} (one of astar, focal)")
-        _check(_in(self.inflation, -1.0, 1.0), "inflation", "must lie in [-1, 1]", self)
         _check(_in(self.cleanup, 0.0, 1.0), "cleanup", "must lie in [0, 1]", self)
-        _check(_in(self.inherit, 0.0, 1.0), "inherit", "must lie in [0, 1]", self)
-        for name in ("prelude", "probe_every", "rollout_budget"):
+        for name in ("probe_every", "rollout_budget"):
             value = getattr(self, name)
             _check(_count(value), name, "must be an integer >= 0", self)
-        n, r = self.prelude_stall
-        ok = _count(n) and _number(r) and (n == 0 or r >= 1.0)
-        _check(ok, "stall", "(n >= 0, ratio >= 1) required", self, "prelude_stall")
         for name in ("certify_start", "rollout", "dense"):
             _check(isinstance(getattr(self, name), bool), name, "must be true or false", self)
 
@@ -126,7 +110,7 @@ def _count(x: Any) -> bool:
 
 
 #: the fields a caller may override, with the preset's name where it differs
-OVERRIDES = {f.name for f in dataclasses.fields(LearnedSearchConfig)} | {"incumbent", "stall"}
+OVERRIDES = {f.name for f in dataclasses.fields(LearnedSearchConfig)} | {"incumbent"}
 
 
 def preset(
@@ -134,7 +118,7 @@ def preset(
 ) -> LearnedSearchConfig:
     """The config of the checkpoint's presets for ``anchor`` and ``epsilon``, with
     ``overrides`` (a field of :class:`LearnedSearchConfig`; ``incumbent`` False is policy
-    ``astar``, ``stall`` is ``prelude_stall``; None: the preset) applied and validated."""
+    ``astar``; None: the preset) applied and validated."""
     unknown = sorted(set(overrides) - OVERRIDES)
     if unknown:
         raise ValueError(f"{unknown[0]}: unknown option of the learned search")
@@ -147,25 +131,15 @@ def preset(
         "anchor": anchor,
         "epsilon": float(epsilon),
         "checkpoint": checkpoint,
-        "inflation": float(p.inflation),
         "cleanup": float(p.cleanup),
-        "inherit": 1.0 if epsilon >= p.inherit_from else 0.0,
         "rollout": p.rollout,
-        "prelude": p.prelude,
-        "prelude_stall": (p.prelude_stall[0], float(p.prelude_stall[1])),
         "probe_every": p.probe_every,
     }
     given = {k: v for k, v in overrides.items() if v is not None}
     if "incumbent" in given:
         values["policy"] = "focal" if given.pop("incumbent") else "astar"
-    if "stall" in given:
-        given["prelude_stall"] = given.pop("stall")
-    if "prelude_stall" in given:
-        n, r = given["prelude_stall"]
-        given["prelude_stall"] = (n, float(r) if _number(r) else r)
-    for name in ("inflation", "cleanup", "inherit"):
-        if name in given and _number(given[name]):
-            given[name] = float(given[name])
+    if "cleanup" in given and _number(given["cleanup"]):
+        given["cleanup"] = float(given["cleanup"])
     values.update(given)
     if "rollout_budget" not in given:
         values["rollout_budget"] = 0  # resolved per instance: see rollout_budget()
@@ -234,24 +208,15 @@ def _anchor_preset(path: str, anchor: str, d: Any) -> AnchorPreset:
     where = f"presets {path}: field 'anchors.{anchor}"
     if not isinstance(d, dict) or sorted(d) != sorted(names):
         raise PresetError(f"{where}' must hold exactly {', '.join(names)}")
-    stall = d["prelude_stall"]
-    if not (isinstance(stall, list) and len(stall) == 2):
-        raise PresetError(f"{where}.prelude_stall' must be [n, ratio]")
-    inherit_from = d["inherit_from"]
-    if not (_number(inherit_from) and inherit_from >= 1.0):
-        raise PresetError(f"{where}.inherit_from' must be a number >= 1")
     per_step = d["rollout_budget_per_step"]
     if not (_count(per_step) and per_step >= 1):
         raise PresetError(f"{where}.rollout_budget_per_step' must be an integer >= 1")
-    p = AnchorPreset(**{**d, "prelude_stall": (stall[0], stall[1])})
+    p = AnchorPreset(**d)
     try:  # the stages' own rules, checked once
         LearnedSearchConfig(
             anchor=anchor,
-            inflation=p.inflation,
             cleanup=p.cleanup,
             rollout=p.rollout,
-            prelude=p.prelude,
-            prelude_stall=p.prelude_stall,
             probe_every=p.probe_every,
         )
     except ValueError as e:

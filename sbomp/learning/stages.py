@@ -7,12 +7,10 @@ Every stage is an incumbent source or a phase, with one protocol: it returns a
 
 1. :func:`certificate_stage` -- the start certificate (CONVENTIONS 19, 20): its walk is the
    plan where it is proven, an infeasible start ends at once; else its lower bound LB stays.
-2. :func:`prelude_stage` -- the model-free search (CONVENTIONS 24): its plan where it ends the
-   planning, else its counts and what it spent of the budgets.
-3. :func:`situation_stage` -- a phase: the situation tables and the lazy field.
-4. :func:`rollout_stage` -- the learned rollout (CONVENTIONS 23): its plan where U <= eps LB,
+2. :func:`situation_stage` -- a phase: the situation tables and the lazy field.
+3. :func:`rollout_stage` -- the learned rollout (CONVENTIONS 23): its plan where U <= eps LB,
    else the incumbent.
-5. :func:`search_stage` -- the learned search (the focal policy with the incumbent, walk
+4. :func:`search_stage` -- the learned search (the focal policy with the incumbent, walk
    probes; CONVENTIONS 20-26): always a plan.
 
 All stages share one :class:`Deadline` (monotonic time) made from ``options.max_seconds``:
@@ -100,8 +98,7 @@ class LearnedRun:
     setup_seconds: float = 0.0  # making the field (counted as inference)
     rollout_seconds: float = 0.0
     rollout_evaluations: int = 0
-    stage_seconds: float = 0.0  # the certificate's, the prelude's and the rollout's
-    prelude: dict[str, float] | None = None  # the prelude's counts where it handed over
+    stage_seconds: float = 0.0  # the certificate's and the rollout's
     flags: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def offer(self, inc: Incumbent) -> None:
@@ -139,17 +136,13 @@ class LearnedRun:
     def finish(
         self, plan: Plan, search_seconds: float = 0.0, inference: float = 0.0, exclude: float = 0.0
     ) -> Plan:
-        """``plan`` with h_ML's stats (the one place they are built): the prelude's counts
-        where it handed over, every stage's seconds, the tables this run used, the flags.
+        """``plan`` with h_ML's stats (the one place they are built): every stage's seconds,
+        the tables this run used, the flags.
         ``search_seconds``: the learned search's wall time; ``inference``: the part of it
         spent evaluating the model; ``exclude``: seconds not counted in the wall time (the
         re-timing that measured ``inference``)."""
         inst, cfg = self.inst, self.cfg
         stats = plan.stats
-        if self.prelude is not None:
-            for key in ("expanded", "generated", "reopened"):
-                stats[key] += self.prelude[key]
-            stats["nodes"] = max(stats.get("nodes", 0), self.prelude["nodes"])
         seconds = self.stage_seconds + search_seconds
         table_s = inst.heuristic_build_seconds("weighted", cfg.anchor)
         if self.situation_built:
@@ -165,10 +158,9 @@ class LearnedRun:
             search_seconds=max(seconds - inference - self.rollout_seconds, 0.0),
             evaluations=n_eval + self.rollout_evaluations,
             rollout_seconds=self.rollout_seconds,
-            prelude_expanded=0 if self.prelude is None else int(self.prelude["expanded"]),
             wall_seconds=wall_since(inst, self.t0, self.built_before) - exclude,
         )
-        for flag in ("certified_start", "incumbent", "rollout", "prelude"):
+        for flag in ("certified_start", "incumbent", "rollout"):
             stats[flag] = self.flags.get(flag, 0)
         return plan
 
@@ -228,54 +220,6 @@ def certificate_stage(run: LearnedRun) -> Plan | None:
     return run.finish(plan)
 
 
-def prelude_stage(run: LearnedRun) -> Plan | None:
-    """The prelude (CONVENTIONS 24): the incumbent rule's search ordered by g + h_A, the walks
-    of every node it evaluates recorded as plans, for at most ``cfg.prelude`` expansions or
-    until its stall rule stops it. Its plan where it ends the planning (proven, infeasible,
-    or stopped by the run's own budget), else None: its counts are kept and its expansions
-    taken from the run's budget."""
-    from sbomp.astar import STATUS_BUDGET
-    from sbomp.learning.heuristic import make_field, walk_tail
-
-    cfg, inst = run.cfg, run.inst
-    budget = cfg.prelude
-    if budget <= 0 or not cfg.incumbent or cfg.dense or not run.ck.representation.walks:
-        return None
-    options = run.search_options()
-    capped = budget < options.max_expansions
-    if capped:
-        options = dataclasses.replace(options, max_expansions=budget)
-    fld = make_field(  # (no model evaluation to log)
-        inst, run.ck, cfg.anchor, cfg.epsilon, walks=run.walks, log_size=1, model=False,
-        owns_walks=False,
-    )  # fmt: skip
-    n, r = cfg.prelude_stall
-    rule = IncumbentRule(fld.plan_memo, cfg.epsilon, stall_after=n, stall_ratio=r)
-    res = inst.search(fld.field, inst.table(cfg.anchor), 1.0, options, defer=True, rule=rule)
-    c = res.counts
-    run.stage_seconds += res.seconds
-    # only its own budget or its stall rule stopped it: the learned search takes over
-    hand_over = capped and res.status == STATUS_BUDGET and (c.expanded >= budget or c.stalled)
-    if not hand_over or run.deadline.spent():
-        tail = walk_tail(inst.lattice, run.walks.ctx, res) if c.incumbent_walk else None
-        plan = inst.plan_of_result(res, cfg.label, cfg.epsilon, False, tail)
-        run.flags.update(incumbent=c.incumbent_walk, prelude=1)
-        run.prelude = None
-        out = run.finish(plan)
-        out.stats["prelude_expanded"] = c.expanded
-        return out
-    run.options = dataclasses.replace(
-        run.options, max_expansions=run.options.max_expansions - c.expanded
-    )
-    run.prelude = {
-        "expanded": c.expanded,
-        "generated": c.generated,
-        "reopened": c.reopened,
-        "nodes": c.nodes,
-    }
-    return None
-
-
 def situation_stage(run: LearnedRun) -> None:
     """A phase: the situation tables (cached per instance) and the lazy field of the run."""
     from sbomp.learning.heuristic import make_field, situation_of
@@ -284,9 +228,7 @@ def situation_stage(run: LearnedRun) -> None:
     sit = situation_of(run.inst, run.ck.representation)
     run.situation_built = True
     t = time.perf_counter()
-    run.field = make_field(
-        run.inst, run.ck, cfg.anchor, cfg.epsilon, sit, walks=run.walks, inflation=cfg.inflation
-    )
+    run.field = make_field(run.inst, run.ck, cfg.anchor, cfg.epsilon, sit, walks=run.walks)
     run.setup_seconds += time.perf_counter() - t
 
 
@@ -314,8 +256,8 @@ def rollout_stage(run: LearnedRun) -> Plan | Incumbent | None:
 
 def search_stage(run: LearnedRun) -> Plan:
     """The learned search: A* ordered by the lazy field (read when a node reaches the top of
-    OPEN), with the focal policy's incumbent rule (cleanup share, key inheritance, the
-    incumbent, walk probes) where the config asks for it."""
+    OPEN), with the focal policy's incumbent rule (cleanup share, the incumbent, walk
+    probes) where the config asks for it."""
     from sbomp.learning.heuristic import inference_seconds, walk_tail
 
     cfg, inst, fld = run.cfg, run.inst, run.field
@@ -326,7 +268,6 @@ def search_stage(run: LearnedRun) -> Plan:
             fld.plan_memo,
             cfg.epsilon,
             cfg.cleanup,
-            cfg.inherit,
             initial,
             probe_every=cfg.probe_every,
         )
@@ -349,7 +290,6 @@ def search_stage(run: LearnedRun) -> Plan:
 #: the stages of the learned search, in order
 STAGES: tuple[Stage, ...] = (
     certificate_stage,
-    prelude_stage,
     situation_stage,
     rollout_stage,
     search_stage,
