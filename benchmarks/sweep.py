@@ -4,10 +4,14 @@ Runs, in one process and one run, an exact-mode dataset of ``--scenarios`` (defa
 of ``--per-shard`` scenarios, one task per shard) and an audit of ``--audit-scenarios``
 (default 100, ``random:N:SEED``, one task per scenario) with ``--engine local`` and
 ``--engine dask`` (a local Dask cluster of single-threaded worker processes, started inside the
-timed call) at 1 and 2 CPUs, and prints one table:
+timed call) at 1 and 2 CPUs, then with ``--engine dask --address`` at 2 CPUs (engine ``dask@``:
+a cluster started before the timed call, as a running cluster is used; its workers are fresh,
+so they still import the package and load numba's cache inside the timed call), and prints one
+table:
 
 * wall [s]: the whole sweep, engine start-up and the workers' first import included;
-* CPU-s: the tasks' thread CPU time on the workers (``SweepReport.cpu_seconds``);
+* CPU-s: the tasks' CPU time on the workers (``SweepReport.cpu_seconds``: the process's CPU
+  time of a local pool's worker, the task thread's on a Dask worker; sbomp.sweep.task_cpu_clock);
 * overhead/task [ms]: (wall x CPUs - CPU-s) / tasks, the worker-slot time not spent computing
   (start-up, scheduling, transfers, idle tails; on a shared machine also the CPU other
   processes took);
@@ -45,7 +49,38 @@ from sbomp.learning.dataset import DatasetConfig, generate
 from sbomp.sweep import EngineConfig
 from verification.audit import AuditConfig, run_audit
 
-RUNS = (("local", 1), ("dask", 1), ("local", 2), ("dask", 2))
+RUNS = (("local", 1), ("dask", 1), ("local", 2), ("dask", 2), ("dask@", 2))
+
+
+class _Engine:
+    """The engine of one benchmark run: ``dask@`` starts a local cluster of ``cpus``
+    single-threaded worker processes before the timed call and hands its address to the sweep
+    (stopped after the run); the others are started by the sweep itself."""
+
+    def __init__(self, engine: str, cpus: int) -> None:
+        self.cluster: Any = None
+        if engine != "dask@":
+            self.cfg = EngineConfig(engine, workers=cpus)
+            return
+        import logging
+
+        from distributed import LocalCluster
+
+        self.cluster = LocalCluster(
+            n_workers=cpus,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
+        self.cfg = EngineConfig("dask", address=self.cluster.scheduler_address, workers=cpus)
+
+    def __enter__(self) -> EngineConfig:
+        return self.cfg
+
+    def __exit__(self, *exc: object) -> None:
+        if self.cluster is not None:
+            self.cluster.close()
 
 
 def _strip(x: Any) -> Any:
@@ -120,10 +155,11 @@ def bench_dataset(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
     )
     rows, first = [], None
     for engine, cpus in RUNS:
-        out = root / f"dataset-{engine}-{cpus}"
-        t = time.perf_counter()
-        m = generate(cfg, out, engine=EngineConfig(engine, workers=cpus), progress=False)
-        wall = time.perf_counter() - t
+        out = root / f"dataset-{engine.strip('@')}{'-at' * ('@' in engine)}-{cpus}"
+        with _Engine(engine, cpus) as eng:
+            t = time.perf_counter()
+            m = generate(cfg, out, engine=eng, progress=False)
+            wall = time.perf_counter() - t
         row = _row("dataset", engine, cpus, wall, m["runs"][-1])
         content = _dataset_bytes(out)
         first = first or content
@@ -151,10 +187,11 @@ def bench_audit(args: argparse.Namespace, root: Path) -> list[dict[str, Any]]:
     run_audit(warm, root / "audit-warm", progress=None)
     rows, first = [], None
     for engine, cpus in RUNS:
-        out = root / f"audit-{engine}-{cpus}"
-        t = time.perf_counter()
-        audit = run_audit(cfg, out, progress=None, engine=EngineConfig(engine, workers=cpus))
-        wall = time.perf_counter() - t
+        out = root / f"audit-{engine.strip('@')}{'-at' * ('@' in engine)}-{cpus}"
+        with _Engine(engine, cpus) as eng:
+            t = time.perf_counter()
+            audit = run_audit(cfg, out, progress=None, engine=eng)
+            wall = time.perf_counter() - t
         row = _row("audit", engine, cpus, wall, audit["summary"]["sweep"])
         content = _audit_rows(out)
         first = first or content
@@ -181,19 +218,24 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def projection(rows: list[dict[str, Any]], scenarios: int, per_shard: int) -> str:
-    r = next(
-        r for r in rows if r["sweep"] == "dataset" and r["engine"] == "dask" and r["cpus"] == 2
-    )
-    per_cpu = scenarios / (r["wall"] * r["cpus"])
-    cpu_only = scenarios / r["cpu"] if r["cpu"] > 0 else float("nan")
-    hours = 1e6 / (per_cpu * 64) / 3600
-    return (
-        f"projection: {per_cpu:.3f} scenarios/s per CPU measured (Dask, 2 CPUs, wall; "
-        f"{cpu_only:.3f} from the tasks' CPU-s alone) -> 1 000 000 scenarios "
-        f"({1_000_000 // per_shard} tasks of {per_shard}) on 64 CPUs: {hours:.1f} h "
-        f"({1e6 / (cpu_only * 64) / 3600:.1f} h at the CPU-s rate)"
-    )
+def projection(rows: list[dict[str, Any]], scenarios: int, per_shard: int) -> list[str]:
+    """One line per Dask run of the dataset at 2 CPUs (the cluster started by the sweep, and
+    the running one): the 1 M-scenario dataset on 64 CPUs at the scenarios/s per CPU measured."""
+    lines = []
+    for r in rows:
+        if r["sweep"] != "dataset" or not r["engine"].startswith("dask") or r["cpus"] != 2:
+            continue
+        per_cpu = scenarios / (r["wall"] * r["cpus"])
+        cpu_only = scenarios / r["cpu"] if r["cpu"] > 0 else float("nan")
+        hours = 1e6 / (per_cpu * 64) / 3600
+        how = "running cluster, --address" if r["engine"] == "dask@" else "cluster started"
+        lines.append(
+            f"projection ({how}): {per_cpu:.3f} scenarios/s per CPU measured (Dask, 2 CPUs, "
+            f"wall; {cpu_only:.3f} from the tasks' CPU-s alone) -> 1 000 000 scenarios "
+            f"({1_000_000 // per_shard} tasks of {per_shard}) on 64 CPUs: {hours:.1f} h "
+            f"({1e6 / (cpu_only * 64) / 3600:.1f} h at the CPU-s rate)"
+        )
+    return lines
 
 
 def main() -> int:
@@ -204,34 +246,47 @@ def main() -> int:
     p.add_argument("--heuristics", nargs="+", default=["dp", "mb", "st", "ml"])
     p.add_argument("--seed", type=int, default=31)
     p.add_argument("--keep", default=None, help="keep the outputs in this folder")
+    p.add_argument(
+        "--sweeps",
+        nargs="+",
+        choices=("dataset", "audit"),
+        default=["dataset", "audit"],
+        help="which sweeps to time (default both)",
+    )
     args = p.parse_args()
     root = Path(args.keep or tempfile.mkdtemp(prefix="sbomp-sweep-bench-"))
     if root.exists() and args.keep:
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()
     # JIT warm-up in the driver (the workers load numba's cache on their first task): both
     # lattices of the dataset, and (bench_audit) a small audit with the benchmark's rows
     warm = DatasetConfig(scenarios=4, seed=99, per_shard=4, small_fraction=0.5)
     generate(warm, root / "warm", progress=False)
+    rows: list[dict[str, Any]] = []
     try:
-        rows = bench_dataset(args, root)
-        if args.audit_scenarios > 0:
+        if "dataset" in args.sweeps:
+            rows += bench_dataset(args, root)
+        if "audit" in args.sweeps and args.audit_scenarios > 0:
             rows += bench_audit(args, root)
     finally:
         if not args.keep:
             shutil.rmtree(root, ignore_errors=True)
     load = os.getloadavg()
+    print(f"$ python benchmarks/sweep.py {' '.join(sys.argv[1:])}".rstrip())
     print(
         f"sweep benchmark: dataset {args.scenarios} exact-mode scenarios in shards of "
         f"{args.per_shard}; audit random:{args.audit_scenarios}:{args.seed} "
         f"({' '.join(args.heuristics)}); machine: {os.cpu_count()} CPUs, load average "
-        f"{load[0]:.1f} {load[1]:.1f} {load[2]:.1f} after the run"
+        f"{load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f} before the run, "
+        f"{load[0]:.1f} {load[1]:.1f} {load[2]:.1f} after"
     )
     print(table(rows))
     for r in rows:
         for note in r.get("differs", []):
             print(f"  {r['sweep']} {r['engine']} x{r['cpus']}: {note}")
-    print(projection(rows, args.scenarios, args.per_shard))
+    for line in projection(rows, args.scenarios, args.per_shard):
+        print(line)
     return 0
 
 

@@ -1002,7 +1002,13 @@ def run_audit(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    suite = load_suite(config.suite)
+    starting = _start_early(config, out, engine)  # while the suite loads
+    try:
+        suite = load_suite(config.suite)
+    except BaseException:
+        if starting is not None:
+            starting.close()
+        raise
     opts_key = config.key_fields()
     tasks: list[dict[str, Any]] = []
     results: dict[str, dict[str, Any]] = {}
@@ -1045,23 +1051,39 @@ def run_audit(
         progress=progress,
         describe=lambda o: _last(o.value),
         pending=len(tasks),
+        starting=starting,
     ) as sweep:
         if tasks:
             sweep.check_shared(out)
         for o in sweep.run(audit_scenario, [Task(t["sid"], t) for t in tasks]):
             # a failed task (its input raised, or its workers died) is a finding, not the end
             results[o.key] = o.value if o.ok else _crashed(by_sid[o.key], o.error or o.kind)
-    jobs = sweep.report.workers or jobs
-    ordered = [results[e.sid] for e in suite]
-    audit = _assemble(config, out, ordered, argv, time.perf_counter() - t0, reused, jobs)
-    audit["config"]["engine"] = engine.engine
-    audit["summary"]["sweep"] = sweep.report.to_dict()
-    if config.suite.startswith("commonroad:"):
-        from verification.commonroad_suite import suite_report
+        sweep.release()  # the workers stop while the reports are written
+        jobs = sweep.report.workers or jobs
+        ordered = [results[e.sid] for e in suite]
+        audit = _assemble(config, out, ordered, argv, time.perf_counter() - t0, reused, jobs)
+        audit["config"]["engine"] = engine.engine
+        audit["summary"]["sweep"] = sweep.report.to_dict()
+        if config.suite.startswith("commonroad:"):
+            from verification.commonroad_suite import suite_report
 
-        audit["commonroad"] = suite_report(config.suite, ordered, out)
-    write_audit_files(audit, out, _suite_summary)
+            audit["commonroad"] = suite_report(config.suite, ordered, out)
+        write_audit_files(audit, out, _suite_summary)
     return audit
+
+
+def _start_early(config: AuditConfig, out: Path, engine: Any) -> Any:
+    """The engine started in the background while the suite loads (sbomp.sweep.EngineStart),
+    for a fresh audit (no rows in ``out`` yet) on a Dask cluster or on a local pool of an
+    explicit size of at least 2; None otherwise (a pool sized by the suite, or a resumed
+    audit that may have nothing left to run)."""
+    from sbomp.sweep import EngineStart
+
+    if engine is None or not (config.fresh or not any((out / "rows").glob("*.json"))):
+        return None
+    if engine.engine == "local" and engine.workers < 2:
+        return None
+    return EngineStart(engine, warm=(__name__,))
 
 
 def _suite_summary(audit: dict[str, Any]) -> str:

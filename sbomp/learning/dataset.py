@@ -33,6 +33,7 @@ import math
 import os
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -515,6 +516,25 @@ def _existing_shard(cfg: DatasetConfig, path: Path) -> dict[str, Any]:
     return shard_summary(path)
 
 
+class _ManifestPace:
+    """When the driver rewrites the manifest during a run: after at least ``every`` seconds
+    and ten times the last write's duration (a rewrite costs O(shards), so writing after every
+    shard would make a large sweep's driver quadratic). The manifest is a record, not the
+    state: a resumed run finds the finished shards on disk, and the run's end writes it."""
+
+    def __init__(self, every: float = 2.0) -> None:
+        self.every, self.last, self.cost = every, -math.inf, 0.0
+
+    def due(self) -> bool:
+        return time.perf_counter() - self.last >= max(self.every, 10.0 * self.cost)
+
+    def __enter__(self) -> None:
+        self.last = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        self.cost = time.perf_counter() - self.last
+
+
 def generate(
     cfg: DatasetConfig,
     out: str | Path,
@@ -573,6 +593,7 @@ def generate(
         rec = {"engine": engine.engine, "address": engine.address, "versions": versions()}
         return {**rec, **sweep.report.to_dict()}
 
+    pace = _ManifestPace()
     try:
         if tasks:
             sweep.check_shared(out)
@@ -583,15 +604,18 @@ def generate(
             else:
                 seeds = [cfg.scenario_seed(n) for n in cfg.shard_scenarios(shard)]
                 failures.append({"shard": shard, "seeds": seeds, "kind": o.kind, "error": o.error})
-            write_manifest(cfg, out, entries.values(), failures=failures, runs=old_runs)
+            if pace.due():
+                with pace:
+                    write_manifest(cfg, out, entries.values(), failures=failures, runs=old_runs)
             if on_shard is not None and o.ok:
                 on_shard(o.value)
     finally:
-        sweep.close()
+        sweep.release()  # the workers stop while the manifest is written
         _clean_temporaries(out)
         manifest = write_manifest(
             cfg, out, entries.values(), failures=failures, runs=[*old_runs, run_record()]
         )
+        sweep.close()
     return manifest
 
 

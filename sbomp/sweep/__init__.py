@@ -24,17 +24,25 @@ Guarantees the sweeps build on (docs/CONVENTIONS.md, issue 31):
 * tasks write their output under the sweep's output folder, which must therefore be visible at
   the same path to the driver and every worker (a shared file system on a cluster; any folder on
   one machine): :meth:`Sweep.check_shared` proves it before the first task is sent;
-* the CPU-seconds of an outcome are the thread CPU time of the task's function on its worker
-  (``time.thread_time``: the task runs on one thread, so the worker's other threads, e.g. Dask's
-  event loop, are not counted).
+* the CPU-seconds of an outcome are the CPU time of the task's function on its worker
+  (:func:`task_cpu_clock`): on a worker's main thread (a local pool's process, or the driver
+  running the tasks itself) the process's CPU time, which includes the helper threads the task
+  starts (``sbomp.interrupt`` builds large tables in one); on another thread (a Dask worker's
+  executor thread, where those helpers are not used) that thread's CPU time, so the worker's own
+  threads (Dask's event loop, other tasks) are not counted;
+* an engine can be started in the background while the driver prepares the sweep
+  (:class:`EngineStart`: loading a suite takes seconds); its start-up still counts in the
+  sweep's wall time.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import socket
+import threading
 import time
 import traceback
 import uuid
@@ -154,7 +162,16 @@ class SweepReport:
 def versions() -> dict[str, str]:
     """Versions of what a task's output depends on (recorded in manifests; compared between the
     driver and the workers): Python, the packages, and the hash of sbomp's sources (an edited
-    checkout has the version number of the release it came from)."""
+    checkout has the version number of the release it came from).
+
+    Computed once per process (the package metadata look-ups take 0.1-0.3 s, and the driver
+    records the versions with every manifest it writes): the versions of the code this process
+    runs, which a later edit on disk does not change."""
+    return dict(_versions())
+
+
+@functools.cache
+def _versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     from sbomp.numba_cache import sources_hash
@@ -168,18 +185,30 @@ def versions() -> dict[str, str]:
     return out
 
 
+def task_cpu_clock() -> Callable[[], float]:
+    """The clock of a task's CPU seconds on this thread: the process's CPU time on the main
+    thread (the task owns the process there, and ``sbomp.interrupt`` runs its large tables in a
+    helper thread that the thread's own clock would miss), the thread's elsewhere (a Dask
+    executor thread: the helpers run inline there, and the worker's other threads are not the
+    task's)."""
+    if threading.current_thread() is threading.main_thread():
+        return time.process_time
+    return time.thread_time
+
+
 def run_attempt(fn: Callable[[Any], Any], payload: Any) -> dict[str, Any]:
     """Run one attempt of a task on a worker: its value, or the error its input raised, with
     its CPU and wall seconds and where it ran. Never raises (a raise here would be mistaken
     for a machine failure)."""
-    c0, w0 = time.thread_time(), time.perf_counter()
+    clock = task_cpu_clock()
+    c0, w0 = clock(), time.perf_counter()
     out: dict[str, Any] = {"worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         out["value"] = fn(payload)
         out["ok"] = True
     except Exception as e:
         out.update(ok=False, error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
-    out["cpu"] = time.thread_time() - c0
+    out["cpu"] = clock() - c0
     out["wall"] = time.perf_counter() - w0
     return out
 
@@ -209,6 +238,10 @@ class Engine:
     def map_unordered(self, fn: Callable[[Any], Any], tasks: list[Task]) -> Iterator[Outcome]:
         raise NotImplementedError
 
+    def warm(self, modules: tuple[str, ...]) -> None:
+        """Start every worker process now and import ``modules`` in it (default: nothing);
+        may return before the workers are ready."""
+
     def worker_view(self, probe: Path) -> dict[str, dict[str, Any]]:
         """Per worker: whether it sees the file ``probe`` and its :func:`versions`."""
         return {"driver": {"sees": probe.exists(), "versions": versions()}}
@@ -226,6 +259,68 @@ def open_engine(cfg: EngineConfig, tasks: int | None = None) -> Engine:
     from sbomp.sweep.dask_engine import DaskEngine
 
     return DaskEngine(cfg)
+
+
+class EngineStart:
+    """An engine being started (or connected to) while the driver prepares the sweep (a
+    suite's scenarios load in seconds; a local Dask cluster and a pool's processes take about
+    as long to start): Dask's in a background thread, a local pool's processes spawned at once
+    (they start asynchronously). Hand it to :class:`Sweep`
+    (``starting=``), which waits for it on first use and closes it; :meth:`close` stops an
+    engine that turned out not to be needed.
+
+    ``warm``: after the start, bring every worker process up and import these modules in it
+    (:meth:`Engine.warm`), so that the first tasks do not wait for it."""
+
+    def __init__(self, cfg: EngineConfig, warm: tuple[str, ...] = ()) -> None:
+        self.cfg, self.t0 = cfg, time.perf_counter()
+        self._engine: Engine | None = None
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        if cfg.engine == "local":
+            # a pool's processes start asynchronously already, and must be children of this
+            # thread: Linux's parent-death signal (sbomp.workers) fires when the thread that
+            # started them ends
+            self._start(warm)
+            return
+        self._thread = threading.Thread(
+            target=self._start, args=(warm,), name="sbomp-engine-start", daemon=True
+        )
+        self._thread.start()
+
+    def _start(self, warm: tuple[str, ...]) -> None:
+        try:
+            self._engine = open_engine(self.cfg)
+            self._engine.warm(warm)
+        except BaseException as e:  # re-raised in the driver's thread by result()
+            self._error = e
+
+    def result(self) -> Engine:
+        """The started engine (the start's error, e.g. EngineError, raised here)."""
+        if self._thread is not None:
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._engine is not None
+        return self._engine
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+        if self._engine is not None:
+            self._engine.close()
+            self._engine = None
+
+
+def warm_worker(modules: tuple[str, ...]) -> int:
+    """Run on a worker by :meth:`Engine.warm`: import ``modules`` and compute :func:`versions`
+    (what :meth:`Sweep.check_shared` asks next); returns the worker's process id."""
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name)
+    versions()
+    return os.getpid()
 
 
 def probe_worker(path: str) -> dict[str, Any]:
@@ -255,10 +350,13 @@ class Sweep:
         progress: Any = None,
         describe: Callable[[Outcome], str] | None = None,
         pending: int | None = None,
+        starting: EngineStart | None = None,
     ) -> None:
-        self.cfg, self.pending = cfg, pending
-        self.t0 = time.perf_counter()  # the engine's start-up is part of the sweep's cost
+        self.cfg, self.pending, self.starting = cfg, pending, starting
+        # the engine's start-up is part of the sweep's cost (started before: from then on)
+        self.t0 = starting.t0 if starting is not None else time.perf_counter()
         self._engine: Engine | None = None
+        self._releasing: threading.Thread | None = None
         self.report = SweepReport(cfg.engine, cfg.address, 0, total=total, reused=reused)
         self.label, self.describe = label, describe
         self.bar = SweepProgress(total, reused, label, progress) if progress is not None else None
@@ -268,7 +366,10 @@ class Sweep:
         """The engine, started (or connected to) on first use: a sweep with nothing left to
         run starts none."""
         if self._engine is None:
-            self._engine = open_engine(self.cfg, self.pending)
+            if self.starting is not None:
+                self._engine, self.starting = self.starting.result(), None
+            else:
+                self._engine = open_engine(self.cfg, self.pending)
             self.report.workers = self._engine.workers
         return self._engine
 
@@ -278,14 +379,32 @@ class Sweep:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def close(self) -> None:
+    def release(self) -> None:
+        """The tasks are done: stop the engine in the background (a local Dask cluster takes
+        about a second to stop) while the driver writes its results; :meth:`close` waits for
+        it. The report's wall time ends here."""
+        if self._releasing is not None:
+            return
         self.report.wall_seconds = time.perf_counter() - self.t0
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-        if self._engine is not None:
-            self._engine.close()
-            self._engine = None
+        engine, starting, self._engine, self.starting = self._engine, self.starting, None, None
+
+        def stop() -> None:
+            if engine is not None:
+                engine.close()
+            if starting is not None:  # started for nothing (every task was done before)
+                starting.close()
+
+        self._releasing = threading.Thread(target=stop, name="sbomp-engine-stop", daemon=True)
+        self._releasing.start()
+
+    def close(self) -> None:
+        """Stop the engine (see :meth:`release`) and wait until it has stopped."""
+        self.release()
+        if self._releasing is not None:
+            self._releasing.join()
 
     def check_shared(self, out: str | Path) -> None:
         """Prove that every worker sees the output folder ``out`` and runs the driver's
@@ -362,6 +481,7 @@ __all__ = [
     "Engine",
     "EngineConfig",
     "EngineError",
+    "EngineStart",
     "Outcome",
     "Sweep",
     "SweepReport",

@@ -31,6 +31,7 @@ from sbomp.sweep import (
     outcome_of,
     probe_worker,
     run_attempt,
+    warm_worker,
 )
 
 #: how long to wait for the first worker of a running cluster [s]
@@ -54,11 +55,11 @@ def _install_counter(name: str, dask_scheduler: Any = None) -> None:
     dask_scheduler.add_plugin(_AttemptCounter(), name=name)
 
 
-def _pop_retries(name: str, key: str, dask_scheduler: Any = None) -> int:
-    """Run on the scheduler: the retries of a finished task (its attempts - 1), forgotten."""
+def _pop_retries(name: str, keys: list[str], dask_scheduler: Any = None) -> list[int]:
+    """Run on the scheduler: the retries of finished tasks (their attempts - 1), forgotten."""
     plugin = dask_scheduler.plugins.get(name)
-    attempts = int(plugin.counts.pop(key, 1)) if plugin is not None else 1
-    return max(attempts - 1, 0)
+    counts = plugin.counts if plugin is not None else {}
+    return [max(int(counts.pop(key, 1)) - 1, 0) for key in keys]
 
 
 def _remove_counter(name: str, dask_scheduler: Any = None) -> None:
@@ -105,13 +106,20 @@ class DaskEngine(Engine):
         self.plugin = f"sbomp-sweep-retries-{uuid.uuid4().hex[:12]}"
         self.client.run_on_scheduler(_install_counter, self.plugin)
 
+    def warm(self, modules: tuple[str, ...]) -> None:
+        """Import ``modules`` on every worker now (and compute its versions)."""
+        self.client.run(warm_worker, modules)
+
     def worker_view(self, probe: Path) -> dict[str, dict[str, Any]]:
         return dict(self.client.run(probe_worker, str(probe)))
 
-    def retries_of(self, key: str) -> int:
-        return int(self.client.run_on_scheduler(_pop_retries, self.plugin, key))
+    def retries_of(self, keys: list[str]) -> list[int]:
+        return [int(r) for r in self.client.run_on_scheduler(_pop_retries, self.plugin, keys)]
 
     def map_unordered(self, fn: Callable[[Any], Any], tasks: list[Task]) -> Iterator[Outcome]:
+        """Submit every task; yield the outcomes in batches of the tasks finished meanwhile:
+        their results are fetched by the client in the background as each task ends
+        (``with_results``), and one scheduler call per batch asks their retries."""
         from distributed import as_completed
 
         token = uuid.uuid4().hex[:8]
@@ -120,23 +128,27 @@ class DaskEngine(Engine):
             key = f"sbomp-sweep-{token}-{t.key}"
             futures[self.client.submit(run_attempt, fn, t.payload, key=key, pure=False)] = t
         remaining = set(futures)
+        done = as_completed(list(futures), with_results=True, raise_errors=False)
         try:
-            for fut in as_completed(list(futures)):
-                task = futures[fut]
-                remaining.discard(fut)
-                retries = self.retries_of(str(fut.key))
-                if fut.status == "error":
-                    e = fut.exception()
-                    o = Outcome(
-                        task.key, MACHINE, error=f"{type(e).__name__}: {e}", retries=retries
-                    )
-                else:
-                    o = outcome_of(task.key, fut.result(), retries)
-                fut.release()
-                yield o
+            for batch in done.batches():
+                retries = self.retries_of([str(fut.key) for fut, _ in batch])
+                for (fut, att), n in zip(batch, retries, strict=True):
+                    remaining.discard(fut)
+                    yield self._outcome(futures[fut], fut, att, n)
         finally:
             if remaining:
                 self.client.cancel(list(remaining))
+
+    @staticmethod
+    def _outcome(task: Task, fut: Any, att: Any, retries: int) -> Outcome:
+        """A finished future's outcome: its attempt's, or a machine failure (its workers
+        died: KilledWorker; or it was cancelled)."""
+        status = fut.status
+        fut.release()
+        if status == "finished":
+            return outcome_of(task.key, att, retries)
+        e = att[1] if isinstance(att, tuple) and len(att) == 3 else att  # (type, exc, tb)
+        return Outcome(task.key, MACHINE, error=f"{type(e).__name__}: {e}", retries=retries)
 
     def close(self) -> None:
         client = getattr(self, "client", None)

@@ -14,7 +14,18 @@ from collections.abc import Callable, Iterator
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from sbomp.sweep import MACHINE, Engine, Outcome, Task, outcome_of, run_attempt
+from sbomp.sweep import MACHINE, Engine, Outcome, Task, outcome_of, run_attempt, warm_worker
+
+
+def _pool(workers: int) -> cf.ProcessPoolExecutor:
+    from sbomp.workers import worker_init  # workers die with this process (CONVENTIONS 27)
+
+    return cf.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=worker_init,
+        initargs=(os.getpid(),),
+    )
 
 
 class LocalEngine(Engine):
@@ -24,21 +35,27 @@ class LocalEngine(Engine):
 
     def __init__(self, workers: int) -> None:
         self.workers = max(1, int(workers))
+        self._warm_pool: cf.ProcessPoolExecutor | None = None
+
+    def warm(self, modules: tuple[str, ...]) -> None:
+        """Spawn the pool's processes now (one warm-up task each: the pool starts a process
+        per task submitted while none is idle) and import ``modules`` in them; returns at once
+        (the processes start in the background, and the warm-up tasks run before the sweep's)."""
+        if self.workers <= 1 or self._warm_pool is not None:
+            return
+        self._warm_pool = _pool(self.workers)
+        for _ in range(self.workers):
+            self._warm_pool.submit(warm_worker, modules)
 
     def map_unordered(self, fn: Callable[[Any], Any], tasks: list[Task]) -> Iterator[Outcome]:
+        warm, self._warm_pool = self._warm_pool, None
         if self.workers <= 1 or len(tasks) <= 1:
+            if warm is not None:
+                warm.shutdown(wait=True)
             for t in tasks:
                 yield outcome_of(t.key, run_attempt(fn, t.payload))
             return
-        ctx = multiprocessing.get_context("spawn")
-        from sbomp.workers import worker_init  # workers die with this process (CONVENTIONS 27)
-
-        pool = cf.ProcessPoolExecutor(
-            max_workers=min(self.workers, len(tasks)),
-            mp_context=ctx,
-            initializer=worker_init,
-            initargs=(os.getpid(),),
-        )
+        pool = warm if warm is not None else _pool(min(self.workers, len(tasks)))
         clean = False
         try:
             futures = {pool.submit(run_attempt, fn, t.payload): t for t in tasks}
@@ -56,3 +73,8 @@ class LocalEngine(Engine):
                 for p in list(getattr(pool, "_processes", {}).values()):
                     p.terminate()
             pool.shutdown(wait=True, cancel_futures=True)
+
+    def close(self) -> None:
+        if self._warm_pool is not None:  # warmed, never used
+            self._warm_pool.shutdown(wait=True)
+            self._warm_pool = None
