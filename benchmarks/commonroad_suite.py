@@ -31,7 +31,10 @@ def run_file(path: Path, dt: float | None, explain_s: float) -> dict[str, Any]:
     from sbomp.scenario import scenario_to_dict
     from verification.checker import check_plan
 
-    source = "shared" if "shared" in path.parts else "fixtures"
+    source = (
+        "shared" if "shared" in path.parts else "fixtures" if "fixtures" in path.parts
+        else path.parent.name
+    )  # fmt: skip
     row: dict[str, Any] = {"file": path.name, "source": source, "dt": dt or 1.0}
     try:
         sc, rep = import_commonroad(path, planning_overrides={"dt": dt} if dt else None)

@@ -598,21 +598,32 @@ class _Track:
     s_hi: float  # m, the largest
     v_cross: float = 0.0  # m/s, mean speed of a crossing obstacle while on the corridor
     n_turned: int = 0  # on-corridor samples left out as transversal (an aligned obstacle)
+    n_unplaced: int = 0  # recorded states without a position (left out)
 
 
-def _obstacle_states(obs: Any) -> list[tuple[int, np.ndarray, float, float]]:
-    """(time step, position [m], orientation [rad], speed [m/s]) of every recorded state."""
+def _obstacle_states(obs: Any) -> tuple[list[tuple[int, np.ndarray, float, float]], int]:
+    """(time step, position [m], orientation [rad], speed [m/s]) of every recorded state with a
+    position, and the number of states without one (CommonRoad's lateral and other curvilinear
+    states carry a distance or curvature instead; they cannot be placed on the map).
+
+    Raises ValueError when no state of the obstacle has a position."""
     states = [obs.initial_state]
     traj = getattr(getattr(obs, "prediction", None), "trajectory", None)
     if traj is not None:
         states += list(traj.state_list)
     out: dict[int, tuple[int, np.ndarray, float, float]] = {}
+    unplaced = 0
     for st in states:
+        if getattr(st, "position", None) is None:
+            unplaced += 1
+            continue
         k = int(round(_num(st.time_step)))
         psi = _num(getattr(st, "orientation", 0.0) or 0.0)
         v = getattr(st, "velocity", None)
         out.setdefault(k, (k, _xy(st.position), psi, _num(v) if v is not None else 0.0))
-    return [out[k] for k in sorted(out)]
+    if not out:
+        raise ValueError(f"none of its {len(states)} recorded state(s) has a position")
+    return [out[k] for k in sorted(out)], unplaced
 
 
 def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
@@ -625,7 +636,7 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     to a lane change and the first and last one."""
     oid = str(obs.obstacle_id)
     length, width, shift = _shape_dims(obs.obstacle_shape)
-    states = _obstacle_states(obs)
+    states, unplaced = _obstacle_states(obs)
     ks = np.array([x[0] for x in states])
     pos = np.array([x[1] for x in states])
     psi = np.array([x[2] for x in states])
@@ -678,7 +689,7 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     return _Track(
         oid, length, ks[idx] * dt, s_c[idx] + 0.5 * length, ln, max(speed, 0.0), False,
         float(np.min(s_c[idx] - half[idx])), float(np.max(s_c[idx] + half[idx])),
-        n_turned=int(np.count_nonzero(on & ~aligned)),
+        n_turned=int(np.count_nonzero(on & ~aligned)), n_unplaced=unplaced,
     )  # fmt: skip
 
 
@@ -931,6 +942,11 @@ def _other_road_users(
             out.lines.append(line)
             out.crossing.append(oid)
             continue
+        if tr.n_unplaced:
+            warnings.append(
+                f"obstacle {oid}: {tr.n_unplaced} recorded state(s) have no position (lateral"
+                f" or curvilinear states): left out, {len(tr.t)} sample(s) kept"
+            )
         if tr.n_turned:
             warnings.append(
                 f"obstacle {oid}: {tr.n_turned} recorded state(s) on the corridor turned more"

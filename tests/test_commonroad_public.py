@@ -1,0 +1,60 @@
+"""Public CommonRoad files that once broke the importer (issue 29, item 4): regression tests.
+
+The files are in tests/fixtures/commonroad/public/ (PROVENANCE.md names each one's source and
+licence); each test pins the behaviour the fix gave.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("commonroad")
+
+PUBLIC = Path(__file__).resolve().parent / "fixtures" / "commonroad" / "public"
+
+
+@pytest.mark.parametrize("path", sorted(PUBLIC.glob("*.xml")), ids=lambda p: p.name)
+def test_public_regression_files_import_or_refuse_with_a_reason(path: Path) -> None:
+    from sbomp.commonroad import REFUSAL_CODES
+    from verification.commonroad_suite import import_one
+
+    res = import_one(str(path), {})
+    if not res["ok"]:
+        assert res["code"] in REFUSAL_CODES, res
+        assert res["message"].startswith(str(path))
+
+
+def test_states_without_a_position_are_left_out_with_a_warning() -> None:
+    """CommonRoad lateral states (distance, curvature; no position) cannot be placed on the map:
+    they are left out and counted; the leader keeps its positioned initial state (a single
+    state with a speed: extrapolated one second at that speed)."""
+    from sbomp.commonroad import import_commonroad
+
+    sc, rep = import_commonroad(PUBLIC / "test_reading_lateral_state.xml")
+    unplaced = [w for w in rep.warnings if "3 recorded state(s) have no position" in w]
+    assert unplaced and unplaced[0].startswith("obstacle 1:"), rep.warnings
+    (leader,) = sc.others
+    assert leader.id == "1"
+    a, b = leader.trajectory
+    assert b.t - a.t == pytest.approx(1.0)
+    assert b.s - a.s == pytest.approx(10.966316, abs=1e-6)  # its recorded speed [m/s] x 1 s
+
+
+def test_an_obstacle_with_no_positioned_state_is_an_error() -> None:
+    """An obstacle none of whose states has a position cannot be placed: a ValueError, which
+    the importer turns into the refusal ``bad_obstacle`` naming the obstacle (it is not planned
+    as if the obstacle were absent)."""
+    from sbomp.commonroad import _obstacle_states
+
+    class _State:
+        time_step = 0
+        velocity = 3.0
+
+    class _Obstacle:
+        initial_state = _State()
+        prediction = None
+
+    with pytest.raises(ValueError, match="none of its 1 recorded state"):
+        _obstacle_states(_Obstacle())
