@@ -51,6 +51,15 @@ vehicles (a single sample). Vehicles that overlap the ego at ``t0`` (which would
 scenario invalid) are dropped with a warning and counted separately; so is the second of two
 vehicles that overlap each other at ``t0`` in a lane (a projection artefact).
 
+**Re-entering traffic.** An obstacle that leaves the corridor and comes back onto it *behind*
+the station where it left (circulating around a roundabout's ring, or crossing lanelets whose
+polygons overlap the corridor's) is split into one vehicle per stay, ``<id>``, ``<id>.2``, ...;
+a single vehicle would be interpolated backwards along the corridor between its exit and its
+re-entry. Each later stay waits at its entry point from ``t0`` until it enters (a first sample
+``(t0, s_entry)``): the ego may not pass the point where that vehicle will enter before it has
+entered, so it yields to traffic already in the ring (conservative where the ego could have
+gone first). Stays that resume ahead of where the previous one ended stay one vehicle.
+
 **Crossing traffic.** An obstacle whose on-corridor samples are all transversal (its centre in a
 lane, turned more than ``MAX_HEADING_DEG`` from the corridor: crossing or oncoming traffic at an
 intersection) cannot be a vehicle in a lane. It becomes a virtual stop line ``x<id>`` at the
@@ -599,6 +608,9 @@ class _Track:
     v_cross: float = 0.0  # m/s, mean speed of a crossing obstacle while on the corridor
     n_turned: int = 0  # on-corridor samples left out as transversal (an aligned obstacle)
     n_unplaced: int = 0  # recorded states without a position (left out)
+    reentry: bool = False  # a later stay on the corridor, after the obstacle had left it backwards
+    on_mask: np.ndarray | None = None  # per recorded state: on the corridor
+    s_by_state: np.ndarray | None = None  # per recorded state: station of its centre [m]
 
 
 def _obstacle_states(obs: Any) -> tuple[list[tuple[int, np.ndarray, float, float]], int]:
@@ -626,7 +638,54 @@ def _obstacle_states(obs: Any) -> tuple[list[tuple[int, np.ndarray, float, float
     return [out[k] for k in sorted(out)], unplaced
 
 
-def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
+def _stays(on: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs ``[a, b)`` of consecutive recorded states on the corridor."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], on.astype(np.int8), [0]))))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _tracks(cor: _Corridor, obs: Any, dt: float, stride: int) -> list[_Track]:
+    """The obstacle's samples on the corridor: one track, or none when it never touches it.
+
+    An obstacle that leaves the corridor and re-enters it *behind* the station where it left
+    (around a roundabout's ring, or through lanelets whose polygons overlap the corridor's) is
+    split at that re-entry: one track per stay, the later ones with ids ``<id>.2``, ``<id>.3``.
+    One track would interpolate between its exit and its re-entry: a vehicle driving backwards
+    along the corridor, which no recording shows. The later stays are marked ``reentry``."""
+    whole = _track(cor, obs, dt, stride)
+    if whole is None or whole.crossing:
+        return [] if whole is None else [whole]
+    if not np.any(np.diff(whole.s) < -whole.length):
+        return [whole]
+    out: list[_Track] = []
+    assert whole.on_mask is not None and whole.s_by_state is not None
+    for k, mask in enumerate(_split_masks(whole.on_mask, whole.s_by_state, whole.length)):
+        tr = _track(cor, obs, dt, stride, mask)
+        if tr is not None:
+            tr.oid, tr.reentry = (whole.oid, False) if k == 0 else (f"{whole.oid}.{k + 1}", True)
+            out.append(tr)
+    return out
+
+
+def _split_masks(on: np.ndarray, s: np.ndarray, tol: float) -> list[np.ndarray]:
+    """Masks over the recorded states: the stays on the corridor, merged while each one starts
+    ahead of (or within a car length behind) where the previous one ended."""
+    masks: list[np.ndarray] = []
+    last_end = -math.inf
+    for a, b in _stays(on):
+        if masks and s[a] >= last_end - tol:
+            masks[-1][a:b] = True
+        else:
+            m = np.zeros(len(on), dtype=bool)
+            m[a:b] = True
+            masks.append(m)
+        last_end = float(s[b - 1])
+    return masks
+
+
+def _track(
+    cor: _Corridor, obs: Any, dt: float, stride: int, mask: np.ndarray | None = None
+) -> _Track | None:
     """The obstacle's samples on the corridor, or None when it never touches it.
 
     A sample is on the corridor when its centre lies in a corridor lane, or (driving along the
@@ -649,6 +708,9 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     rel = np.abs(_wrap(psi - head))
     aligned = rel <= math.radians(MAX_HEADING_DEG)
     on = np.where(aligned, dmin <= 0.5 * width + 1e-9, dmin <= 1e-9)
+    on_all = on.copy()
+    if mask is not None:
+        on &= mask
     if not on.any():
         return None
     half = 0.5 * (length * np.abs(np.cos(rel)) + width * np.abs(np.sin(rel)))
@@ -690,6 +752,7 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
         oid, length, ks[idx] * dt, s_c[idx] + 0.5 * length, ln, max(speed, 0.0), False,
         float(np.min(s_c[idx] - half[idx])), float(np.max(s_c[idx] + half[idx])),
         n_turned=int(np.count_nonzero(on & ~aligned)), n_unplaced=unplaced,
+        on_mask=on_all, s_by_state=s_c,
     )  # fmt: skip
 
 
@@ -898,7 +961,6 @@ def _other_road_users(
     src: str,
 ) -> _Others:
     """Every obstacle as a sampled vehicle, a crossing stop line, or dropped (module docstring)."""
-    from sbomp.prediction import position_at
 
     dt = float(cr_scenario.dt)
     t0, ego_s, ego_len = ego.t0, ego_box[2], ego.vehicle.length
@@ -915,14 +977,45 @@ def _other_road_users(
         if getattr(obs.obstacle_type, "name", "") in _NOT_VEHICLES:
             continue
         try:
-            tr = _track(cor, obs, dt, stride)
+            tracks = _tracks(cor, obs, dt, stride)
         except ValueError as e:
             raise CommonRoadImportError(
                 f"{src}: obstacle {oid}: {e}", code="bad_obstacle"
             ) from None
-        if tr is None:
+        if not tracks:
             out.dropped.append(oid)
             continue
+        if len(tracks) > 1:
+            warnings.append(
+                f"obstacle {oid} leaves the corridor and re-enters it behind where it left"
+                f" (a roundabout's ring, or overlapping lanelets): one vehicle per stay"
+                f" ({', '.join(t.oid for t in tracks)}); each later one waits at its entry"
+                " point from t0 until it enters (the ego yields to it)"
+            )
+        _place_tracks(tracks, t0, ego_box, ego_s, ego_len, gap_min, boxes, out, warnings)
+    return out
+
+
+def _place_tracks(
+    tracks: list[_Track],
+    t0: float,
+    ego_box: tuple[set[int], float, float],
+    ego_s: float,
+    ego_len: float,
+    gap_min: float,
+    boxes: list[tuple[tuple[set[int], float, float], str]],
+    out: _Others,
+    warnings: list[str],
+) -> None:
+    """Each track as a kept vehicle, a crossing stop line, or dropped (module docstring)."""
+    from sbomp.prediction import position_at
+
+    for tr in tracks:
+        oid = tr.oid
+        if tr.reentry and float(tr.t[0]) > t0:  # waits at its entry point until it enters
+            tr.t = np.concatenate(([t0], tr.t))
+            tr.s = np.concatenate((tr.s[:1], tr.s))
+            tr.lane = np.concatenate((tr.lane[:1], tr.lane))
         if tr.crossing:
             if tr.s_hi <= ego_s - ego_len:
                 warnings.append(
@@ -971,7 +1064,6 @@ def _other_road_users(
             continue
         boxes.append((box, oid))
         out.kept.append(ov)
-    return out
 
 
 def _traffic_lights(
