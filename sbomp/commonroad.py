@@ -51,6 +51,12 @@ vehicles (a single sample). Vehicles that overlap the ego at ``t0`` (which would
 scenario invalid) are dropped with a warning and counted separately; so is the second of two
 vehicles that overlap each other at ``t0`` in a lane (a projection artefact).
 
+**Set-based predictions.** An obstacle whose future is a set of occupancies per time step
+(CommonRoad's ``*_S-*`` scenarios) is not one trajectory: if its initial shape or any occupancy
+set meets a corridor lane the file is refused (``unsupported_prediction``); otherwise it is
+dropped as off the corridor. Recorded states without a position (lateral and curvilinear
+states) are left out with a warning; an obstacle with none is refused (``bad_obstacle``).
+
 **Re-entering traffic.** An obstacle that leaves the corridor and comes back onto it *behind*
 the station where it left (circulating around a roundabout's ring, or crossing lanelets whose
 polygons overlap the corridor's) is split into one vehicle per stay, ``<id>``, ``<id>.2``, ...;
@@ -142,6 +148,7 @@ REFUSAL_CODES = (
     "missing_dependency", "unreadable", "no_planning_problem", "bad_time_step",
     "empty_network", "broken_reference", "bad_ego", "ego_off_road", "unsupported_topology",
     "corridor_too_short", "bad_obstacle", "bad_option", "invalid_scenario",
+    "unsupported_prediction",
 )  # fmt: skip
 
 
@@ -638,6 +645,26 @@ def _obstacle_states(obs: Any) -> tuple[list[tuple[int, np.ndarray, float, float
     return [out[k] for k in sorted(out)], unplaced
 
 
+def _set_based(obs: Any) -> bool:
+    """Whether the obstacle's future is a set-based prediction (occupancy sets per time step)."""
+    pred = getattr(obs, "prediction", None)
+    return pred is not None and hasattr(pred, "occupancies") and not hasattr(pred, "trajectory")
+
+
+def _set_touches(cor: _Corridor, obs: Any) -> bool:
+    """Whether a set-based obstacle's initial shape or any occupancy set meets a corridor lane."""
+    if _track(cor, obs, 1.0, 1) is not None:
+        return True
+    for occ in obs.prediction.occupancies.values():
+        geo = getattr(occ, "shapely_object", None)
+        if geo is None:
+            shape = getattr(occ, "shape", None)
+            geo = getattr(shape, "shapely_object", None)
+        if geo is None or any(geo.intersects(poly) for poly in cor.lane_polys):
+            return True  # a set it cannot place counts as reaching the corridor
+    return False
+
+
 def _stays(on: np.ndarray) -> list[tuple[int, int]]:
     """Maximal runs ``[a, b)`` of consecutive recorded states on the corridor."""
     edges = np.flatnonzero(np.diff(np.concatenate(([0], on.astype(np.int8), [0]))))
@@ -975,6 +1002,17 @@ def _other_road_users(
         if int(obs.obstacle_id) == ego.obstacle_id:
             continue
         if getattr(obs.obstacle_type, "name", "") in _NOT_VEHICLES:
+            continue
+        if _set_based(obs):
+            if _set_touches(cor, obs):
+                n = len(obs.prediction.occupancies)
+                raise CommonRoadImportError(
+                    f"{src}: obstacle {oid} has a set-based prediction ({n} occupancy sets) that"
+                    " reaches the corridor; sbomp's vehicles follow one trajectory each, and no"
+                    " single trajectory covers the set (neither does its initial state alone)",
+                    code="unsupported_prediction",
+                )
+            out.dropped.append(oid)
             continue
         try:
             tracks = _tracks(cor, obs, dt, stride)
