@@ -94,7 +94,9 @@ as ``commonroad-io``'s ``TrafficSignInterpreter.speed_limit``).
 the planning problem minus ``t0``, or the recording's length without goal times. Both can be
 overridden, as can any planning setting (``planning_overrides``); the lattice keeps SBOMP's
 defaults (dt 1 s, da 0.5 m/s^2). Vehicle parameters are SBOMP's defaults except the ego length
-(from the obstacle ``ego_id`` of the planning problem, when present).
+(from the obstacle ``ego_id`` of the planning problem, when present, else from the obstacle that
+records the ego: the planning problem's id, same initial time and position within 1 cm; it is
+skipped with a warning instead of being dropped as overlapping the ego).
 
 ``commonroad-io`` is an optional dependency (``pip install 'sbomp[commonroad]'``): it is imported
 inside the functions, and a missing package is a clear :class:`CommonRoadImportError`.
@@ -943,12 +945,37 @@ def _ego(cr_scenario: Any, pp: Any, dt: float, src: str, warnings: list[str]) ->
     vehicle = VehicleParams()
     ego_id = getattr(pp, "ego_id", None)
     obstacle = cr_scenario.obstacle_by_id(int(ego_id)) if ego_id is not None else None
+    if obstacle is None:
+        obstacle = _own_recording(cr_scenario, pp, xy)
+        if obstacle is not None:
+            warnings.append(
+                f"obstacle {obstacle.obstacle_id} is the ego's own recording (the planning"
+                " problem's id, its initial time and position): skipped, its length is the ego's"
+            )
     if obstacle is not None:
         vehicle = replace(vehicle, length=_shape_dims(obstacle.obstacle_shape)[0])
     v = min(max(v_raw, 0.0), vehicle.v_max)
     if v != v_raw:
         warnings.append(f"ego speed {v_raw:.3f} m/s clipped to {v:.3f} m/s")
     return _Ego(xy, psi, v, t0, vehicle, None if obstacle is None else int(obstacle.obstacle_id))
+
+
+def _own_recording(cr_scenario: Any, pp: Any, xy: np.ndarray) -> Any:
+    """The obstacle that records the ego, when the file keeps it: the planning problem's id,
+    recorded from the same time step at the same position (within 1 cm); else None."""
+    ids = {int(o.obstacle_id) for o in cr_scenario.obstacles}
+    if int(pp.planning_problem_id) not in ids:
+        return None
+    obs = cr_scenario.obstacle_by_id(int(pp.planning_problem_id))
+    st = getattr(obs, "initial_state", None)
+    if st is None or getattr(st, "position", None) is None:
+        return None
+    try:
+        same_t = _num(st.time_step) == _num(pp.initial_state.time_step)
+        near = float(np.linalg.norm(_xy(st.position) - xy)) <= 0.01
+    except (TypeError, ValueError):  # a position the importer cannot read: not the ego's
+        return None
+    return obs if same_t and near else None
 
 
 def _default_horizon_t(cr_scenario: Any, pp: Any, dt: float, t0: float) -> float:

@@ -58,3 +58,45 @@ def test_an_obstacle_with_no_positioned_state_is_an_error() -> None:
 
     with pytest.raises(ValueError, match="none of its 1 recorded state"):
         _obstacle_states(_Obstacle())
+
+
+def test_the_egos_own_recording_is_recognised(tmp_path: Path) -> None:
+    """A file that keeps the ego's recording among its obstacles (commonroad-crime's
+    OSC_CutIn-1_2_T-1: planning problem 3 and obstacle 3, same start): that obstacle is the ego,
+    skipped with a warning, and its length is the ego's; an obstacle of another id at the same
+    place stays an obstacle (dropped as overlapping the ego, warned)."""
+    import numpy as np
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.common.file_writer import (
+        CommonRoadFileWriter,
+        FileFormat,
+        OverwriteExistingFile,
+    )
+    from commonroad.geometry.obstacle_shapes.rect_obstacle_shape import RectObstacleShape
+    from commonroad.scenario.obstacle import ObstacleType, StaticObstacle
+    from commonroad.scenario.state import InitialState
+
+    from sbomp.commonroad import import_commonroad
+
+    def with_recording(oid: int, name: str) -> Path:
+        sc, pps = CommonRoadFileReader(str(PUBLIC / "test_reading_lateral_state.xml")).open()
+        st0 = pps.planning_problem_dict[29].initial_state
+        rec = InitialState(time_step=0, position=np.array(st0.position), velocity=0.0,
+                           orientation=float(st0.orientation), acceleration=0.0,
+                           yaw_rate=0.0, slip_angle=0.0)  # fmt: skip
+        shape = RectObstacleShape(width=1.9, length=4.9)
+        sc.add_objects(StaticObstacle(oid, ObstacleType.CAR, shape, rec))
+        out = tmp_path / name
+        CommonRoadFileWriter(sc, pps, author="sbomp tests", affiliation="", source="synthetic",
+                             tags=set(), file_format=FileFormat.XML).write_to_file(
+            str(out), OverwriteExistingFile.ALWAYS, check_validity=False
+        )  # fmt: skip
+        return out
+
+    sc, rep = import_commonroad(with_recording(29, "own.xml"))
+    assert any(w.startswith("obstacle 29 is the ego's own recording") for w in rep.warnings)
+    assert sc.vehicle.length == pytest.approx(4.9)
+    assert "29" not in {o.id for o in sc.others} and "29" not in rep.vehicles_overlapping
+    sc2, rep2 = import_commonroad(with_recording(77, "other.xml"))
+    assert "77" in rep2.vehicles_overlapping
+    assert not any("own recording" in w for w in rep2.warnings)
