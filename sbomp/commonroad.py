@@ -272,16 +272,24 @@ def _wrap(a: np.ndarray | float) -> Any:
     return np.arctan2(np.sin(a), np.cos(a))
 
 
-def _shape_dims(shape: Any) -> tuple[float, float, float]:
-    """(length, width, origin_x_shift) [m] of an obstacle shape."""
+def _shape_dims(shape: Any) -> tuple[float, float, np.ndarray]:
+    """(length, width, centre) [m] of an obstacle shape: its extent along and across the
+    state's heading, and its centre in the state's frame (x along the heading): a rectangle's
+    ``-origin_x_shift``; a polygon's area centroid (its vertices are in that frame, often the
+    map's own with the state at the origin)."""
     if hasattr(shape, "length") and hasattr(shape, "width"):
-        return float(shape.length), float(shape.width), float(getattr(shape, "origin_x_shift", 0))
+        ox = -float(getattr(shape, "origin_x_shift", 0))
+        return float(shape.length), float(shape.width), np.array([ox, 0.0])
     if hasattr(shape, "radius"):
-        return 2.0 * float(shape.radius), 2.0 * float(shape.radius), 0.0
+        return 2.0 * float(shape.radius), 2.0 * float(shape.radius), np.zeros(2)
     verts = getattr(shape, "vertices", None)
     if verts is not None:
+        import shapely
+
         v = np.asarray(verts, dtype=np.float64)
-        return float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])), -float(v[:, 0].mean())
+        poly = shapely.Polygon(v)
+        c = poly.centroid if poly.is_valid and poly.area > 0 else shapely.MultiPoint(v).centroid
+        return float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])), np.array([c.x, c.y])
     raise ValueError(f"unsupported obstacle shape {type(shape).__name__}")
 
 
@@ -723,12 +731,13 @@ def _track(
     whole of its lane change; then every ``stride``-th time step is kept, plus the samples next
     to a lane change and the first and last one."""
     oid = str(obs.obstacle_id)
-    length, width, shift = _shape_dims(obs.obstacle_shape)
+    length, width, offset = _shape_dims(obs.obstacle_shape)
     states, unplaced = _obstacle_states(obs)
     ks = np.array([x[0] for x in states])
     pos = np.array([x[1] for x in states])
     psi = np.array([x[2] for x in states])
-    centre = pos - shift * np.stack([np.cos(psi), np.sin(psi)], axis=1)
+    c, sn = np.cos(psi), np.sin(psi)
+    centre = pos + np.stack([c * offset[0] - sn * offset[1], sn * offset[0] + c * offset[1]], 1)
     s_c, _d, head = cor.ref.project(centre)
     pd, cd = _lane_distances(cor, centre)
     n = np.arange(len(ks))

@@ -100,3 +100,61 @@ def test_the_egos_own_recording_is_recognised(tmp_path: Path) -> None:
     sc2, rep2 = import_commonroad(with_recording(77, "other.xml"))
     assert "77" in rep2.vehicles_overlapping
     assert not any("own recording" in w for w in rep2.warnings)
+
+
+def test_polygon_obstacle_in_map_coordinates_is_placed_at_its_centroid(tmp_path: Path) -> None:
+    """A static obstacle whose polygon is given in the map's coordinates with its state at the
+    origin (as in commonroad-io's ZAM_Loading_Bay-1_1_T-1): its centre is the polygon's area
+    centroid, in both coordinates. It used to take the mean x of the (closed, first vertex
+    repeated) vertex list and y of the state: a car in the left lane put in the right one."""
+    import numpy as np
+    from commonroad.common.file_writer import (
+        CommonRoadFileWriter,
+        FileFormat,
+        OverwriteExistingFile,
+    )
+    from commonroad.common.util import Interval
+    from commonroad.geometry.obstacle_shapes.polygon_obstacle_shape import PolygonObstacleShape
+    from commonroad.planning.goal import GoalRegion
+    from commonroad.planning.planning_problem import PlanningProblem, PlanningProblemSet
+    from commonroad.scenario.lanelet import Lanelet, LaneletNetwork, LaneletType
+    from commonroad.scenario.obstacle import ObstacleType, StaticObstacle
+    from commonroad.scenario.scenario import Scenario
+    from commonroad.scenario.state import CustomState, InitialState
+
+    from sbomp.commonroad import import_commonroad
+
+    w = 3.5
+
+    def lane(lid: int, y: float, **kw: object) -> Lanelet:
+        x = np.linspace(0.0, 300.0, 31)
+        c = np.stack([x, np.full_like(x, y)], axis=1)
+        return Lanelet(c + [0, w / 2], c, c - [0, w / 2], lid,
+                       lanelet_type={LaneletType.HIGHWAY}, **kw)  # fmt: skip
+
+    net = LaneletNetwork.create_from_lanelet_list([
+        lane(1, 0.0, adjacent_left=2, adjacent_left_same_direction=True),
+        lane(2, w, adjacent_right=1, adjacent_right_same_direction=True),
+    ])  # fmt: skip
+    sc = Scenario(0.1)
+    sc.add_objects(net)
+    verts = np.array([[98.0, 2.6], [102.0, 2.6], [102.0, 4.4], [98.0, 4.4], [98.0, 2.6]])
+    origin = InitialState(time_step=0, position=np.array([0.0, 0.0]), orientation=0.0,
+                          velocity=0.0, acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)  # fmt: skip
+    sc.add_objects(
+        StaticObstacle(5, ObstacleType.PARKED_VEHICLE, PolygonObstacleShape(verts), origin)
+    )
+    ego = InitialState(time_step=0, position=np.array([20.0, 0.0]), orientation=0.0,
+                       velocity=10.0, acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)  # fmt: skip
+    pps = PlanningProblemSet(
+        [PlanningProblem(1, ego, GoalRegion([CustomState(time_step=Interval(0, 50))]))]
+    )
+    path = tmp_path / "ZAM_Polygon-1_1_T-1.xml"
+    CommonRoadFileWriter(sc, pps, author="sbomp tests", affiliation="", source="synthetic",
+                         tags=set(), file_format=FileFormat.XML).write_to_file(
+        str(path), OverwriteExistingFile.ALWAYS, check_validity=False
+    )  # fmt: skip
+    result, _rep = import_commonroad(path)
+    (car,) = result.others
+    (sample,) = car.trajectory
+    assert (sample.lane, sample.s, car.length) == (1, pytest.approx(102.0), pytest.approx(4.0))
