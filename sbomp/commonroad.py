@@ -28,7 +28,8 @@ chain: the corridor then is the turning lanelet's single lane (stations follow t
 the arc length of its orthogonal projection onto that polyline (the curvilinear abscissa),
 ``s = 0`` at the corridor's start, so the ego keeps its projected station (not 0). Every
 station is a *front bumper*: the projected station of the shape's centre plus half its length
-(CommonRoad states are centre-referenced, ``origin_x_shift`` honoured). Lane 0 is the
+(CommonRoad states are centre-referenced, ``origin_x_shift`` honoured; a polygon's centre is
+its area centroid). Lane 0 is the
 rightmost lane of the corridor.
 
 **Other road users.** Each dynamic obstacle's recorded states (initial state and trajectory) at

@@ -104,7 +104,8 @@ def test_the_egos_own_recording_is_recognised(tmp_path: Path) -> None:
 
 def test_polygon_obstacle_in_map_coordinates_is_placed_at_its_centroid(tmp_path: Path) -> None:
     """A static obstacle whose polygon is given in the map's coordinates with its state at the
-    origin (as in commonroad-io's ZAM_Loading_Bay-1_1_T-1): its centre is the polygon's area
+    origin (the convention of the road-boundary polygons of commonroad-io's
+    ZAM_Loading_Bay-1_1_T-1, here for a parked car): its centre is the polygon's area
     centroid, in both coordinates. It used to take the mean x of the (closed, first vertex
     repeated) vertex list and y of the state: a car in the left lane put in the right one."""
     import numpy as np
