@@ -28,7 +28,8 @@ chain: the corridor then is the turning lanelet's single lane (stations follow t
 the arc length of its orthogonal projection onto that polyline (the curvilinear abscissa),
 ``s = 0`` at the corridor's start, so the ego keeps its projected station (not 0). Every
 station is a *front bumper*: the projected station of the shape's centre plus half its length
-(CommonRoad states are centre-referenced, ``origin_x_shift`` honoured). Lane 0 is the
+(CommonRoad states are centre-referenced, ``origin_x_shift`` honoured; a polygon's centre is
+its area centroid). Lane 0 is the
 rightmost lane of the corridor.
 
 **Other road users.** Each dynamic obstacle's recorded states (initial state and trajectory) at
@@ -50,6 +51,21 @@ second sample one second later at that speed. Static obstacles on the corridor a
 vehicles (a single sample). Vehicles that overlap the ego at ``t0`` (which would make the
 scenario invalid) are dropped with a warning and counted separately; so is the second of two
 vehicles that overlap each other at ``t0`` in a lane (a projection artefact).
+
+**Set-based predictions.** An obstacle whose future is a set of occupancies per time step
+(CommonRoad's ``*_S-*`` scenarios) is not one trajectory: if its initial shape or any occupancy
+set meets a corridor lane the file is refused (``unsupported_prediction``); otherwise it is
+dropped as off the corridor. Recorded states without a position (lateral and curvilinear
+states) are left out with a warning; an obstacle with none is refused (``bad_obstacle``).
+
+**Re-entering traffic.** An obstacle that leaves the corridor and comes back onto it *behind*
+the station where it left (circulating around a roundabout's ring, or crossing lanelets whose
+polygons overlap the corridor's) is split into one vehicle per stay, ``<id>``, ``<id>.2``, ...;
+a single vehicle would be interpolated backwards along the corridor between its exit and its
+re-entry. Each later stay waits at its entry point from ``t0`` until it enters (a first sample
+``(t0, s_entry)``): the ego may not pass the point where that vehicle will enter before it has
+entered, so it yields to traffic already in the ring (conservative where the ego could have
+gone first). Stays that resume ahead of where the previous one ended stay one vehicle.
 
 **Crossing traffic.** An obstacle whose on-corridor samples are all transversal (its centre in a
 lane, turned more than ``MAX_HEADING_DEG`` from the corridor: crossing or oncoming traffic at an
@@ -79,7 +95,9 @@ as ``commonroad-io``'s ``TrafficSignInterpreter.speed_limit``).
 the planning problem minus ``t0``, or the recording's length without goal times. Both can be
 overridden, as can any planning setting (``planning_overrides``); the lattice keeps SBOMP's
 defaults (dt 1 s, da 0.5 m/s^2). Vehicle parameters are SBOMP's defaults except the ego length
-(from the obstacle ``ego_id`` of the planning problem, when present).
+(from the obstacle ``ego_id`` of the planning problem, when present, else from the obstacle that
+records the ego: the planning problem's id, same initial time and position within 1 cm; it is
+skipped with a warning instead of being dropped as overlapping the ego).
 
 ``commonroad-io`` is an optional dependency (``pip install 'sbomp[commonroad]'``): it is imported
 inside the functions, and a missing package is a clear :class:`CommonRoadImportError`.
@@ -133,6 +151,7 @@ REFUSAL_CODES = (
     "missing_dependency", "unreadable", "no_planning_problem", "bad_time_step",
     "empty_network", "broken_reference", "bad_ego", "ego_off_road", "unsupported_topology",
     "corridor_too_short", "bad_obstacle", "bad_option", "invalid_scenario",
+    "unsupported_prediction",
 )  # fmt: skip
 
 
@@ -254,16 +273,24 @@ def _wrap(a: np.ndarray | float) -> Any:
     return np.arctan2(np.sin(a), np.cos(a))
 
 
-def _shape_dims(shape: Any) -> tuple[float, float, float]:
-    """(length, width, origin_x_shift) [m] of an obstacle shape."""
+def _shape_dims(shape: Any) -> tuple[float, float, np.ndarray]:
+    """(length, width, centre) [m] of an obstacle shape: its extent along and across the
+    state's heading, and its centre in the state's frame (x along the heading): a rectangle's
+    ``-origin_x_shift``; a polygon's area centroid (its vertices are in that frame, often the
+    map's own with the state at the origin)."""
     if hasattr(shape, "length") and hasattr(shape, "width"):
-        return float(shape.length), float(shape.width), float(getattr(shape, "origin_x_shift", 0))
+        ox = -float(getattr(shape, "origin_x_shift", 0))
+        return float(shape.length), float(shape.width), np.array([ox, 0.0])
     if hasattr(shape, "radius"):
-        return 2.0 * float(shape.radius), 2.0 * float(shape.radius), 0.0
+        return 2.0 * float(shape.radius), 2.0 * float(shape.radius), np.zeros(2)
     verts = getattr(shape, "vertices", None)
     if verts is not None:
+        import shapely
+
         v = np.asarray(verts, dtype=np.float64)
-        return float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])), -float(v[:, 0].mean())
+        poly = shapely.Polygon(v)
+        c = poly.centroid if poly.is_valid and poly.area > 0 else shapely.MultiPoint(v).centroid
+        return float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])), np.array([c.x, c.y])
     raise ValueError(f"unsupported obstacle shape {type(shape).__name__}")
 
 
@@ -598,24 +625,105 @@ class _Track:
     s_hi: float  # m, the largest
     v_cross: float = 0.0  # m/s, mean speed of a crossing obstacle while on the corridor
     n_turned: int = 0  # on-corridor samples left out as transversal (an aligned obstacle)
+    n_unplaced: int = 0  # recorded states without a position (left out)
+    reentry: bool = False  # a later stay on the corridor, after the obstacle had left it backwards
+    on_mask: np.ndarray | None = None  # per recorded state: on the corridor
+    s_by_state: np.ndarray | None = None  # per recorded state: station of its centre [m]
 
 
-def _obstacle_states(obs: Any) -> list[tuple[int, np.ndarray, float, float]]:
-    """(time step, position [m], orientation [rad], speed [m/s]) of every recorded state."""
+def _obstacle_states(obs: Any) -> tuple[list[tuple[int, np.ndarray, float, float]], int]:
+    """(time step, position [m], orientation [rad], speed [m/s]) of every recorded state with a
+    position, and the number of states without one (CommonRoad's lateral and other curvilinear
+    states carry a distance or curvature instead; they cannot be placed on the map).
+
+    Raises ValueError when no state of the obstacle has a position."""
     states = [obs.initial_state]
     traj = getattr(getattr(obs, "prediction", None), "trajectory", None)
     if traj is not None:
         states += list(traj.state_list)
     out: dict[int, tuple[int, np.ndarray, float, float]] = {}
+    unplaced = 0
     for st in states:
+        if getattr(st, "position", None) is None:
+            unplaced += 1
+            continue
         k = int(round(_num(st.time_step)))
         psi = _num(getattr(st, "orientation", 0.0) or 0.0)
         v = getattr(st, "velocity", None)
         out.setdefault(k, (k, _xy(st.position), psi, _num(v) if v is not None else 0.0))
-    return [out[k] for k in sorted(out)]
+    if not out:
+        raise ValueError(f"none of its {len(states)} recorded state(s) has a position")
+    return [out[k] for k in sorted(out)], unplaced
 
 
-def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
+def _set_based(obs: Any) -> bool:
+    """Whether the obstacle's future is a set-based prediction (occupancy sets per time step)."""
+    pred = getattr(obs, "prediction", None)
+    return pred is not None and hasattr(pred, "occupancies") and not hasattr(pred, "trajectory")
+
+
+def _set_touches(cor: _Corridor, obs: Any) -> bool:
+    """Whether a set-based obstacle's initial shape or any occupancy set meets a corridor lane."""
+    if _track(cor, obs, 1.0, 1) is not None:
+        return True
+    for occ in obs.prediction.occupancies.values():
+        geo = getattr(occ, "shapely_object", None)
+        if geo is None:
+            shape = getattr(occ, "shape", None)
+            geo = getattr(shape, "shapely_object", None)
+        if geo is None or any(geo.intersects(poly) for poly in cor.lane_polys):
+            return True  # a set it cannot place counts as reaching the corridor
+    return False
+
+
+def _stays(on: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs ``[a, b)`` of consecutive recorded states on the corridor."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], on.astype(np.int8), [0]))))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _tracks(cor: _Corridor, obs: Any, dt: float, stride: int) -> list[_Track]:
+    """The obstacle's samples on the corridor: one track, or none when it never touches it.
+
+    An obstacle that leaves the corridor and re-enters it *behind* the station where it left
+    (around a roundabout's ring, or through lanelets whose polygons overlap the corridor's) is
+    split at that re-entry: one track per stay, the later ones with ids ``<id>.2``, ``<id>.3``.
+    One track would interpolate between its exit and its re-entry: a vehicle driving backwards
+    along the corridor, which no recording shows. The later stays are marked ``reentry``."""
+    whole = _track(cor, obs, dt, stride)
+    if whole is None or whole.crossing:
+        return [] if whole is None else [whole]
+    if not np.any(np.diff(whole.s) < -whole.length):
+        return [whole]
+    out: list[_Track] = []
+    assert whole.on_mask is not None and whole.s_by_state is not None
+    for k, mask in enumerate(_split_masks(whole.on_mask, whole.s_by_state, whole.length)):
+        tr = _track(cor, obs, dt, stride, mask)
+        if tr is not None:
+            tr.oid, tr.reentry = (whole.oid, False) if k == 0 else (f"{whole.oid}.{k + 1}", True)
+            out.append(tr)
+    return out
+
+
+def _split_masks(on: np.ndarray, s: np.ndarray, tol: float) -> list[np.ndarray]:
+    """Masks over the recorded states: the stays on the corridor, merged while each one starts
+    ahead of (or within a car length behind) where the previous one ended."""
+    masks: list[np.ndarray] = []
+    last_end = -math.inf
+    for a, b in _stays(on):
+        if masks and s[a] >= last_end - tol:
+            masks[-1][a:b] = True
+        else:
+            m = np.zeros(len(on), dtype=bool)
+            m[a:b] = True
+            masks.append(m)
+        last_end = float(s[b - 1])
+    return masks
+
+
+def _track(
+    cor: _Corridor, obs: Any, dt: float, stride: int, mask: np.ndarray | None = None
+) -> _Track | None:
     """The obstacle's samples on the corridor, or None when it never touches it.
 
     A sample is on the corridor when its centre lies in a corridor lane, or (driving along the
@@ -624,12 +732,13 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     whole of its lane change; then every ``stride``-th time step is kept, plus the samples next
     to a lane change and the first and last one."""
     oid = str(obs.obstacle_id)
-    length, width, shift = _shape_dims(obs.obstacle_shape)
-    states = _obstacle_states(obs)
+    length, width, offset = _shape_dims(obs.obstacle_shape)
+    states, unplaced = _obstacle_states(obs)
     ks = np.array([x[0] for x in states])
     pos = np.array([x[1] for x in states])
     psi = np.array([x[2] for x in states])
-    centre = pos - shift * np.stack([np.cos(psi), np.sin(psi)], axis=1)
+    c, sn = np.cos(psi), np.sin(psi)
+    centre = pos + np.stack([c * offset[0] - sn * offset[1], sn * offset[0] + c * offset[1]], 1)
     s_c, _d, head = cor.ref.project(centre)
     pd, cd = _lane_distances(cor, centre)
     n = np.arange(len(ks))
@@ -638,6 +747,9 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     rel = np.abs(_wrap(psi - head))
     aligned = rel <= math.radians(MAX_HEADING_DEG)
     on = np.where(aligned, dmin <= 0.5 * width + 1e-9, dmin <= 1e-9)
+    on_all = on.copy()
+    if mask is not None:
+        on &= mask
     if not on.any():
         return None
     half = 0.5 * (length * np.abs(np.cos(rel)) + width * np.abs(np.sin(rel)))
@@ -678,7 +790,8 @@ def _track(cor: _Corridor, obs: Any, dt: float, stride: int) -> _Track | None:
     return _Track(
         oid, length, ks[idx] * dt, s_c[idx] + 0.5 * length, ln, max(speed, 0.0), False,
         float(np.min(s_c[idx] - half[idx])), float(np.max(s_c[idx] + half[idx])),
-        n_turned=int(np.count_nonzero(on & ~aligned)),
+        n_turned=int(np.count_nonzero(on & ~aligned)), n_unplaced=unplaced,
+        on_mask=on_all, s_by_state=s_c,
     )  # fmt: skip
 
 
@@ -842,12 +955,37 @@ def _ego(cr_scenario: Any, pp: Any, dt: float, src: str, warnings: list[str]) ->
     vehicle = VehicleParams()
     ego_id = getattr(pp, "ego_id", None)
     obstacle = cr_scenario.obstacle_by_id(int(ego_id)) if ego_id is not None else None
+    if obstacle is None:
+        obstacle = _own_recording(cr_scenario, pp, xy)
+        if obstacle is not None:
+            warnings.append(
+                f"obstacle {obstacle.obstacle_id} is the ego's own recording (the planning"
+                " problem's id, its initial time and position): skipped, its length is the ego's"
+            )
     if obstacle is not None:
         vehicle = replace(vehicle, length=_shape_dims(obstacle.obstacle_shape)[0])
     v = min(max(v_raw, 0.0), vehicle.v_max)
     if v != v_raw:
         warnings.append(f"ego speed {v_raw:.3f} m/s clipped to {v:.3f} m/s")
     return _Ego(xy, psi, v, t0, vehicle, None if obstacle is None else int(obstacle.obstacle_id))
+
+
+def _own_recording(cr_scenario: Any, pp: Any, xy: np.ndarray) -> Any:
+    """The obstacle that records the ego, when the file keeps it: the planning problem's id,
+    recorded from the same time step at the same position (within 1 cm); else None."""
+    ids = {int(o.obstacle_id) for o in cr_scenario.obstacles}
+    if int(pp.planning_problem_id) not in ids:
+        return None
+    obs = cr_scenario.obstacle_by_id(int(pp.planning_problem_id))
+    st = getattr(obs, "initial_state", None)
+    if st is None or getattr(st, "position", None) is None:
+        return None
+    try:
+        same_t = _num(st.time_step) == _num(pp.initial_state.time_step)
+        near = float(np.linalg.norm(_xy(st.position) - xy)) <= 0.01
+    except (TypeError, ValueError):  # a position the importer cannot read: not the ego's
+        return None
+    return obs if same_t and near else None
 
 
 def _default_horizon_t(cr_scenario: Any, pp: Any, dt: float, t0: float) -> float:
@@ -887,7 +1025,6 @@ def _other_road_users(
     src: str,
 ) -> _Others:
     """Every obstacle as a sampled vehicle, a crossing stop line, or dropped (module docstring)."""
-    from sbomp.prediction import position_at
 
     dt = float(cr_scenario.dt)
     t0, ego_s, ego_len = ego.t0, ego_box[2], ego.vehicle.length
@@ -903,15 +1040,57 @@ def _other_road_users(
             continue
         if getattr(obs.obstacle_type, "name", "") in _NOT_VEHICLES:
             continue
+        if _set_based(obs):
+            if _set_touches(cor, obs):
+                n = len(obs.prediction.occupancies)
+                raise CommonRoadImportError(
+                    f"{src}: obstacle {oid} has a set-based prediction ({n} occupancy sets) that"
+                    " reaches the corridor; sbomp's vehicles follow one trajectory each, and no"
+                    " single trajectory covers the set (neither does its initial state alone)",
+                    code="unsupported_prediction",
+                )
+            out.dropped.append(oid)
+            continue
         try:
-            tr = _track(cor, obs, dt, stride)
+            tracks = _tracks(cor, obs, dt, stride)
         except ValueError as e:
             raise CommonRoadImportError(
                 f"{src}: obstacle {oid}: {e}", code="bad_obstacle"
             ) from None
-        if tr is None:
+        if not tracks:
             out.dropped.append(oid)
             continue
+        if len(tracks) > 1:
+            warnings.append(
+                f"obstacle {oid} leaves the corridor and re-enters it behind where it left"
+                f" (a roundabout's ring, or overlapping lanelets): one vehicle per stay"
+                f" ({', '.join(t.oid for t in tracks)}); each later one waits at its entry"
+                " point from t0 until it enters (the ego yields to it)"
+            )
+        _place_tracks(tracks, t0, ego_box, ego_s, ego_len, gap_min, boxes, out, warnings)
+    return out
+
+
+def _place_tracks(
+    tracks: list[_Track],
+    t0: float,
+    ego_box: tuple[set[int], float, float],
+    ego_s: float,
+    ego_len: float,
+    gap_min: float,
+    boxes: list[tuple[tuple[set[int], float, float], str]],
+    out: _Others,
+    warnings: list[str],
+) -> None:
+    """Each track as a kept vehicle, a crossing stop line, or dropped (module docstring)."""
+    from sbomp.prediction import position_at
+
+    for tr in tracks:
+        oid = tr.oid
+        if tr.reentry and float(tr.t[0]) > t0:  # waits at its entry point until it enters
+            tr.t = np.concatenate(([t0], tr.t))
+            tr.s = np.concatenate((tr.s[:1], tr.s))
+            tr.lane = np.concatenate((tr.lane[:1], tr.lane))
         if tr.crossing:
             if tr.s_hi <= ego_s - ego_len:
                 warnings.append(
@@ -931,6 +1110,11 @@ def _other_road_users(
             out.lines.append(line)
             out.crossing.append(oid)
             continue
+        if tr.n_unplaced:
+            warnings.append(
+                f"obstacle {oid}: {tr.n_unplaced} recorded state(s) have no position (lateral"
+                f" or curvilinear states): left out, {len(tr.t)} sample(s) kept"
+            )
         if tr.n_turned:
             warnings.append(
                 f"obstacle {oid}: {tr.n_turned} recorded state(s) on the corridor turned more"
@@ -955,7 +1139,6 @@ def _other_road_users(
             continue
         boxes.append((box, oid))
         out.kept.append(ov)
-    return out
 
 
 def _traffic_lights(
