@@ -39,6 +39,9 @@ import numba
 import numpy as np
 
 from sbomp.kernels import (
+    LaneMove,
+    Motion,
+    Origin,
     lane_mask,
     lane_transitions,
     lc_dir,
@@ -90,13 +93,12 @@ def reachable_frontier(L: Lattice, vfree: np.ndarray):  # type: ignore[no-untype
         return False, -1, cur, counts
     counts[0] = 1
     n_tr = lane_transitions(L, L.lane0, 0, out_lane, out_c, out_start)
+    origin = Origin(0, L.lane0, 0, L.s0, L.v0)
     for n in range(L.first_k.shape[0]):
         k1 = L.first_k[n]
+        motion = Motion(L.first_a[n], L.s_base + k1 * L.ds, k1, k1)
         for q in range(n_tr):
-            if step_feasible(
-                L, 0, L.lane0, 0, L.s0, L.v0, L.first_a[n], L.s_base + k1 * L.ds,
-                out_lane[q], out_c[q], out_start[q], k1, k1,
-            ):  # fmt: skip
+            if step_feasible(L, origin, motion, LaneMove(out_lane[q], out_c[q], out_start[q])):
                 if k1 >= L.j_goal or (n_i <= 1 and vfree[k1, k1] < np.inf):
                     return True, 0, cur, counts
                 if n_i > 1 and not nxt[out_lane[q], out_c[q], k1, k1]:
@@ -115,19 +117,19 @@ def reachable_frontier(L: Lattice, vfree: np.ndarray):  # type: ignore[no-untype
                     for k in range(L.n_k):
                         if not cur[lane, c, j, k]:
                             continue
+                        origin = Origin(i, lane, c, s, k * L.dv)
                         for col in range(n_m):
                             j1, k1, ok = step_target(L, j, k, col)
                             if not ok:
                                 continue
+                            motion = Motion((L.m_lo + col) * L.da, L.s_base + j1 * L.ds, j1, k1)
                             for q in range(n_tr):
                                 nl, nc = out_lane[q], out_c[q]
                                 terminal = j1 >= L.j_goal or i + 1 >= n_i
                                 if not terminal and nxt[nl, nc, j1, k1]:
                                     continue
-                                if not step_feasible(
-                                    L, i, lane, c, s, k * L.dv, (L.m_lo + col) * L.da,
-                                    L.s_base + j1 * L.ds, nl, nc, out_start[q], j1, k1,
-                                ):  # fmt: skip
+                                move = LaneMove(nl, nc, out_start[q])
+                                if not step_feasible(L, origin, motion, move):
                                     continue
                                 if j1 >= L.j_goal or (i + 1 >= n_i and vfree[j1, k1] < np.inf):
                                     return True, i, cur, counts

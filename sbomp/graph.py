@@ -7,6 +7,9 @@ import numba
 import numpy as np
 
 from sbomp.kernels import (
+    LaneMove,
+    Motion,
+    Origin,
     lane_mask,
     lane_transitions,
     start_safe,
@@ -34,22 +37,10 @@ def reachable_states(L: Lattice) -> np.ndarray:
         k1 = L.first_k[n]
         if k1 >= L.j_goal:
             continue
+        motion = Motion(L.first_a[n], L.s_base + k1 * L.ds, k1, k1)
         for q in range(n_tr):
-            if step_feasible(
-                L,
-                0,
-                L.lane0,
-                0,
-                L.s0,
-                L.v0,
-                L.first_a[n],
-                L.s_base + k1 * L.ds,
-                out_lane[q],
-                out_c[q],
-                out_start[q],
-                k1,
-                k1,
-            ):
+            move = LaneMove(out_lane[q], out_c[q], out_start[q])
+            if step_feasible(L, Origin(0, L.lane0, 0, L.s0, L.v0), motion, move):
                 reach[1, out_lane[q], out_c[q], k1, k1] = True
     for i in range(1, n_i - 1):
         for lane in range(L.n_lanes):
@@ -62,30 +53,18 @@ def reachable_states(L: Lattice) -> np.ndarray:
                     for k in range(L.n_k):
                         if not reach[i, lane, c, j, k]:
                             continue
+                        origin = Origin(i, lane, c, s, k * L.dv)
                         for col in range(n_m):
                             j1, k1, ok = step_target(L, j, k, col)
                             if not ok or j1 >= L.j_goal:
                                 continue
                             m = L.m_lo + col
+                            motion = Motion(m * L.da, L.s_base + j1 * L.ds, j1, k1)
                             for q in range(n_tr):
                                 nl, nc = out_lane[q], out_c[q]
                                 if reach[i + 1, nl, nc, j1, k1]:
                                     continue
-                                if step_feasible(
-                                    L,
-                                    i,
-                                    lane,
-                                    c,
-                                    s,
-                                    k * L.dv,
-                                    m * L.da,
-                                    L.s_base + j1 * L.ds,
-                                    nl,
-                                    nc,
-                                    out_start[q],
-                                    j1,
-                                    k1,
-                                ):
+                                if step_feasible(L, origin, motion, LaneMove(nl, nc, out_start[q])):
                                     reach[i + 1, nl, nc, j1, k1] = True
     return reach
 
@@ -125,29 +104,17 @@ def consistency_violation(L: Lattice, vfree: np.ndarray, h: np.ndarray, h_star: 
                         if not ok:
                             continue
                         hn = h[i, lane, c, j, k]
+                        origin = Origin(i, lane, c, s, k * L.dv)
                         for col in range(n_m):
                             j1, k1, ok = step_target(L, j, k, col)
                             if not ok:
                                 continue
                             m = L.m_lo + col
                             tc = terminal_cost(L, i + 1, j1, k1, vfree)
+                            motion = Motion(m * L.da, L.s_base + j1 * L.ds, j1, k1)
                             for q in range(n_tr):
                                 nl, nc, sd = out_lane[q], out_c[q], out_start[q]
-                                if not step_feasible(
-                                    L,
-                                    i,
-                                    lane,
-                                    c,
-                                    s,
-                                    k * L.dv,
-                                    m * L.da,
-                                    L.s_base + j1 * L.ds,
-                                    nl,
-                                    nc,
-                                    sd,
-                                    j1,
-                                    k1,
-                                ):
+                                if not step_feasible(L, origin, motion, LaneMove(nl, nc, sd)):
                                     continue
                                 n_edges += 1
                                 h1 = tc if tc >= 0.0 else h[i + 1, nl, nc, j1, k1]

@@ -27,6 +27,9 @@ import numpy as np
 
 from sbomp.kernels import (
     NO_REFCOUNT,
+    LaneMove,
+    Motion,
+    Origin,
     lane_mask,
     lane_transitions,
     lights_ok,
@@ -179,8 +182,11 @@ def _relaxed_interior_ok(L, i, s, v, a):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def _relaxed_step_ok(L, i, s, v, a, s1, v1, j1, k1):  # type: ignore[no-untyped-def]
-    """Lane-relaxed feasibility of one step (see module docstring)."""
+def _relaxed_step_ok(L, i, s, v, motion):  # type: ignore[no-untyped-def]
+    """Lane-relaxed feasibility of one step (see module docstring) from layer i at position s
+    [m] and speed v [m/s] with ``motion`` (a :class:`sbomp.kernels.Motion`)."""
+    a, s1, j1, k1 = motion
+    v1 = k1 * L.dv
     t = L.t0 + i * L.dt
     if not lights_ok(L, t, s, v, a, s1):
         return False
@@ -224,7 +230,7 @@ def spatiotemporal_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.nda
         j1 = k1
         a = L.first_a[n]
         s1 = L.s_base + j1 * L.ds
-        if _relaxed_step_ok(L, 0, L.s0, L.v0, a, s1, k1 * L.dv, j1, k1):
+        if _relaxed_step_ok(L, 0, L.s0, L.v0, Motion(a, s1, j1, k1)):
             first_ok[n] = True
             if j1 < L.j_goal and n_i > 1:
                 reach[1, j1, k1] = True
@@ -245,7 +251,7 @@ def spatiotemporal_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.nda
                         continue
                     a = (L.m_lo + col) * L.da
                     s1 = L.s_base + j1 * L.ds
-                    if not _relaxed_step_ok(L, i, s, v, a, s1, k1 * L.dv, j1, k1):
+                    if not _relaxed_step_ok(L, i, s, v, Motion(a, s1, j1, k1)):
                         continue
                     bits |= np.uint64(1) << np.uint64(col)
                     if j1 < L.j_goal and i + 1 < n_i:
@@ -363,7 +369,7 @@ def spatiotemporal_cone(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, floa
         k1 = L.first_k[n]
         j1 = k1
         s1 = L.s_base + j1 * L.ds
-        if _relaxed_step_ok(L, 0, L.s0, L.v0, L.first_a[n], s1, k1 * L.dv, j1, k1):
+        if _relaxed_step_ok(L, 0, L.s0, L.v0, Motion(L.first_a[n], s1, j1, k1)):
             first_ok[n] = True
             if j1 < L.j_goal and n_i > 1:
                 _mark(reach, band, 1, j1, k1)
@@ -482,14 +488,13 @@ def oracle_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, fl
                                 ok = False
                         if not ok:
                             continue
-                        v = k * L.dv
+                        origin = Origin(i, lane, c, s, k * L.dv)
                         best = INF
                         for col in range(n_m):
                             j1, k1, ok = step_target(L, j, k, col)
                             if not ok:
                                 continue
-                            a = (L.m_lo + col) * L.da
-                            s1 = L.s_base + j1 * L.ds
+                            motion = Motion((L.m_lo + col) * L.da, L.s_base + j1 * L.ds, j1, k1)
                             tc = terminal_cost(L, i + 1, j1, k1, vfree)
                             for n in range(n_tr):
                                 nl, nc, sd = out_lane[n], out_c[n], out_start[n]
@@ -500,16 +505,16 @@ def oracle_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, fl
                                 base = L.cost_table[k, col] + (L.lc_cost if sd != 0 else 0.0)
                                 if base + rest >= best:
                                     continue
-                                if step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                                if step_feasible(L, origin, motion, LaneMove(nl, nc, sd)):
                                     best = base + rest
                         h[i, lane, c, j, k] = best
     c_star = INF
+    start = Origin(0, L.lane0, 0, L.s0, L.v0)
     if start_safe(L):
         for n in range(L.first_k.shape[0]):
             k1 = L.first_k[n]
             j1 = k1
-            a = L.first_a[n]
-            s1 = L.s_base + j1 * L.ds
+            motion = Motion(L.first_a[n], L.s_base + j1 * L.ds, j1, k1)
             tc = terminal_cost(L, 1, j1, k1, vfree)
             n_tr = lane_transitions(L, L.lane0, 0, out_lane, out_c, out_start)
             for q in range(n_tr):
@@ -518,7 +523,7 @@ def oracle_cost_to_go_box(L: Lattice, vfree: np.ndarray) -> tuple[np.ndarray, fl
                 base = L.first_cost[n] + (L.lc_cost if sd != 0 else 0.0)
                 if base + rest >= c_star:
                     continue
-                if step_feasible(L, 0, L.lane0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
+                if step_feasible(L, start, motion, LaneMove(nl, nc, sd)):
                     c_star = base + rest
     return h, c_star
 
@@ -622,14 +627,15 @@ def _oracle_forward(L):  # type: ignore[no-untyped-def]
     n_tr, tr = _transition_table(L)
     nxt = np.zeros((n_d, L.n_k, n_codes), dtype=np.uint8)
     l0 = L.lane0
+    start = Origin(0, l0, 0, L.s0, L.v0)
     for n in range(L.first_k.shape[0]):
         k1 = L.first_k[n]
         if k1 >= L.j_goal:
             continue  # the first step ends at the goal: terminal
+        motion = Motion(L.first_a[n], L.s_base + k1 * L.ds, k1, k1)
         for q in range(n_tr[l0, 0]):
             nl, nc, sd = tr[l0, 0, q, 0], tr[l0, 0, q, 1], tr[l0, 0, q, 2]
-            s1 = L.s_base + k1 * L.ds
-            if step_feasible(L, 0, l0, 0, L.s0, L.v0, L.first_a[n], s1, nl, nc, sd, k1, k1):
+            if step_feasible(L, start, motion, LaneMove(nl, nc, sd)):
                 _mark_next(nxt, dlo, dhi, klo, khi, 1, 0, k1, nl * n_lc + nc)
     reached, total = _store_layer(1, nxt, dlo, dhi, klo, khi, off, reached, 0)
     for i in range(1, n_i - 1):  # successors at layer n_i are terminal: nothing to store
@@ -642,16 +648,17 @@ def _oracle_forward(L):  # type: ignore[no-untyped-def]
                     if not reached[base + code]:
                         continue
                     lane, c = code // n_lc, code % n_lc
+                    origin = Origin(i, lane, c, s, v)
                     for col in range(n_m):
                         j1, k1, ok = step_target(L, j, k, col)
                         if not ok or j1 >= L.j_goal:
                             continue
-                        a, s1 = (L.m_lo + col) * L.da, L.s_base + j1 * L.ds
+                        motion = Motion((L.m_lo + col) * L.da, L.s_base + j1 * L.ds, j1, k1)
                         for q in range(n_tr[lane, c]):
                             nl, nc, sd = tr[lane, c, q, 0], tr[lane, c, q, 1], tr[lane, c, q, 2]
                             if nxt[d1, k1, nl * n_lc + nc]:
                                 continue
-                            if step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+                            if step_feasible(L, origin, motion, LaneMove(nl, nc, sd)):
                                 _mark_next(nxt, dlo, dhi, klo, khi, i + 1, d1, k1, nl * n_lc + nc)
         reached, total = _store_layer(i + 1, nxt, dlo, dhi, klo, khi, off, reached, total)
     return dlo, dhi, klo, khi, off, reached[: total * n_codes].copy()
@@ -731,7 +738,8 @@ def _cheapest_feasible(L, i, lane, c, j, k, cand, cand_col, cand_q, n, tr):  # t
         nl, nc, sd = tr[lane, c, q, 0], tr[lane, c, q, 1], tr[lane, c, q, 2]
         m = L.m_lo + col
         j1, k1 = j + 2 * k + m, k + m
-        if step_feasible(L, i, lane, c, s, v, m * L.da, L.s_base + j1 * L.ds, nl, nc, sd, j1, k1):
+        motion = Motion(m * L.da, L.s_base + j1 * L.ds, j1, k1)
+        if step_feasible(L, Origin(i, lane, c, s, v), motion, LaneMove(nl, nc, sd)):
             return cand[at]
         n -= 1  # drop it: the last candidate takes its place
         cand[at], cand_col[at], cand_q[at] = cand[n], cand_col[n], cand_q[n]
@@ -746,11 +754,11 @@ def _oracle_start_value(L, vfree, klo, khi, off, val):  # type: ignore[no-untype
         return c_star
     n_codes, n_lc, l0 = L.n_lanes * L.n_lc, L.n_lc, L.lane0
     n_tr, tr = _transition_table(L)
+    start = Origin(0, l0, 0, L.s0, L.v0)
     for n in range(L.first_k.shape[0]):
         k1 = L.first_k[n]
         j1 = k1
-        a = L.first_a[n]
-        s1 = L.s_base + j1 * L.ds
+        motion = Motion(L.first_a[n], L.s_base + j1 * L.ds, j1, k1)
         tc = terminal_cost(L, 1, j1, k1, vfree)
         slot = -1 if tc >= 0.0 else _cone_slot(klo, khi, off, 1, j1, k1)
         for q in range(n_tr[l0, 0]):
@@ -764,7 +772,7 @@ def _oracle_start_value(L, vfree, klo, khi, off, val):  # type: ignore[no-untype
             base = L.first_cost[n] + (L.lc_cost if sd != 0 else 0.0)
             if base + rest >= c_star:
                 continue
-            if step_feasible(L, 0, l0, 0, L.s0, L.v0, a, s1, nl, nc, sd, j1, k1):
+            if step_feasible(L, start, motion, LaneMove(nl, nc, sd)):
                 c_star = base + rest
     return c_star
 

@@ -1,17 +1,52 @@
 """Numba kernels shared by the search, the oracle and the relaxed DP: the rules of one step.
 
-Everything here takes the :class:`sbomp.lattice.Lattice` named tuple ``L`` and plain scalars.
+Everything here takes the :class:`sbomp.lattice.Lattice` named tuple ``L``, plain scalars and
+the three parts of a step (:class:`Origin`, :class:`Motion`, :class:`LaneMove`: named tuples
+of scalars, which numba passes as their members, so that they cost nothing over the scalars).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 
 INF = np.inf
+
+
+class Origin(NamedTuple):
+    """The state a step leaves: time layer ``i``, ``lane``, lane-change code ``c``, and the
+    ego's front position ``s`` [m] and speed ``v`` [m/s] (the exact start's at the start,
+    else its lattice station's and speed's)."""
+
+    i: int
+    lane: int
+    c: int
+    s: float
+    v: float
+
+
+class Motion(NamedTuple):
+    """The longitudinal part of a step: the acceleration ``a`` [m/s^2] held over dt, the
+    position reached ``s1`` [m] and its lattice station and speed indices ``j1``, ``k1``."""
+
+    a: float
+    s1: float
+    j1: int
+    k1: int
+
+
+class LaneMove(NamedTuple):
+    """The lateral part of a step (one of :func:`lane_transitions`): the ``lane`` and
+    lane-change ``code`` reached, and the direction of a change the step ``starts``
+    (-1, 0, +1: the step that starts a change pays its cost)."""
+
+    lane: int
+    code: int
+    starts: int
+
 
 #: njit options of the helpers that allocate nothing and take only scalars, arrays and named
 #: tuples of arrays: compiled without reference counting (numba's ``_nrt=False``), so that
@@ -215,8 +250,13 @@ def speed_ok(L, mask, j1, k1):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(**NO_REFCOUNT)
-def step_feasible(L, i, lane, c, s, v, a, s1, nlane, nc, start_dir, j1, k1):  # type: ignore[no-untyped-def]
-    """All rules of one step (speed limits, ban zones, lights, safety)."""
+def step_feasible(L, origin, motion, move):  # type: ignore[no-untyped-def]
+    """All rules of one step (speed limits, ban zones, lights, safety): from ``origin`` (an
+    :class:`Origin`) with ``motion`` (a :class:`Motion`) and lane ``move`` (a
+    :class:`LaneMove`)."""
+    i, lane, c, s, v = origin
+    a, s1, j1, k1 = motion
+    nlane, nc, start_dir = move
     mask1 = lane_mask(L, nlane, nc)
     if not speed_ok(L, mask1, j1, k1):
         return False

@@ -18,6 +18,9 @@ import numpy as np
 
 from sbomp.kernels import (
     NO_REFCOUNT,
+    LaneMove,
+    Motion,
+    Origin,
     action_step,
     lane_transitions,
     node_motion,
@@ -89,6 +92,7 @@ def successors(L, vfree, h_bound, at_start, state, out):  # type: ignore[no-unty
     indexed [i, lane, c, j, k] whose infinite cells are dead ends, or None (no pruning)."""
     i, lane, c, j, k = state
     s, v, n_act = node_motion(L, at_start, j, k)
+    origin = Origin(i, lane, c, s, v)
     n_tr = lane_transitions(L, lane, c, out.tr_lane, out.tr_code, out.tr_start)
     n = 0
     for col in range(n_act):
@@ -98,7 +102,7 @@ def successors(L, vfree, h_bound, at_start, state, out):  # type: ignore[no-unty
         tc = terminal_cost(L, i + 1, j1, k1, vfree)
         if tc == INF:
             continue  # a time-horizon state from which the goal is unreachable: a dead end
-        s1 = L.s_base + j1 * L.ds
+        motion = Motion(a, L.s_base + j1 * L.ds, j1, k1)
         for q in range(n_tr):
             nl, nc, sd = out.tr_lane[q], out.tr_code[q], out.tr_start[q]
             hbv = 0.0
@@ -108,7 +112,7 @@ def successors(L, vfree, h_bound, at_start, state, out):  # type: ignore[no-unty
                 hbv = h_bound[i + 1, nl, nc, j1, k1]
                 if hbv == INF:
                     continue
-            if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+            if not step_feasible(L, origin, motion, LaneMove(nl, nc, sd)):
                 continue
             out.col[n] = col
             out.lane[n] = nl

@@ -781,7 +781,15 @@ def test_walk_step_finds_a_lane_change_exactly_when_one_is_feasible() -> None:
     step_feasible, on every state of a scenario with a ban zone."""
     import numba
 
-    from sbomp.kernels import lc_code, step_feasible, step_target, terminal_cost
+    from sbomp.kernels import (
+        LaneMove,
+        Motion,
+        Origin,
+        lc_code,
+        step_feasible,
+        step_target,
+        terminal_cost,
+    )
     from sbomp.learning.features import _greedy_step, anchor_value
 
     @numba.njit
@@ -807,7 +815,10 @@ def test_walk_step_finds_a_lane_change_exactly_when_one_is_feasible() -> None:
                                 tc = terminal_cost(L, i + 1, j1, k1, A.vfree)
                                 rest = tc if tc >= 0.0 else anchor_value(A, i + 1, j1, k1)
                                 if rest < np.inf and step_feasible(
-                                    L, i, lane, 0, s, k * L.dv, a, s1, nl, nc, d, j1, k1
+                                    L,
+                                    Origin(i, lane, 0, s, k * L.dv),
+                                    Motion(a, s1, j1, k1),
+                                    LaneMove(nl, nc, d),
                                 ):
                                     any_ok = True
                                     break

@@ -45,8 +45,9 @@ def _check(sc: Scenario, seed: int = 0, search: bool = False) -> None:
     idx = [rng.integers(-1, n + 1, size=300) for n in cone.shape]
     inside = np.all([(x >= 0) & (x < n) for x, n in zip(idx, cone.shape, strict=True)], axis=0)
     got = cone.at(*idx)
-    clipped = tuple(np.clip(x, 0, n - 1) for x, n in zip(idx, cone.shape, strict=True))
-    assert np.array_equal(got[inside], dense[clipped][inside])
+    if min(cone.shape) > 0:  # (an empty box: the first step passes the goal; nothing inside)
+        clipped = tuple(np.clip(x, 0, n - 1) for x, n in zip(idx, cone.shape, strict=True))
+        assert np.array_equal(got[inside], dense[clipped][inside])
     assert np.isinf(got[~inside]).all()
     if search:  # garbage outside the cone changes nothing in a search with h_*
         junk = rng.choice(np.array([0.0, -1e9, np.nan, 1e300]), size=dense.shape)
@@ -159,7 +160,7 @@ def test_st_start_value_recomputed(sc: Scenario) -> None:
         spatiotemporal_cone,
         spatiotemporal_cost_to_go_box,
     )
-    from sbomp.kernels import start_safe, terminal_cost
+    from sbomp.kernels import Motion, start_safe, terminal_cost
 
     inst = PlanningInstance(sc)
     L = inst.lattice
@@ -170,9 +171,7 @@ def test_st_start_value_recomputed(sc: Scenario) -> None:
     for n in range(L.first_k.shape[0]):
         k1 = int(L.first_k[n])
         s1 = L.s_base + k1 * L.ds
-        if start_safe(L) and _relaxed_step_ok(
-            L, 0, L.s0, L.v0, L.first_a[n], s1, k1 * L.dv, k1, k1
-        ):
+        if start_safe(L) and _relaxed_step_ok(L, 0, L.s0, L.v0, Motion(L.first_a[n], s1, k1, k1)):
             tc = terminal_cost(L, 1, k1, k1, vfree)
             want = min(want, L.first_cost[n] + (tc if tc >= 0.0 else h[1, k1, k1]))
     assert _same(h0, want) and _same(h0_box, want)

@@ -10,6 +10,9 @@ from hypothesis import strategies as st
 
 from sbomp.astar import search_spec
 from sbomp.kernels import (
+    LaneMove,
+    Motion,
+    Origin,
     action_step,
     decode_key,
     lane_transitions,
@@ -47,7 +50,9 @@ def _reference_steps(L, vfree, h_bound, at_start, state):  # type: ignore[no-unt
             if hb == INF:
                 continue
             s1 = L.s_base + j1 * L.ds
-            if not step_feasible(L, i, lane, c, s, v, a, s1, nl, nc, sd, j1, k1):
+            if not step_feasible(
+                L, Origin(i, lane, c, s, v), Motion(a, s1, j1, k1), LaneMove(nl, nc, sd)
+            ):
                 continue
             out.append((col, nl, nc, int(j1), int(k1), float(a), float(cost), sd, float(tc), hb))
     return out

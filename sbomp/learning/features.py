@@ -33,6 +33,9 @@ import numpy as np
 
 from sbomp.kernels import (
     NO_REFCOUNT,
+    LaneMove,
+    Motion,
+    Origin,
     ban_ok,
     lane_mask,
     lc_code,
@@ -291,7 +294,8 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
         tc = terminal_cost(L, i + 1, j1, k1, vfree)
         rest = tc if tc >= 0.0 else _anchor_of(use_st, h_st, vfree, i + 1, j1, k1)
         vals[col] = cost_table[k, col] + rest
-    v = k * L.dv
+    origin = Origin(i, lane, c, s, k * L.dv)
+    move = LaneMove(nl, nc, start_dir)
     for _ in range(n_m):
         best = -1
         bv = INF
@@ -304,8 +308,8 @@ def _greedy_step(L, A, i, lane, c, j, k, start_dir):  # type: ignore[no-untyped-
         vals[best] = INF
         j1 = targets[best, 0]  # its value is finite: the target is in range
         k1 = targets[best, 1]
-        a = (L.m_lo + best) * L.da
-        if step_feasible(L, i, lane, c, s, v, a, L.s_base + j1 * L.ds, nl, nc, start_dir, j1, k1):
+        motion = Motion((L.m_lo + best) * L.da, L.s_base + j1 * L.ds, j1, k1)
+        if step_feasible(L, origin, motion, move):
             cost = cost_table[k, best] + (L.lc_cost if start_dir != 0 else 0.0)
             return best, nl, nc, j1, k1, cost
     return -1, 0, 0, 0, 0, INF
