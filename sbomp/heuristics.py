@@ -20,7 +20,7 @@ All tables are computed once per planning instance by numba kernels over the lat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -551,6 +551,18 @@ def _cone_slot(klo, khi, off, i, j, k):  # type: ignore[no-untyped-def]
     return off[i, d] + (k - lo)
 
 
+class ConeBand(NamedTuple):
+    """Where the oracle cone's states are stored (:func:`_cone_slot`): per layer i the
+    diagonals ``dlo[i]``..``dhi[i]``, per layer and diagonal d the speeds
+    ``klo[i, d]``..``khi[i, d]``, at the slots from ``off[i, d]`` on."""
+
+    dlo: np.ndarray
+    dhi: np.ndarray
+    klo: np.ndarray
+    khi: np.ndarray
+    off: np.ndarray
+
+
 @numba.njit(cache=True)
 def _transition_table(L):  # type: ignore[no-untyped-def]
     """:func:`sbomp.kernels.lane_transitions` of every (lane, c): (count, [lane, c, q] ->
@@ -571,22 +583,25 @@ def _transition_table(L):  # type: ignore[no-untyped-def]
     return n_tr, tr
 
 
-@numba.njit(cache=True, inline="always")
-def _mark_next(nxt, dlo, dhi, klo, khi, i1, d1, k1, code):  # type: ignore[no-untyped-def]
+# called, not inlined: it writes through the band's arrays, which numba 0.68 may drop in a
+# function that reaches them through a named tuple it built (docs/numba.md)
+@numba.njit(**NO_REFCOUNT)
+def _mark_next(nxt, band, i1, d1, k1, code):  # type: ignore[no-untyped-def]
     """Mark lane code ``code`` of (diagonal d1, speed k1) reached at layer i1 and widen the
-    layer's band."""
+    layer's band (a :class:`ConeBand`)."""
     nxt[d1, k1, code] = 1
-    dlo[i1] = min(dlo[i1], d1)
-    dhi[i1] = max(dhi[i1], d1)
-    klo[i1, d1] = min(klo[i1, d1], k1)
-    khi[i1, d1] = max(khi[i1, d1], k1)
+    band.dlo[i1] = min(band.dlo[i1], d1)
+    band.dhi[i1] = max(band.dhi[i1], d1)
+    band.klo[i1, d1] = min(band.klo[i1, d1], k1)
+    band.khi[i1, d1] = max(band.khi[i1, d1], k1)
 
 
 @numba.njit(cache=True)
-def _store_layer(i, nxt, dlo, dhi, klo, khi, off, reached, total):  # type: ignore[no-untyped-def]
-    """Give layer i's band (its marks in ``nxt`` [d, k, lane code]) its slots from ``total``
-    on, copy the marks into ``reached`` (grown when needed) and clear them in ``nxt``.
-    Returns (reached, new total)."""
+def _store_layer(i, nxt, band, reached, total):  # type: ignore[no-untyped-def]
+    """Give layer i's band (a :class:`ConeBand`; its marks in ``nxt`` [d, k, lane code]) its
+    slots from ``total`` on, copy the marks into ``reached`` (grown when needed) and clear
+    them in ``nxt``. Returns (reached, new total)."""
+    dlo, dhi, klo, khi, off = band
     n_codes = nxt.shape[2]
     need = total
     for d in range(dlo[i], dhi[i] + 1):
@@ -624,6 +639,7 @@ def _oracle_forward(L):  # type: ignore[no-untyped-def]
     reached = np.zeros(1024 * n_codes, dtype=np.uint8)
     if n_i < 2 or not start_safe(L):
         return dlo, dhi, klo, khi, off, reached[:0].copy()
+    band = ConeBand(dlo, dhi, klo, khi, off)
     n_tr, tr = _transition_table(L)
     nxt = np.zeros((n_d, L.n_k, n_codes), dtype=np.uint8)
     l0 = L.lane0
@@ -636,8 +652,8 @@ def _oracle_forward(L):  # type: ignore[no-untyped-def]
         for q in range(n_tr[l0, 0]):
             nl, nc, sd = tr[l0, 0, q, 0], tr[l0, 0, q, 1], tr[l0, 0, q, 2]
             if step_feasible(L, start, motion, LaneMove(nl, nc, sd)):
-                _mark_next(nxt, dlo, dhi, klo, khi, 1, 0, k1, nl * n_lc + nc)
-    reached, total = _store_layer(1, nxt, dlo, dhi, klo, khi, off, reached, 0)
+                _mark_next(nxt, band, 1, 0, k1, nl * n_lc + nc)
+    reached, total = _store_layer(1, nxt, band, reached, 0)
     for i in range(1, n_i - 1):  # successors at layer n_i are terminal: nothing to store
         for d in range(dlo[i], dhi[i] + 1):
             for k in range(klo[i, d], khi[i, d] + 1):
@@ -659,8 +675,8 @@ def _oracle_forward(L):  # type: ignore[no-untyped-def]
                             if nxt[d1, k1, nl * n_lc + nc]:
                                 continue
                             if step_feasible(L, origin, motion, LaneMove(nl, nc, sd)):
-                                _mark_next(nxt, dlo, dhi, klo, khi, i + 1, d1, k1, nl * n_lc + nc)
-        reached, total = _store_layer(i + 1, nxt, dlo, dhi, klo, khi, off, reached, total)
+                                _mark_next(nxt, band, i + 1, d1, k1, nl * n_lc + nc)
+        reached, total = _store_layer(i + 1, nxt, band, reached, total)
     return dlo, dhi, klo, khi, off, reached[: total * n_codes].copy()
 
 
@@ -719,15 +735,16 @@ def _oracle_backward(L, vfree, dlo, dhi, klo, khi, off, reached):  # type: ignor
                                 cand[n], cand_col[n], cand_q[n] = step + rest, col, q
                                 n += 1
                     val[base + code] = _cheapest_feasible(
-                        L, i, lane, c, j, k, cand, cand_col, cand_q, n, tr
+                        L, (i, lane, c, j, k), cand, cand_col, cand_q, n, tr
                     )
     return val
 
 
 @numba.njit(cache=True, inline="always")
-def _cheapest_feasible(L, i, lane, c, j, k, cand, cand_col, cand_q, n, tr):  # type: ignore[no-untyped-def]
-    """The smallest of the n candidates ``cand`` of state (i, lane, c, j, k) whose step is
-    feasible (inf: none); taken cheapest first (selection), each tested once."""
+def _cheapest_feasible(L, state, cand, cand_col, cand_q, n, tr):  # type: ignore[no-untyped-def]
+    """The smallest of the n candidates ``cand`` of ``state`` = (i, lane, c, j, k) whose step
+    is feasible (inf: none); taken cheapest first (selection), each tested once."""
+    i, lane, c, j, k = state
     s, v = L.s_base + j * L.ds, k * L.dv
     while n > 0:
         at = 0
@@ -788,8 +805,10 @@ def oracle_cone_tables(L: Lattice, vfree: np.ndarray):  # type: ignore[no-untype
 
 
 @numba.njit(cache=True)
-def _cone_lookup(klo, khi, off, val, n_lanes, n_lc, i, lane, c, j, k):  # type: ignore[no-untyped-def]
-    """``val`` at each state (i, lane, c, j, k) of the index arrays (inf outside the cone)."""
+def _cone_lookup(klo, khi, off, val, n_lanes, n_lc, states):  # type: ignore[no-untyped-def]
+    """``val`` at each state of ``states`` = (i, lane, c, j, k), a tuple of equally long index
+    arrays (inf outside the cone)."""
+    i, lane, c, j, k = states
     out = np.full(i.shape[0], INF)
     n_i = klo.shape[0]
     for n in range(i.shape[0]):
@@ -854,7 +873,7 @@ class OracleCone:
         idx = np.broadcast_arrays(*(np.asarray(x, dtype=np.int64) for x in (i, lane, c, j, k)))
         flat = [np.ascontiguousarray(x).ravel() for x in idx]
         n_lanes, n_lc = self.shape[1], self.shape[2]
-        out = _cone_lookup(self.klo, self.khi, self.off, self.values, n_lanes, n_lc, *flat)
+        out = _cone_lookup(self.klo, self.khi, self.off, self.values, n_lanes, n_lc, tuple(flat))
         return np.asarray(out).reshape(idx[0].shape)
 
     def dense(self) -> np.ndarray:

@@ -157,19 +157,8 @@ def _start_certificate(L, A, eps):  # type: ignore[no-untyped-def]
         steps = 1
         tail = cand_tc[q]
         if tail < 0.0:
-            m, tail, _ = walk_steps(
-                L,
-                A,
-                1,
-                cand[q, 1],
-                cand[q, 2],
-                cand[q, 4],
-                cand[q, 5],
-                False,
-                states[1:],
-                acc[1:],
-                cost[1:],
-            )
+            state1 = (np.int64(1), cand[q, 1], cand[q, 2], cand[q, 4], cand[q, 5])
+            m, tail, _ = walk_steps(L, A, state1, False, states[1:], acc[1:], cost[1:])
             steps += m
         if not tail < INF:
             continue

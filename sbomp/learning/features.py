@@ -324,14 +324,16 @@ def memo_put(A, i, lane, c, j, k, u):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(**NO_REFCOUNT)
-def walk_steps(L, A, i, lane, c, j, k, stop_at_memo, states, acc, cost):  # type: ignore[no-untyped-def]
-    """The own-lane greedy walk from a non-terminal state, memoising U_own of every
-    non-terminal state on it (summed from the end). Writes per step the state reached
-    (i, lane, c, j, k) into ``states`` [>= i_horizon - i, 5], its acceleration [m/s^2] into
-    ``acc`` and its cost [J] into ``cost``. ``stop_at_memo``: end at the first state already
-    walked and take its memoised value (:func:`own_walk`); else walk to the end (the steps are
-    then the whole plan). Returns (steps, the value the walk ended on [J]: a terminal cost,
-    a memoised U_own, or inf at a dead end, and U_own of the start [J])."""
+def walk_steps(L, A, start, stop_at_memo, states, acc, cost):  # type: ignore[no-untyped-def]
+    """The own-lane greedy walk from a non-terminal state ``start`` = (i, lane, c, j, k),
+    memoising U_own of every non-terminal state on it (summed from the end). Writes per step
+    the state reached (i, lane, c, j, k) into ``states`` [>= i_horizon - i, 5], its
+    acceleration [m/s^2] into ``acc`` and its cost [J] into ``cost``. ``stop_at_memo``: end at
+    the first state already walked and take its memoised value (:func:`own_walk`); else walk
+    to the end (the steps are then the whole plan). Returns (steps, the value the walk ended
+    on [J]: a terminal cost, a memoised U_own, or inf at a dead end, and U_own of the start
+    [J])."""
+    i, lane, c, j, k = start
     n = 0
     tail = INF
     ci, cl, cc, cj, ck = i, lane, c, j, k
@@ -379,7 +381,7 @@ def walk_steps(L, A, i, lane, c, j, k, stop_at_memo, states, acc, cost):  # type
 @numba.njit(cache=True, inline="always")
 def own_walk(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     """U_own of a non-terminal state [J] (memoised; inf: the walk meets a dead end)."""
-    return walk_steps(L, A, i, lane, c, j, k, True, A.path, A.accs, A.costs)[2]
+    return walk_steps(L, A, (i, lane, c, j, k), True, A.path, A.accs, A.costs)[2]
 
 
 @numba.njit(cache=True, inline="always")
@@ -414,11 +416,12 @@ def walk_bounds(L, A, i, lane, c, j, k):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True)
-def cheapest_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no-untyped-def]
-    """The cheapest of the walks from a non-terminal state (own, left, right: the plan of cost
-    U_min), written step by step as :func:`walk_steps` writes them. Returns (steps, its cost
-    [J]: steps and terminal cost, inf when every walk meets a dead end, the lane change its
-    first step starts: 0, +1 left, -1 right)."""
+def cheapest_walk(L, A, start, states, acc, cost):  # type: ignore[no-untyped-def]
+    """The cheapest of the walks from a non-terminal state ``start`` = (i, lane, c, j, k)
+    (own, left, right: the plan of cost U_min), written step by step as :func:`walk_steps`
+    writes them. Returns (steps, its cost [J]: steps and terminal cost, inf when every walk
+    meets a dead end, the lane change its first step starts: 0, +1 left, -1 right)."""
+    i, lane, c, j, k = start
     u_best = walk_value(L, A, i, lane, c, j, k)
     d_best = 0
     for d in (1, -1):
@@ -429,7 +432,7 @@ def cheapest_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no
     if not u_best < INF:
         return 0, INF, 0
     if d_best == 0:
-        n, tail, _ = walk_steps(L, A, i, lane, c, j, k, False, states, acc, cost)
+        n, tail, _ = walk_steps(L, A, start, False, states, acc, cost)
     else:
         col, nl, nc, j1, k1, step_cost = _greedy_step(L, A, i, lane, c, j, k, d_best)
         states[0, 0] = i + 1
@@ -442,9 +445,8 @@ def cheapest_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no
         tail = terminal_cost(L, i + 1, j1, k1, A.vfree)
         n = 1
         if tail < 0.0:
-            m, tail, _ = walk_steps(
-                L, A, i + 1, nl, nc, j1, k1, False, states[1:], acc[1:], cost[1:]
-            )
+            state1 = (i + 1, nl, nc, j1, k1)
+            m, tail, _ = walk_steps(L, A, state1, False, states[1:], acc[1:], cost[1:])
             n += m
     total = tail
     for q in range(n):
@@ -453,16 +455,18 @@ def cheapest_walk(L, A, i, lane, c, j, k, states, acc, cost):  # type: ignore[no
 
 
 @numba.njit(cache=True, inline="always")
-def node_features(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-def]
-    """Write all features of state (i, lane, c, j, k) into ``out``; return (h_A, h_DP, U_min).
+def node_features(S, L, A, state, out):  # type: ignore[no-untyped-def]
+    """Write all features of ``state`` = (i, lane, c, j, k) into ``out``; return (h_A, h_DP,
+    U_min).
 
     When h_A is inf nothing is written. The walks run (memoised) on every call.
     """
+    i, lane, c, j, k = state
     h_a = anchor_value(A, i, j, k)
     h_dp = A.vfree[j, k]
     if not h_a < INF:
         return h_a, h_dp, INF
-    situation_features(S, i, lane, c, j, k, h_a, h_dp, out)
+    situation_features(S, state, h_a, h_dp, out)
     if not S.walks:
         return h_a, h_dp, INF
     q = out.shape[0] - 6
@@ -496,11 +500,11 @@ def certified(h_a, u_min):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(**NO_REFCOUNT)
-def _node_features_call(S, L, A, i, lane, c, j, k, out):  # type: ignore[no-untyped-def]
+def _node_features_call(S, L, A, state, out):  # type: ignore[no-untyped-def]
     """:func:`node_features` as a function of its own, compiled without reference counting:
     :func:`batch_features` allocates, so it counts references, and inlined there every read
     of a named tuple's array would update one."""
-    return node_features(S, L, A, i, lane, c, j, k, out)
+    return node_features(S, L, A, state, out)
 
 
 @numba.njit(cache=True)
@@ -513,9 +517,8 @@ def batch_features(S, L, A, idx, n_features):  # type: ignore[no-untyped-def]
     u_min = np.empty(n)
     buf = np.zeros(n_features)
     for r in range(n):
-        ha, hd, um = _node_features_call(
-            S, L, A, idx[r, 0], idx[r, 1], idx[r, 2], idx[r, 3], idx[r, 4], buf
-        )
+        state = (idx[r, 0], idx[r, 1], idx[r, 2], idx[r, 3], idx[r, 4])
+        ha, hd, um = _node_features_call(S, L, A, state, buf)
         h_a[r] = ha
         h_dp[r] = hd
         u_min[r] = um

@@ -494,7 +494,7 @@ def _estimate_of(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
         if certified(h_a, u_own):
             record_plan(V, i, lane, c, j, k, u_own)
             return h_a, False
-    h_a, _h_dp, u_min = node_features(S, L, A, i, lane, c, j, k, V.buf)
+    h_a, _h_dp, u_min = node_features(S, L, A, (i, lane, c, j, k), V.buf)
     if S.walks:
         record_plan(V, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
@@ -895,7 +895,7 @@ def walk_tail(
     states = np.zeros((n_rows, 5), dtype=np.int64)
     acc = np.zeros(n_rows)
     cost = np.zeros(n_rows)
-    n, total, first_lc = cheapest_walk(L, ctx, i, lane, c, j, k, states, acc, cost)
+    n, total, first_lc = cheapest_walk(L, ctx, (i, lane, c, j, k), states, acc, cost)
     if not total < math.inf:  # the kernel only takes walks of finite cost
         raise RuntimeError("incumbent: every walk from the goal state meets a dead end")
     lcs = np.zeros(n, dtype=np.int64)

@@ -481,6 +481,33 @@ def free_cells_cap(gap_cap: float, cell_s: float) -> int:
     return int(math.ceil(gap_cap / cell_s)) + 1
 
 
+class TableSpec(NamedTuple):
+    """What the look-up tables of a grid are computed for, besides its cells: the times
+    ``taus`` [s] the features read the distance tables at (lookahead, then lookbehind), the
+    free-cell count ``cap_cells`` that means a free lane (:func:`free_cells_cap`), the cells'
+    length ``cell_s`` [m] and duration ``cell_t`` [s], ``gap_cap`` [m] and the speed limits'
+    ``window`` [m] (:class:`RepresentationConfig`)."""
+
+    taus: np.ndarray
+    cap_cells: int
+    cell_s: float
+    cell_t: float
+    gap_cap: float
+    window: float
+
+
+def table_spec(cfg: RepresentationConfig, cell_s: float, cell_t: float) -> TableSpec:
+    """The :class:`TableSpec` of ``cfg`` for a grid of cells ``cell_s`` [m] x ``cell_t`` [s]."""
+    return TableSpec(
+        _taus(cfg),
+        free_cells_cap(cfg.gap_cap, cell_s),
+        float(cell_s),
+        float(cell_t),
+        float(cfg.gap_cap),
+        float(cfg.speed_window),
+    )
+
+
 @numba.njit(cache=True, inline="always")
 def _distance_tables(n_lanes, n_read, n_s, cap_cells):  # type: ignore[no-untyped-def]
     """The distance tables ahead and behind [lanes, n_read + 1, n_s], their last row that of
@@ -493,8 +520,11 @@ def _distance_tables(n_lanes, n_read, n_s, cap_cells):  # type: ignore[no-untype
 
 
 @numba.njit(cache=True)
-def _tables(ch, origin_t, t0, dt, n_i, taus, cap_cells, cell_s, cell_t, gap_cap, window):  # type: ignore[no-untyped-def]
-    """The look-up tables of a grid (channels ch [4, lanes, n_t, n_s]), row_of first."""
+def _tables(ch, origin_t, t0, dt, n_i, spec):  # type: ignore[no-untyped-def]
+    """The look-up tables of a grid (channels ch [4, lanes, n_t, n_s], its first time row at
+    ``origin_t`` [s]) read by a lattice of n_i layers of dt [s] from t0 [s] (``spec``: a
+    :class:`TableSpec`), row_of first."""
+    taus, cap_cells, cell_s, cell_t, gap_cap, window = spec
     _, n_lanes, n_t, n_s = ch.shape
     row_of, n_read = _read_rows(origin_t, cell_t, n_t, t0, dt, n_i, taus)
     ahead, behind = _distance_tables(n_lanes, n_read, n_s, cap_cells)
@@ -516,11 +546,11 @@ def _tables(ch, origin_t, t0, dt, n_i, taus, cap_cells, cell_s, cell_t, gap_cap,
 
 
 @numba.njit(cache=True)
-def _tables_of_lattice(  # type: ignore[no-untyped-def]
-    L, origin_s, n_t, n_s, taus, cap_cells, cell_s, cell_t, gap_cap, window
-):
-    """The look-up tables of the grid of a lattice, row_of first, computed without the grid
-    (the same cells: the same marking functions as :func:`_fill_grid`)."""
+def _tables_of_lattice(L, origin_s, n_t, n_s, spec):  # type: ignore[no-untyped-def]
+    """The look-up tables of the grid of a lattice (n_t x n_s cells from ``origin_s`` [m];
+    ``spec``: a :class:`TableSpec`), row_of first, computed without the grid (the same cells:
+    the same marking functions as :func:`_fill_grid`)."""
+    taus, cap_cells, cell_s, cell_t, gap_cap, window = spec
     n_lanes = L.n_lanes
     row_of, n_read = _read_rows(L.t0, cell_t, n_t, L.t0, L.dt, L.i_horizon, taus)
     ahead, behind = _distance_tables(n_lanes, n_read, n_s, cap_cells)
@@ -613,12 +643,7 @@ def build_situation(
         float(scalars["t0"]),
         float(scalars["dt"]),
         _layers(scalars),
-        _taus(cfg),
-        free_cells_cap(cfg.gap_cap, cell_s),
-        cell_s,
-        cell_t,
-        float(cfg.gap_cap),
-        float(cfg.speed_window),
+        table_spec(cfg, cell_s, cell_t),
     )
     return _situation(tabs, grid.origin_s, grid.origin_t, cell_s, cell_t, ch.shape[1], scalars, cfg)
 
@@ -631,18 +656,8 @@ def situation_of_lattice(
     time: no grid written and read back, CONVENTIONS 25)."""
     _, n_lanes, n_t, n_s = grid_shape(L, cfg)
     origin_s = L.s0 - cfg.behind
-    tabs = _tables_of_lattice(
-        L,
-        float(origin_s),
-        n_t,
-        n_s,
-        _taus(cfg),
-        free_cells_cap(cfg.gap_cap, cfg.cell_s),
-        float(cfg.cell_s),
-        float(cfg.cell_t),
-        float(cfg.gap_cap),
-        float(cfg.speed_window),
-    )
+    spec = table_spec(cfg, cfg.cell_s, cfg.cell_t)
+    tabs = _tables_of_lattice(L, float(origin_s), n_t, n_s, spec)
     return _situation(tabs, origin_s, L.t0, cfg.cell_s, cfg.cell_t, n_lanes, scalars, cfg)
 
 
@@ -672,13 +687,15 @@ def _scell(S, s):  # type: ignore[no-untyped-def]
 # inlined into the field's value function (see sbomp.learning.heuristic: a call that takes a
 # named tuple of arrays passes every array's words as arguments)
 @numba.njit(cache=True, inline="always")
-def situation_features(S, i, lane, c, j, k, h_anchor, h_dp, out):  # type: ignore[no-untyped-def]
-    """Write the situation features of lattice state (i, lane, c, j, k) into ``out[0:]``.
+def situation_features(S, state, h_anchor, h_dp, out):  # type: ignore[no-untyped-def]
+    """Write the situation features of lattice ``state`` = (i, lane, c, j, k) into
+    ``out[0:]``.
 
     ``h_anchor`` and ``h_dp`` [J] are the anchor heuristic and h_DP at the state. The names
     are :func:`situation_feature_names`; all are dimensionless (metres / 100, seconds / 10,
     m/s / 10).
     """
+    i, lane, c, j, k = state
     N = S.lc_steps
     t = S.t0 + i * S.dt
     s = S.s_base + j * S.ds

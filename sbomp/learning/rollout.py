@@ -47,7 +47,7 @@ def rollout_estimate(V, i, lane, c, j, k):  # type: ignore[no-untyped-def]
     h_a = anchor_value(V.ctx, i, j, k)
     if not h_a < INF:
         return INF, False
-    h_a, _h_dp, u_min = node_features(V.sit, V.lat, V.ctx, i, lane, c, j, k, V.buf)
+    h_a, _h_dp, u_min = node_features(V.sit, V.lat, V.ctx, (i, lane, c, j, k), V.buf)
     if V.sit.walks:
         record_plan(V, i, lane, c, j, k, u_min)
     if certified(h_a, u_min):
@@ -225,9 +225,8 @@ def _learned_rollout(F, vfree, budget):  # type: ignore[no-untyped-def]
                 n_eval,
             )
         if C.walk[d, q]:  # the estimate is the walk's: finish with the walk
-            m, u, first_lc = cheapest_walk(
-                L, A, d + 1, nl, nc, j1, k1, states[d + 1 :], walk_acc, walk_cost
-            )
+            state1 = (d + 1, nl, nc, j1, k1)
+            m, u, first_lc = cheapest_walk(L, A, state1, states[d + 1 :], walk_acc, walk_cost)
             if u < INF:
                 acc[d + 1 : d + 1 + m] = walk_acc[:m]
                 lcs[d + 1 : d + 1 + m] = 0
