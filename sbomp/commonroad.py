@@ -1027,7 +1027,7 @@ def _other_road_users(
     """Every obstacle as a sampled vehicle, a crossing stop line, or dropped (module docstring)."""
 
     dt = float(cr_scenario.dt)
-    t0, ego_s, ego_len = ego.t0, ego_box[2], ego.vehicle.length
+    t0 = ego.t0
     out = _Others()
     boxes: list[tuple[tuple[set[int], float, float], str]] = []
     obstacles = sorted(
@@ -1067,7 +1067,7 @@ def _other_road_users(
                 f" ({', '.join(t.oid for t in tracks)}); each later one waits at its entry"
                 " point from t0 until it enters (the ego yields to it)"
             )
-        _place_tracks(tracks, t0, ego_box, ego_s, ego_len, gap_min, boxes, out, warnings)
+        _place_tracks(tracks, t0, ego_box, gap_min, boxes, out, warnings)
     return out
 
 
@@ -1075,15 +1075,16 @@ def _place_tracks(
     tracks: list[_Track],
     t0: float,
     ego_box: tuple[set[int], float, float],
-    ego_s: float,
-    ego_len: float,
     gap_min: float,
     boxes: list[tuple[tuple[set[int], float, float], str]],
     out: _Others,
     warnings: list[str],
 ) -> None:
-    """Each track as a kept vehicle, a crossing stop line, or dropped (module docstring)."""
+    """Each track as a kept vehicle, a crossing stop line, or dropped (module docstring);
+    ``ego_box`` (lanes, rear, front bumper [m]) is the ego at t0."""
     from sbomp.prediction import position_at
+
+    _, ego_rear, ego_s = ego_box
 
     for tr in tracks:
         oid = tr.oid
@@ -1092,7 +1093,7 @@ def _place_tracks(
             tr.s = np.concatenate((tr.s[:1], tr.s))
             tr.lane = np.concatenate((tr.lane[:1], tr.lane))
         if tr.crossing:
-            if tr.s_hi <= ego_s - ego_len:
+            if tr.s_hi <= ego_rear:
                 warnings.append(
                     f"obstacle {oid} crosses the corridor behind the ego"
                     f" (s {tr.s_lo:.1f}..{tr.s_hi:.1f} m): ignored"
